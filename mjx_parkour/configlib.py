@@ -1,0 +1,482 @@
+"""Generic machinery for configs built from nested frozen dataclasses.
+
+A config file is a Python file under ``configs/`` (or anywhere on disk) that defines
+``get_config()`` returning a dataclass. The command line is ``config=NAME key.sub=value ...``;
+each override is parsed according to the declared type of the field it sets and applied with
+``dataclasses.replace``, and then every dataclass in the tree that defines ``validate()`` is
+validated. Resolved configs round-trip through JSON with :func:`save_json` / :func:`load_json`.
+
+This module knows nothing about the concrete ``TrainConfig``; ``mjx_parkour/config.py`` composes
+these functions.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import difflib
+import enum
+import hashlib
+import importlib.util
+import json
+import os
+import sys
+import tempfile
+import types
+import typing
+from collections.abc import Collection, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+CONFIG_KEY = "config"
+_NONE_WORDS = ("none", "null")
+_TRUE_WORDS = ("true", "1")
+_FALSE_WORDS = ("false", "0")
+
+
+class ConfigError(ValueError):
+    """A config file, override, or JSON config is invalid; the message says what and where."""
+
+
+def load_config_file(name_or_path: str, configs_dir: Path) -> Any:
+    """Runs a config file and returns the dataclass its ``get_config()`` builds.
+
+    Args:
+        name_or_path: ``"moe_dense"`` or ``"moe_dense.py"`` (looked up in ``configs_dir``), or a
+            filesystem path to a ``.py`` file (anything containing a path separator).
+        configs_dir: directory holding the named configs, usually the repo's ``configs/``.
+    Returns:
+        The config dataclass, not yet overridden or validated.
+    Raises:
+        ConfigError: the file does not exist (the message lists the configs in ``configs_dir``),
+            defines no callable ``get_config``, or it returns something other than a dataclass.
+    """
+    path = _resolve_config_path(name_or_path, Path(configs_dir))
+    digest = hashlib.sha1(str(path.resolve()).encode()).hexdigest()[:10]
+    module_name = f"_mjx_parkour_config_{path.stem}_{digest}"
+    spec = importlib.util.spec_from_file_location(module_name, path)
+    if spec is None or spec.loader is None:
+        raise ConfigError(f"cannot load config file {str(path)!r}")
+    module = importlib.util.module_from_spec(spec)
+    # Registered so dataclasses and typing.get_type_hints can resolve the file's annotations.
+    sys.modules[module_name] = module
+    spec.loader.exec_module(module)
+    get_config = getattr(module, "get_config", None)
+    if not callable(get_config):
+        raise ConfigError(f"config file {str(path)!r} does not define a get_config() function")
+    cfg = get_config()
+    if not _is_dataclass_instance(cfg):
+        raise ConfigError(
+            f"get_config() in {str(path)!r} must return a dataclass instance, "
+            f"got {type(cfg).__name__}"
+        )
+    return cfg
+
+
+def available_configs(configs_dir: Path) -> list[str]:
+    """Names of the config files in ``configs_dir`` (``*.py`` without ``__init__``/``_private``)."""
+    configs_dir = Path(configs_dir)
+    if not configs_dir.is_dir():
+        return []
+    return sorted(p.stem for p in configs_dir.glob("*.py") if not p.name.startswith("_"))
+
+
+def load(name_or_path: str, overrides: Sequence[str], configs_dir: Path) -> Any:
+    """:func:`load_config_file`, then :func:`apply_overrides` (which validates)."""
+    return apply_overrides(load_config_file(name_or_path, configs_dir), overrides)
+
+
+def apply_overrides(cfg: Any, overrides: Sequence[str]) -> Any:
+    """Applies ``a.b.c=value`` overrides in order, then validates the whole tree.
+
+    Args:
+        cfg: a (usually frozen) dataclass, possibly with nested dataclass fields.
+        overrides: items ``dotted.key=value``; the value is parsed by the field's declared type:
+            int, float, bool (true/false/1/0), str (optionally quoted), ``None`` for Optional
+            fields (none/null), tuples as ``(512,256,128)``, ``512,256,128`` or ``()``, unions
+            such as ``int | None``, ``Literal[...]``, enums (by name or value) and ``Path``.
+    Returns:
+        A new dataclass; ``cfg`` is unchanged.
+    Raises:
+        ConfigError: unknown key (lists the valid keys at that level), a value that does not
+            parse as the field's type, an item without ``=``, or a failed ``validate()``.
+    """
+    for item in overrides:
+        key, sep, raw = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ConfigError(f"override {item!r} is not of the form key=value")
+        cfg = _set_path(cfg, key.split("."), raw.strip(), key)
+    validate_tree(cfg)
+    return cfg
+
+
+def validate_tree(cfg: Any) -> None:
+    """Calls ``validate()`` on every dataclass in the tree that defines it, children first.
+
+    Raises:
+        ConfigError: wrapping a ``ValueError`` from a ``validate()``, naming where it failed.
+    """
+    _validate(cfg, "")
+
+
+def parse_argv(
+    argv: Sequence[str], reserved: Collection[str] = ()
+) -> tuple[str | None, list[str], dict[str, str]]:
+    """Splits ``config=NAME key=value ...`` into its parts.
+
+    Args:
+        argv: command-line items, without the program name.
+        reserved: top-level keys that are not config fields (for example ``resume``,
+            ``run_dir``); they are returned in ``extra`` instead of ``overrides``.
+    Returns:
+        ``(config_name, overrides, extra)``: ``config_name`` is None when no ``config=`` was
+        given; ``overrides`` keeps command-line order; ``extra`` maps reserved keys to values.
+    Raises:
+        ConfigError: an item has no ``=`` or an empty key, or ``config``/a reserved key repeats.
+    """
+    config_name: str | None = None
+    overrides: list[str] = []
+    extra: dict[str, str] = {}
+    for item in argv:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ConfigError(
+                f"argument {item!r} is not of the form key=value; "
+                "usage: config=NAME [key.sub=value ...]"
+            )
+        if key == CONFIG_KEY:
+            if config_name is not None:
+                raise ConfigError(f"config= given twice ({config_name!r} and {value!r})")
+            config_name = value.strip()
+        elif key in reserved:
+            if key in extra:
+                raise ConfigError(f"{key}= given twice ({extra[key]!r} and {value!r})")
+            extra[key] = value.strip()
+        else:
+            overrides.append(item)
+    return config_name, overrides, extra
+
+
+def to_dict(cfg: Any) -> Any:
+    """Converts a dataclass tree to JSON-compatible values (tuples become lists).
+
+    Only ``init=True`` fields are written, so :func:`from_dict` can rebuild the object;
+    derived ``@property`` values are never written.
+    """
+    if _is_dataclass_instance(cfg):
+        return {f.name: to_dict(getattr(cfg, f.name)) for f in dataclasses.fields(cfg) if f.init}
+    if isinstance(cfg, enum.Enum):
+        return to_dict(cfg.value)
+    if isinstance(cfg, Path):
+        return str(cfg)
+    if isinstance(cfg, Mapping):
+        return {str(k): to_dict(v) for k, v in cfg.items()}
+    if isinstance(cfg, list | tuple):
+        return [to_dict(v) for v in cfg]
+    if cfg is None or isinstance(cfg, bool | int | float | str):
+        return cfg
+    if hasattr(cfg, "item") and getattr(cfg, "shape", None) == ():
+        return cfg.item()  # numpy scalars
+    raise ConfigError(f"cannot convert {type(cfg).__name__} value {cfg!r} to JSON")
+
+
+def from_dict(cls: type, d: Mapping[str, Any]) -> Any:
+    """Rebuilds a dataclass of type ``cls`` from :func:`to_dict` output.
+
+    Keys missing from ``d`` take the field's default. Does not call ``validate()``.
+
+    Raises:
+        ConfigError: unknown keys, missing required keys, or values of the wrong type.
+    """
+    if not isinstance(d, Mapping):
+        raise ConfigError(f"a {cls.__name__} config must be a JSON object, got {d!r}")
+    return _dataclass_from_json(cls, d, "")
+
+
+def save_json(cfg: Any, path: str | os.PathLike) -> None:
+    """Writes a dataclass (or a JSON-compatible mapping) to ``path`` atomically, indented."""
+    data = to_dict(cfg)
+    text = json.dumps(data, indent=2) + "\n"
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_json(cls: type, path: str | os.PathLike) -> Any:
+    """Reads a config written by :func:`save_json` into ``cls`` and validates it."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"config file {str(path)!r} does not exist")
+    with path.open() as f:
+        data = json.load(f)
+    cfg = from_dict(cls, data)
+    validate_tree(cfg)
+    return cfg
+
+
+def _resolve_config_path(name_or_path: str, configs_dir: Path) -> Path:
+    if os.sep in name_or_path or "/" in name_or_path:
+        path = Path(name_or_path)
+        if not path.is_file():
+            raise ConfigError(f"config file {name_or_path!r} does not exist")
+        return path
+    name = name_or_path if name_or_path.endswith(".py") else name_or_path + ".py"
+    path = configs_dir / name
+    if not path.is_file():
+        names = ", ".join(available_configs(configs_dir)) or "(none)"
+        raise ConfigError(
+            f"unknown config {name_or_path!r}: no {name} in {str(configs_dir)!r}; "
+            f"available configs: {names}"
+        )
+    return path
+
+
+def _is_dataclass_instance(obj: Any) -> bool:
+    return dataclasses.is_dataclass(obj) and not isinstance(obj, type)
+
+
+def _init_fields(obj_or_cls: Any) -> dict[str, dataclasses.Field]:
+    return {f.name: f for f in dataclasses.fields(obj_or_cls) if f.init}
+
+
+def _hints(cls: type) -> dict[str, Any]:
+    try:
+        return typing.get_type_hints(cls)
+    except Exception:  # noqa: BLE001 - an unresolvable annotation falls back to untyped parsing
+        return {f.name: Any if isinstance(f.type, str) else f.type for f in dataclasses.fields(cls)}
+
+
+def _unknown_key(name: str, prefix: str, valid: Collection[str]) -> ConfigError:
+    full = f"{prefix}.{name}" if prefix else name
+    where = f"under {prefix!r}" if prefix else "at the top level"
+    close = difflib.get_close_matches(name, list(valid), n=1)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    return ConfigError(
+        f"unknown key {full!r}{hint}; valid keys {where}: {', '.join(sorted(valid))}"
+    )
+
+
+def _set_path(obj: Any, parts: list[str], raw: str, full: str, depth: int = 0) -> Any:
+    prefix = ".".join(full.split(".")[:depth])
+    if not _is_dataclass_instance(obj):
+        raise ConfigError(
+            f"cannot set {full!r}: {prefix!r} is not a nested config "
+            f"(it holds a {type(obj).__name__})"
+        )
+    name = parts[0]
+    fields = _init_fields(obj)
+    if name not in fields:
+        raise _unknown_key(name, prefix, fields)
+    if len(parts) > 1:
+        child = _set_path(getattr(obj, name), parts[1:], raw, full, depth + 1)
+        return dataclasses.replace(obj, **{name: child})
+    tp = _hints(type(obj)).get(name, Any)
+    if _is_dataclass_instance(getattr(obj, name)) or (
+        isinstance(tp, type) and dataclasses.is_dataclass(tp)
+    ):
+        sub = ", ".join(sorted(_init_fields(getattr(obj, name) or tp)))
+        raise ConfigError(f"{full!r} is a nested config; set its fields instead: {sub}")
+    try:
+        value = _convert(tp, raw, True)
+    except _BadValue:
+        raise ConfigError(f"{full} expects {_type_name(tp)}, got {raw!r}") from None
+    return dataclasses.replace(obj, **{name: value})
+
+
+class _BadValue(Exception):
+    pass
+
+
+def _convert(tp: Any, value: Any, text: bool, path: str = "") -> Any:  # noqa: C901
+    """Converts a command-line string (``text``) or a JSON value to the declared type ``tp``."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if tp is Any or tp is object:
+        if text:
+            return _parse_untyped(value)
+        return tuple(value) if isinstance(value, list) else value
+    is_none = value.lower() in _NONE_WORDS if text else value is None
+    if tp is type(None):
+        if is_none:
+            return None
+        raise _BadValue
+    if origin is typing.Union or origin is types.UnionType:
+        if type(None) in args and is_none:
+            return None
+        # str last, so "3" for `int | str` is the int 3.
+        for member in sorted((a for a in args if a is not type(None)), key=lambda a: a is str):
+            try:
+                return _convert(member, value, text, path)
+            except _BadValue:
+                continue
+        raise _BadValue
+    if origin is typing.Literal:
+        for choice in args:
+            try:
+                if _convert(type(choice), value, text) == choice:
+                    return choice
+            except _BadValue:
+                continue
+        raise _BadValue
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp) and not text:
+        return _dataclass_from_json(tp, value, path)
+    if origin in (tuple, list, Sequence) or tp in (tuple, list):
+        return _convert_sequence(tp, value, text, path)
+    if tp in (bool, int, float):
+        if text:
+            return _parse_number(tp, value)
+        if isinstance(value, bool) == (tp is bool) and isinstance(value, int | float):
+            if tp is int and not isinstance(value, int):
+                raise _BadValue
+            return tp(value)
+        raise _BadValue
+    if tp is str or (isinstance(tp, type) and issubclass(tp, os.PathLike)):
+        if not isinstance(value, str):
+            raise _BadValue
+        value = _unquote(value) if text else value
+        return value if tp is str else tp(value)
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        for member in tp:
+            if value in (member.name, member.value) or (text and value == str(member.value)):
+                return member
+        raise _BadValue
+    if text:
+        raise _BadValue
+    return value
+
+
+def _convert_sequence(tp: Any, value: Any, text: bool, path: str) -> tuple | list:
+    origin, args = typing.get_origin(tp) or tp, typing.get_args(tp)
+    items, items_text = _sequence_items(value) if text else (value, False)
+    if not isinstance(items, list | tuple):
+        raise _BadValue
+    fixed = origin is tuple and bool(args) and args[-1] is not Ellipsis
+    if fixed and len(args) != len(items):
+        raise _BadValue
+    elem_types = list(args) if fixed else [args[0] if args else Any] * len(items)
+    out = [
+        _convert(et, x, items_text, f"{path}[{i}]")
+        for i, (et, x) in enumerate(zip(elem_types, items, strict=True))
+    ]
+    return out if origin is list else tuple(out)
+
+
+def _sequence_items(text: str) -> tuple[list[Any], bool]:
+    """Items of "(512,256)", "512,256", "[8]", "(8,)", "()" or "8"; True if they are still text."""
+    body = text.strip()
+    try:
+        parsed = ast.literal_eval(body or "()")
+    except (ValueError, SyntaxError):
+        pass
+    else:
+        return (list(parsed), False) if isinstance(parsed, tuple | list) else ([parsed], False)
+    # Bare words such as (relu,elu) or (true,false): split on commas, items parsed as text.
+    if len(body) >= 2 and (body[0], body[-1]) in (("(", ")"), ("[", "]")):
+        body = body[1:-1]
+    items = [item.strip() for item in body.split(",")]
+    if items[-1] == "":
+        items.pop()
+    if "" in items:
+        raise _BadValue
+    return items, True
+
+
+def _parse_number(tp: type, text: str) -> bool | int | float:
+    lowered = text.lower()
+    if tp is bool:
+        if lowered in _TRUE_WORDS + _FALSE_WORDS:
+            return lowered in _TRUE_WORDS
+        raise _BadValue
+    try:
+        return tp(text)
+    except ValueError:
+        pass
+    # Integral values in scientific notation are ints, e.g. total_env_steps=3e8.
+    try:
+        value = float(text)
+    except ValueError:
+        raise _BadValue from None
+    if tp is not int or "e" not in lowered or not value.is_integer():
+        raise _BadValue
+    return int(value)
+
+
+def _unquote(text: str) -> str:
+    if len(text) >= 2 and text[0] == text[-1] and text[0] in "'\"":
+        return text[1:-1]
+    return text
+
+
+def _parse_untyped(text: str) -> Any:
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        return text
+
+
+def _type_name(tp: Any) -> str:
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if tp is type(None):
+        return "None"
+    if origin is typing.Literal:
+        return "one of " + ", ".join(repr(a) for a in args)
+    if origin is typing.Union or origin is types.UnionType:
+        return " | ".join(_type_name(a) for a in args)
+    if origin is not None:
+        inner = ", ".join("..." if a is Ellipsis else _type_name(a) for a in args)
+        return f"{getattr(origin, '__name__', str(origin))}[{inner}]"
+    return getattr(tp, "__name__", str(tp))
+
+
+def _validate(obj: Any, path: str) -> None:
+    if _is_dataclass_instance(obj):
+        for f in dataclasses.fields(obj):
+            _validate(getattr(obj, f.name), f"{path}.{f.name}" if path else f.name)
+        validate = getattr(obj, "validate", None)
+        if callable(validate):
+            try:
+                validate()
+            except ConfigError:
+                raise
+            except ValueError as e:
+                where = f"{path!r}" if path else "the top level"
+                raise ConfigError(f"invalid config at {where}: {e}") from e
+    elif isinstance(obj, tuple | list):
+        for i, item in enumerate(obj):
+            _validate(item, f"{path}[{i}]")
+
+
+def _dataclass_from_json(cls: type, d: Any, path: str) -> Any:
+    if not isinstance(d, Mapping):
+        raise _BadValue
+    fields = _init_fields(cls)
+    unknown = [k for k in d if k not in fields]
+    if unknown:
+        raise _unknown_key(unknown[0], path, fields)
+    hints = _hints(cls)
+    kwargs = {}
+    for key, value in d.items():
+        key_path = f"{path}.{key}" if path else key
+        tp = hints.get(key, Any)
+        try:
+            kwargs[key] = _convert(tp, value, False, key_path)
+        except _BadValue:
+            raise ConfigError(f"{key_path} expects {_type_name(tp)}, got {value!r}") from None
+    required = [
+        name
+        for name, f in fields.items()
+        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+    ]
+    missing = [name for name in required if name not in kwargs]
+    if missing:
+        where = f"under {path!r}" if path else "at the top level"
+        raise ConfigError(f"missing required keys {where}: {', '.join(missing)}")
+    return cls(**kwargs)

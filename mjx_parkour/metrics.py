@@ -1,0 +1,240 @@
+"""Host-side metric sinks: JSON lines, TensorBoard, a console line, and fan-out.
+
+The training loop hands each chunk's scalar metrics to a :class:`MetricsSink`; nothing here runs
+inside compiled code. Values may be Python numbers, numpy scalars or 0-d jax arrays; sinks convert
+them with ``float()`` (ints stay ints in JSON).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+import warnings
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import IO, Any, Protocol, runtime_checkable
+
+ITERATION_KEY = "iteration"
+TERRAIN_LEVEL_KEY = "env/terrain_level"
+REWARD_KEY = "episode/reward"
+EPISODE_LENGTH_KEY = "episode/length"
+
+# (label, metric key, format spec) for ConsoleSink; missing keys are left out of the line.
+DEFAULT_CONSOLE_COLUMNS: tuple[tuple[str, str, str], ...] = (
+    ("terrain", TERRAIN_LEVEL_KEY, ".2f"),
+    ("reward", REWARD_KEY, ".2f"),
+    ("len", EPISODE_LENGTH_KEY, ".0f"),
+)
+
+
+@runtime_checkable
+class MetricsSink(Protocol):
+    """Receives one mapping of scalar metrics per logging step."""
+
+    def write(self, step: int, metrics: Mapping[str, float]) -> None:
+        """Records ``metrics`` at ``step`` (env steps so far)."""
+        ...
+
+    def close(self) -> None:
+        """Flushes and releases resources; the sink is not written to afterwards."""
+        ...
+
+
+class JsonlSink:
+    """Appends one JSON object per write: ``{"step", "wall_time", **metrics}``.
+
+    Appends rather than truncates, so a resumed run continues its file. Each line is flushed when
+    written. Non-finite floats are written as ``NaN``/``Infinity`` (Python's json reads them).
+    """
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        """Opens ``path`` for appending, creating parent directories."""
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: IO[str] | None = self.path.open("a")
+
+    def write(self, step: int, metrics: Mapping[str, float]) -> None:
+        """Appends one line."""
+        if self._file is None:
+            raise ValueError(f"JsonlSink for {str(self.path)!r} is closed")
+        record: dict[str, Any] = {"step": int(step), "wall_time": time.time()}
+        record.update({str(k): _scalar(v) for k, v in metrics.items()})
+        self._file.write(json.dumps(record) + "\n")
+        self._file.flush()
+
+    def close(self) -> None:
+        """Closes the file."""
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+def read_jsonl(path: str | os.PathLike) -> list[dict[str, Any]]:
+    """Reads a file written by :class:`JsonlSink`.
+
+    A truncated last line (a run killed mid-write) is skipped with a warning; a malformed line
+    anywhere else raises ``ValueError`` naming the line.
+    """
+    path = Path(path)
+    lines = path.read_text().splitlines()
+    records = []
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError as e:
+            if number == len(lines):
+                warnings.warn(f"{path}: skipping truncated last line {number}", stacklevel=2)
+                break
+            raise ValueError(f"{path}:{number}: not a JSON object: {e}") from e
+        if not isinstance(record, dict):
+            raise ValueError(
+                f"{path}:{number}: expected a JSON object, got {type(record).__name__}"
+            )
+        records.append(record)
+    return records
+
+
+class TensorBoardSink:
+    """Writes every metric as a TensorBoard scalar (tensorboardX ``SummaryWriter``)."""
+
+    def __init__(self, logdir: str | os.PathLike) -> None:
+        """Creates the event file under ``logdir``."""
+        from tensorboardX import SummaryWriter  # heavy import, only for runs that use it
+
+        self.logdir = Path(logdir)
+        self._writer = SummaryWriter(logdir=str(self.logdir))
+
+    def write(self, step: int, metrics: Mapping[str, float]) -> None:
+        """Adds one scalar per metric at ``step`` and flushes."""
+        for key, value in metrics.items():
+            self._writer.add_scalar(str(key), float(_scalar(value)), global_step=int(step))
+        self._writer.flush()
+
+    def close(self) -> None:
+        """Flushes and closes the event file."""
+        self._writer.close()
+
+
+class ConsoleSink:
+    """Prints one compact line per write, in the style of rsl_rl and Playground.
+
+    Example::
+
+        it 120 | steps 12.29M | 45.60k sps | terrain 2.31 | reward 12.30 | len 812 | ETA 1h02m
+
+    ``it`` is ``metrics["iteration"]`` when present, else the number of writes so far. Steps per
+    second come from the step and wall-time differences since the previous write, so the first
+    line includes compilation time; the ETA uses the rate since the first write.
+    """
+
+    def __init__(
+        self,
+        total_env_steps: int | None = None,
+        columns: Sequence[tuple[str, str, str]] = DEFAULT_CONSOLE_COLUMNS,
+        stream: IO[str] | None = None,
+    ) -> None:
+        """Configures the line.
+
+        Args:
+            total_env_steps: planned total, for the ETA; None leaves the ETA out.
+            columns: ``(label, metric key, format spec)`` for each metric shown, in order.
+            stream: where lines go; defaults to ``sys.stdout`` at write time.
+        """
+        self.total_env_steps = total_env_steps
+        self.columns = tuple(columns)
+        self._stream = stream
+        self._writes = 0
+        self._start_time = time.monotonic()
+        self._last: tuple[float, int] | None = None
+        self._first: tuple[float, int] | None = None
+
+    def write(self, step: int, metrics: Mapping[str, float]) -> None:
+        """Prints the line for this step."""
+        now = time.monotonic()
+        self._writes += 1
+        iteration = metrics.get(ITERATION_KEY, self._writes)
+        parts = [f"it {int(_scalar(iteration))}", f"steps {_si(step)}"]
+        last_time, last_step = self._last or (self._start_time, 0)
+        if now > last_time and step >= last_step:
+            parts.append(f"{_si((step - last_step) / (now - last_time))} sps")
+        for label, key, spec in self.columns:
+            if key in metrics:
+                parts.append(f"{label} {float(_scalar(metrics[key])):{spec}}")
+        eta = self._eta(now, step)
+        if eta is not None:
+            parts.append(f"ETA {eta}")
+        stream = self._stream or sys.stdout
+        stream.write(" | ".join(parts) + "\n")
+        stream.flush()
+        self._last = (now, int(step))
+        self._first = self._first or self._last
+
+    def _eta(self, now: float, step: int) -> str | None:
+        if self.total_env_steps is None or self._first is None:
+            return None
+        first_time, first_step = self._first
+        if now <= first_time or step <= first_step:
+            return None
+        rate = (step - first_step) / (now - first_time)
+        return _duration(max(self.total_env_steps - step, 0) / rate)
+
+    def close(self) -> None:
+        """Flushes the stream."""
+        (self._stream or sys.stdout).flush()
+
+
+class MultiSink:
+    """Forwards every write to several sinks."""
+
+    def __init__(self, *sinks: MetricsSink) -> None:
+        """Keeps ``sinks`` in order."""
+        self.sinks = sinks
+
+    def write(self, step: int, metrics: Mapping[str, float]) -> None:
+        """Writes to each sink in order."""
+        for sink in self.sinks:
+            sink.write(step, metrics)
+
+    def close(self) -> None:
+        """Closes every sink, even if one raises; re-raises the first error."""
+        error: BaseException | None = None
+        for sink in self.sinks:
+            try:
+                sink.close()
+            except Exception as e:  # noqa: BLE001 - close the rest, then re-raise
+                error = error or e
+        if error is not None:
+            raise error
+
+
+def _scalar(value: Any) -> int | float:
+    if isinstance(value, bool):
+        return int(value)
+    if isinstance(value, int):
+        return value
+    if hasattr(value, "item"):
+        value = value.item()  # numpy and jax scalars; raises for non-scalar arrays
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+    return float(value)
+
+
+def _si(value: float) -> str:
+    for threshold, suffix in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
+        if abs(value) >= threshold:
+            return f"{value / threshold:.2f}{suffix}"
+    return f"{value:.0f}"
+
+
+def _duration(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "?"
+    seconds = int(round(seconds))
+    hours, rest = divmod(seconds, 3600)
+    minutes, secs = divmod(rest, 60)
+    return f"{hours}h{minutes:02d}m" if hours else f"{minutes}m{secs:02d}s"

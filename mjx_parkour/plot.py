@@ -1,0 +1,193 @@
+"""Training curves of several runs, from each run's ``metrics.jsonl``.
+
+``python -m mjx_parkour.plot RUN_DIR [RUN_DIR ...] [--out curves.png] [--keys K ...] [--separate]``
+draws terrain level, mean episode reward and episode length against the iteration (one subplot
+per metric, one line per run), like the report's Figures 4-6. ``--separate`` writes one PNG per
+metric instead, named ``<out stem>_<metric>.png``. Exits with status 2 when a run directory or its
+``metrics.jsonl`` is missing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import re
+import sys
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from matplotlib.figure import Figure
+
+from mjx_parkour import metrics
+
+METRICS_FILE = "metrics.jsonl"
+CONFIG_FILE = "config.json"
+DEFAULT_KEYS: tuple[str, ...] = (
+    metrics.TERRAIN_LEVEL_KEY,
+    metrics.REWARD_KEY,
+    metrics.EPISODE_LENGTH_KEY,
+)
+X_KEY = metrics.ITERATION_KEY
+X_FALLBACK_KEY = "step"
+# Top-level config.json fields tried, in order, for a run's label before the directory name.
+LABEL_FIELDS: tuple[str, ...] = ("name", "config_name", "experiment")
+_TITLES = {
+    metrics.TERRAIN_LEVEL_KEY: "Mean terrain level",
+    metrics.REWARD_KEY: "Mean episode reward",
+    metrics.EPISODE_LENGTH_KEY: "Mean episode length",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Run:
+    """One run's label and metric records."""
+
+    label: str
+    records: list[dict[str, Any]]
+
+
+def load_run(run_dir: str | Path) -> Run:
+    """Reads ``run_dir/metrics.jsonl`` and picks a label.
+
+    The label is the first of :data:`LABEL_FIELDS` found as a string in ``run_dir/config.json``,
+    else the directory name.
+
+    Raises:
+        FileNotFoundError: ``run_dir`` or its ``metrics.jsonl`` does not exist.
+    """
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise FileNotFoundError(f"run directory {str(run_dir)!r} does not exist")
+    path = run_dir / METRICS_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"no {METRICS_FILE} in run directory {str(run_dir)!r}")
+    return Run(label=_label(run_dir), records=metrics.read_jsonl(path))
+
+
+def series(run: Run, key: str) -> tuple[list[float], list[float]]:
+    """``(x, y)`` for ``key``: x is ``iteration`` (else ``step``); records without key skipped."""
+    xs, ys = [], []
+    for index, record in enumerate(run.records):
+        if key not in record:
+            continue
+        x = record.get(X_KEY, record.get(X_FALLBACK_KEY, index))
+        y = record[key]
+        xs.append(float(x))
+        ys.append(float(y) if y is not None else math.nan)
+    return xs, ys
+
+
+def plot_runs(
+    runs: Sequence[Run], keys: Sequence[str], out: str | Path, *, separate: bool = False
+) -> list[Path]:
+    """Draws every key for every run and saves PNG files.
+
+    A key missing from a run is skipped for that run with a warning; a key missing from all runs
+    leaves an empty subplot (or no file with ``separate``).
+
+    Args:
+        runs: runs to overlay; labels are made unique.
+        keys: metric keys, one subplot (or file) each.
+        out: PNG path; with ``separate`` its stem prefixes one file per key.
+        separate: one PNG per key instead of one PNG with a subplot per key.
+    Returns:
+        The files written.
+    """
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    labels = _unique_labels([run.label for run in runs])
+    data = {
+        key: [(label, *series(run, key)) for run, label in zip(runs, labels, strict=True)]
+        for key in keys
+    }
+    has_iteration = any(X_KEY in record for run in runs for record in run.records)
+    x_label = X_KEY if has_iteration else X_FALLBACK_KEY
+    for key, lines in data.items():
+        for label, xs, _ in lines:
+            if not xs:
+                warnings.warn(f"run {label!r} has no metric {key!r}", stacklevel=2)
+    if not separate:
+        fig = Figure(figsize=(5.0 * len(keys), 4.0), layout="constrained")
+        axes = fig.subplots(1, len(keys), squeeze=False)[0]
+        for ax, key in zip(axes, keys, strict=True):
+            _draw(ax, key, data[key], x_label)
+        fig.savefig(out, dpi=120)
+        return [out]
+    written = []
+    for key in keys:
+        if not any(xs for _, xs, _ in data[key]):
+            continue
+        fig = Figure(figsize=(6.0, 4.0), layout="constrained")
+        _draw(fig.subplots(), key, data[key], x_label)
+        path = out.with_name(f"{out.stem}_{re.sub(r'[^A-Za-z0-9_.-]+', '_', key)}{out.suffix}")
+        fig.savefig(path, dpi=120)
+        written.append(path)
+    return written
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command-line entry point; returns the exit status (2 for a missing run or file)."""
+    parser = argparse.ArgumentParser(
+        prog="python -m mjx_parkour.plot", description=__doc__.splitlines()[0]
+    )
+    parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
+    parser.add_argument("--out", default="curves.png", help="PNG path (default: curves.png)")
+    parser.add_argument("--keys", nargs="+", default=list(DEFAULT_KEYS), help="metric keys")
+    parser.add_argument("--separate", action="store_true", help="one PNG per metric key")
+    args = parser.parse_args(argv)
+    try:
+        runs = [load_run(d) for d in args.run_dirs]
+    except FileNotFoundError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    for path in plot_runs(runs, args.keys, args.out, separate=args.separate):
+        print(path)
+    return 0
+
+
+def _draw(
+    ax: Any, key: str, lines: list[tuple[str, list[float], list[float]]], x_label: str
+) -> None:
+    for label, xs, ys in lines:
+        if xs:
+            ax.plot(xs, ys, label=label, linewidth=1.2)
+    ax.set_title(_TITLES.get(key, key))
+    ax.set_xlabel(x_label)
+    ax.set_ylabel(key)
+    ax.grid(alpha=0.3)
+    if any(xs for _, xs, _ in lines):
+        ax.legend(fontsize="small")
+
+
+def _label(run_dir: Path) -> str:
+    config_path = run_dir / CONFIG_FILE
+    if config_path.is_file():
+        try:
+            config = json.loads(config_path.read_text())
+        except json.JSONDecodeError:
+            config = {}
+        for field in LABEL_FIELDS:
+            value = config.get(field) if isinstance(config, dict) else None
+            if isinstance(value, str) and value:
+                return value
+    return run_dir.resolve().name
+
+
+def _unique_labels(labels: list[str]) -> list[str]:
+    counts = {label: labels.count(label) for label in labels}
+    seen: dict[str, int] = {}
+    out = []
+    for label in labels:
+        if counts[label] > 1:
+            seen[label] = seen.get(label, 0) + 1
+            label = f"{label} ({seen[label]})"
+        out.append(label)
+    return out
+
+
+if __name__ == "__main__":
+    sys.exit(main())

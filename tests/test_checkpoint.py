@@ -1,0 +1,151 @@
+"""Tests for mjx_parkour.checkpoint: bitwise round trip, retention, and error messages."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+from flax import struct
+
+from mjx_parkour import checkpoint
+
+
+@struct.dataclass
+class _State:
+    params: dict
+    opt_state: optax.OptState
+    key: jax.Array  # typed key
+    raw_key: jax.Array  # [2] uint32
+    done: jax.Array  # [3] bool
+    env_steps: jax.Array  # [] int32
+    host_counts: np.ndarray  # [2] int64, numpy on host
+    iteration: int
+
+
+def _make_state(seed: int, hidden: int = 4) -> _State:
+    key = jax.random.key(seed)
+    key_w, key_state = jax.random.split(key)
+    params = {"actor": {"kernel": jax.random.normal(key_w, (3, hidden)), "bias": jnp.zeros(hidden)}}
+    return _State(
+        params=params,
+        opt_state=optax.adam(1e-3).init(params),
+        key=jax.random.split(key_state, 2),
+        raw_key=jax.random.PRNGKey(seed + 100),
+        done=jnp.array([True, False, seed % 2 == 0]),
+        env_steps=jnp.int32(1000 + seed),
+        host_counts=np.array([seed, 7]),
+        iteration=seed,
+    )
+
+
+def _assert_bitwise_equal(a: _State, b: _State) -> None:
+    assert jax.tree.structure(a) == jax.tree.structure(b)
+    a = a.replace(key=jax.random.key_data(a.key))
+    b = b.replace(key=jax.random.key_data(b.key))
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        x, y = np.asarray(x), np.asarray(y)
+        assert x.dtype == y.dtype and x.shape == y.shape
+        assert x.tobytes() == y.tobytes()
+
+
+def test_roundtrip_is_bitwise_and_keeps_types(tmp_path: Path):
+    state = _make_state(seed=1)
+    config = {"network": {"hidden": [4]}, "ppo": {"learning_rate": 1e-4}, "seed": 1}
+    path = checkpoint.save(tmp_path, 10, state, config)
+    assert path == tmp_path / "checkpoints" / "10" and path.is_dir()
+    assert json.loads((tmp_path / "config.json").read_text()) == config
+    assert checkpoint.read_config(tmp_path) == config
+    assert checkpoint.read_config(tmp_path, step=10) == config
+
+    step, restored = checkpoint.restore(tmp_path, _make_state(seed=2))
+    assert step == 10
+    _assert_bitwise_equal(restored, state)
+    assert jax.dtypes.issubdtype(restored.key.dtype, jax.dtypes.prng_key)
+    assert isinstance(restored.host_counts, np.ndarray) and type(restored.iteration) is int
+    # Same random stream after restore, which is what resuming needs.
+    assert jnp.array_equal(jax.random.uniform(restored.key[0]), jax.random.uniform(state.key[0]))
+
+    # Abstract targets from eval_shape work too (typed-key structs included).
+    abstract = jax.eval_shape(lambda: _make_state(seed=3))
+    abstract = abstract.replace(host_counts=np.zeros(2, np.int64), iteration=0)
+    _, restored_abstract = checkpoint.restore(tmp_path, abstract, step=10)
+    _assert_bitwise_equal(restored_abstract, state)
+
+
+def test_keep_last_n_latest_step_and_no_overwrite(tmp_path: Path):
+    states = {s: _make_state(seed=s) for s in (1, 2, 3)}
+    with checkpoint.Checkpointer(tmp_path, keep=2, async_save=True) as ckpt:
+        for s, st in states.items():
+            ckpt.save(s * 100, st, {"seed": s})
+        ckpt.wait_until_finished()
+        assert ckpt.all_steps() == [200, 300]
+        with pytest.raises(ValueError, match="step 300 already exists .* refusing to overwrite"):
+            ckpt.save(300, states[1])
+        with pytest.raises(ValueError, match="before the latest checkpoint 300"):
+            ckpt.save(250, states[1])
+    assert checkpoint.all_steps(tmp_path) == [200, 300]
+    assert checkpoint.latest_step(tmp_path) == 300
+    _, restored = checkpoint.restore(tmp_path, states[1])
+    _assert_bitwise_equal(restored, states[3])
+    _, restored = checkpoint.restore(tmp_path, states[1], step=200)
+    _assert_bitwise_equal(restored, states[2])
+    assert checkpoint.latest_step(tmp_path / "nothing_here") is None
+    # A later synchronous save, from a new manager, applies the same retention.
+    checkpoint.save(tmp_path, 400, states[1], None, keep=2)
+    assert checkpoint.all_steps(tmp_path) == [300, 400]
+
+
+def test_errors_are_clear_and_leave_checkpoints_intact(tmp_path: Path):
+    state = _make_state(seed=1)
+    run = tmp_path / "run"
+    checkpoint.save(run, 5, state, {"hidden": 4})
+    checkpoint.save(run, 6, state, None)
+    before = sorted(p.name for p in (run / "checkpoints").iterdir())
+
+    with pytest.raises(FileNotFoundError, match="run directory .*missing.* does not exist"):
+        checkpoint.restore(tmp_path / "missing", state)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="no checkpoints in .*empty"):
+        checkpoint.restore(tmp_path / "empty", state)
+    with pytest.raises(ValueError, match="no checkpoint step 7 .* available steps: 5, 6"):
+        checkpoint.restore(run, state, step=7)
+    with pytest.raises(ValueError) as e:
+        checkpoint.restore(run, _make_state(seed=1, hidden=8))
+    msg = str(e.value)
+    assert "checkpoint step 6" in msg and "does not match the target state" in msg
+    assert "'params.actor.kernel' is (3, 4) float32 in the checkpoint but (3, 8) float32" in msg
+    with pytest.raises(ValueError, match="leaves missing from the checkpoint: extra"):
+        checkpoint.restore(run, {**state.__dict__, "extra": jnp.zeros(1)})
+    with pytest.raises(ValueError, match="'env_steps' is \\(\\) int32 in the checkpoint but"):
+        checkpoint.restore(run, state.replace(env_steps=jnp.float32(0)))
+    with pytest.raises(FileNotFoundError, match="has no stored config"):
+        checkpoint.read_config(run, step=6)
+
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == before
+    _, restored = checkpoint.restore(run, _make_state(seed=9), step=5)
+    _assert_bitwise_equal(restored, state)
+
+
+def test_save_survives_process_exit_without_close(tmp_path: Path):
+    script = (
+        "import sys, jax.numpy as jnp\n"
+        "from mjx_parkour import checkpoint\n"
+        "ckpt = checkpoint.Checkpointer(sys.argv[1], keep=3)\n"
+        "ckpt.save(7, {'w': jnp.arange(200_000, dtype=jnp.float32)}, {'seed': 0})\n"
+        "raise SystemExit(0)\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", script, str(tmp_path)],
+        capture_output=True,
+        text=True,
+        cwd=Path(__file__).resolve().parents[1],
+    )
+    assert result.returncode == 0, result.stderr
+    assert checkpoint.all_steps(tmp_path) == [7]
+    _, restored = checkpoint.restore(tmp_path, {"w": jnp.zeros(200_000, jnp.float32)})
+    assert jnp.array_equal(restored["w"], jnp.arange(200_000, dtype=jnp.float32))

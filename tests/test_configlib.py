@@ -1,0 +1,216 @@
+"""Tests for mjx_parkour.configlib: overrides, config files, argv, JSON round trip."""
+
+import dataclasses
+import enum
+import re
+import textwrap
+from pathlib import Path
+from typing import Literal
+
+import pytest
+
+from mjx_parkour import configlib
+
+
+class Activation(enum.Enum):
+    RELU = "relu"
+    ELU = "elu"
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class _Ppo:
+    learning_rate: float = 3e-4
+    num_epochs: int = 4
+    clip_eps: float = 0.2
+    normalize_advantages: bool = True
+    max_grad_norm: float | None = 1.0
+
+    def validate(self) -> None:
+        if self.learning_rate <= 0:
+            raise ValueError(f"learning_rate must be positive, got {self.learning_rate}")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class _Net:
+    actor: Literal["mlp", "moe"] = "mlp"
+    hidden: tuple[int, ...] = (512, 256, 128)
+    top_k: int | None = None
+    activation: Activation = Activation.ELU
+    pair: tuple[int, float] = (1, 2.0)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class _Train:
+    ppo: _Ppo = _Ppo()
+    network: _Net = _Net()
+    seed: int = 0
+    name: str = "run"
+    total_env_steps: int = 1000
+    log_dir: Path | None = None
+
+    @property
+    def steps_per_seed(self) -> int:
+        return self.total_env_steps
+
+
+def test_overrides_nested_tuples_bools_optional_and_literal():
+    cfg = _Train()
+    out = configlib.apply_overrides(
+        cfg,
+        [
+            "ppo.learning_rate=1e-4",
+            "ppo.num_epochs=2",
+            "ppo.normalize_advantages=false",
+            "ppo.max_grad_norm=None",
+            "network.hidden=(64,32)",
+            "network.top_k=2",
+            "network.actor=moe",
+            "network.activation=relu",
+            "network.pair=3,0.5",
+            "seed=3",
+            "name='my run'",
+            "total_env_steps=3e8",
+            "log_dir=/tmp/x",
+        ],
+    )
+    assert out.ppo == _Ppo(
+        learning_rate=1e-4, num_epochs=2, normalize_advantages=False, max_grad_norm=None
+    )
+    assert out.network == _Net(
+        actor="moe", hidden=(64, 32), top_k=2, activation=Activation.RELU, pair=(3, 0.5)
+    )
+    assert (out.seed, out.name, out.total_env_steps) == (3, "my run", 300_000_000)
+    assert out.log_dir == Path("/tmp/x")
+    assert cfg == _Train(), "the input config must be unchanged"
+    # Other tuple spellings, and back to None.
+    for text, want in [("512,256,128", (512, 256, 128)), ("[8]", (8,)), ("(8,)", (8,)), ("()", ())]:
+        assert configlib.apply_overrides(cfg, [f"network.hidden={text}"]).network.hidden == want
+    assert configlib.apply_overrides(out, ["network.top_k=null"]).network.top_k is None
+    assert configlib.apply_overrides(cfg, ["ppo.normalize_advantages=1"]).ppo.normalize_advantages
+
+
+def test_unknown_key_lists_valid_keys_at_that_level():
+    with pytest.raises(ValueError) as e:
+        configlib.apply_overrides(_Train(), ["ppo.lerning_rate=1e-4"])
+    msg = str(e.value)
+    assert "unknown key 'ppo.lerning_rate'" in msg
+    assert "did you mean 'learning_rate'" in msg
+    assert "valid keys under 'ppo': clip_eps, learning_rate, max_grad_norm" in msg
+    with pytest.raises(ValueError, match="valid keys at the top level: .*network, ppo, seed"):
+        configlib.apply_overrides(_Train(), ["sed=1"])
+    with pytest.raises(ValueError, match=r"'seed' is not a nested config \(it holds a int\)"):
+        configlib.apply_overrides(_Train(), ["seed.x=1"])
+    with pytest.raises(ValueError, match="'ppo' is a nested config; set its fields instead"):
+        configlib.apply_overrides(_Train(), ["ppo=1"])
+    with pytest.raises(ValueError, match="not of the form key=value"):
+        configlib.apply_overrides(_Train(), ["seed"])
+
+
+@pytest.mark.parametrize(
+    "item, message",
+    [
+        ("ppo.num_epochs=2.5", "ppo.num_epochs expects int, got '2.5'"),
+        ("ppo.learning_rate=fast", "ppo.learning_rate expects float, got 'fast'"),
+        ("ppo.normalize_advantages=maybe", "expects bool, got 'maybe'"),
+        ("network.hidden=(64,x)", "network.hidden expects tuple[int, ...], got '(64,x)'"),
+        ("network.top_k=two", "network.top_k expects int | None, got 'two'"),
+        ("network.actor=transformer", "expects one of 'mlp', 'moe', got 'transformer'"),
+        ("network.pair=1,2,3", "network.pair expects tuple[int, float]"),
+        ("seed=None", "seed expects int, got 'None'"),
+    ],
+)
+def test_wrong_type_names_field_type_and_value(item, message):
+    with pytest.raises(ValueError) as e:
+        configlib.apply_overrides(_Train(), [item])
+    assert message in str(e.value)
+
+
+def test_validate_runs_on_nested_dataclasses():
+    with pytest.raises(ValueError, match="invalid config at 'ppo': learning_rate must be positive"):
+        configlib.apply_overrides(_Train(), ["ppo.learning_rate=-1"])
+
+
+def test_parse_argv_splits_config_overrides_and_reserved():
+    name, overrides, extra = configlib.parse_argv(
+        ["config=moe_dense.py", "ppo.learning_rate=1e-4", "resume=runs/a", "seed=3"],
+        reserved=("resume", "run_dir"),
+    )
+    assert name == "moe_dense.py"
+    assert overrides == ["ppo.learning_rate=1e-4", "seed=3"]
+    assert extra == {"resume": "runs/a"}
+    assert configlib.parse_argv(["seed=1"]) == (None, ["seed=1"], {})
+    with pytest.raises(ValueError, match="'moe_dense' is not of the form key=value"):
+        configlib.parse_argv(["moe_dense"])
+    with pytest.raises(ValueError, match="config= given twice"):
+        configlib.parse_argv(["config=a", "config=b"])
+
+
+_CONFIG_FILE = """
+import dataclasses
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Inner:
+    width: int = 4
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Outer:
+    inner: Inner = Inner()
+    label: str = "{label}"
+
+def get_config() -> Outer:
+    return Outer(inner=Inner(width=8))
+"""
+
+
+@pytest.fixture
+def configs_dir(tmp_path: Path) -> Path:
+    d = tmp_path / "configs"
+    d.mkdir()
+    (d / "__init__.py").write_text("")
+    (d / "alpha.py").write_text(textwrap.dedent(_CONFIG_FILE.format(label="alpha")))
+    (d / "beta.py").write_text(textwrap.dedent(_CONFIG_FILE.format(label="beta")))
+    (d / "no_get_config.py").write_text("X = 1\n")
+    return d
+
+
+def test_load_config_by_name_file_name_and_path(configs_dir: Path, tmp_path: Path):
+    cfg = configlib.load_config_file("alpha", configs_dir)
+    assert (cfg.label, cfg.inner.width) == ("alpha", 8)
+    assert configlib.load_config_file("beta.py", configs_dir).label == "beta"
+    outside = tmp_path / "elsewhere.py"
+    outside.write_text(textwrap.dedent(_CONFIG_FILE.format(label="outside")))
+    assert configlib.load_config_file(str(outside), configs_dir).label == "outside"
+    loaded = configlib.load("alpha.py", ["inner.width=16"], configs_dir)
+    assert loaded.inner.width == 16
+
+
+def test_load_config_errors(configs_dir: Path, tmp_path: Path):
+    with pytest.raises(ValueError) as e:
+        configlib.load_config_file("gamma", configs_dir)
+    assert "unknown config 'gamma'" in str(e.value)
+    assert "available configs: alpha, beta, no_get_config" in str(e.value)
+    with pytest.raises(ValueError, match="does not define a get_config"):
+        configlib.load_config_file("no_get_config", configs_dir)
+    with pytest.raises(ValueError, match="does not exist"):
+        configlib.load_config_file(str(tmp_path / "nope.py"), configs_dir)
+
+
+def test_json_round_trip(tmp_path: Path):
+    cfg = configlib.apply_overrides(
+        _Train(),
+        ["network.hidden=(7,)", "network.top_k=3", "ppo.max_grad_norm=None", "log_dir=/a/b"],
+    )
+    path = tmp_path / "run" / "config.json"
+    configlib.save_json(cfg, path)
+    assert configlib.load_json(_Train, path) == cfg
+    d = configlib.to_dict(cfg)
+    assert d["network"]["hidden"] == [7] and d["ppo"]["max_grad_norm"] is None
+    assert "steps_per_seed" not in d
+    # Older files without newer fields take the defaults; unknown keys are an error.
+    del d["seed"]
+    assert configlib.from_dict(_Train, d).seed == 0
+    d["ppo"]["gama"] = 0.9
+    with pytest.raises(ValueError, match="unknown key 'ppo.gama'"):
+        configlib.from_dict(_Train, d)
+    with pytest.raises(ValueError, match=re.escape("network.top_k expects int | None, got 'x'")):
+        configlib.from_dict(_Train, {"network": {"top_k": "x"}})
