@@ -1,0 +1,211 @@
+"""Unitree A1 constants and an MJCF written from the robot's physical parameters.
+
+Masses, inertias, joint origins, axes and limits come from Extreme Parkour's a1.urdf
+(shared/reference/extreme_parkour.md §2). Collision geometry is primitive only: a trunk box,
+four foot spheres and, optionally, thigh and calf capsules.
+
+The legs are listed FR, FL, RR, RL in the MJCF, which is the Unitree hardware (policy) order, so
+MuJoCo's joint order equals the policy order and no permutation is needed anywhere. Everything
+that is ordered per joint or per foot (actions, observations, strengths) uses this order.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+LEGS = ("FR", "FL", "RR", "RL")
+JOINT_NAMES = tuple(f"{leg}_{part}_joint" for leg in LEGS for part in ("hip", "thigh", "calf"))
+FOOT_GEOMS = tuple(f"{leg}_foot" for leg in LEGS)
+TRUNK_GEOM = "trunk"
+# The trunk box as four spheres of its half-height: box-heightfield collisions (SAT against
+# 2 x 10 x 10 prisms) made the whole physics step about 30x slower in MJX-JAX on CPU.
+TRUNK_SPHERES = tuple(
+    (f"trunk_{i}", (x, y, 0.0)) for i, (x, y) in enumerate(
+        [(-0.033, -0.04), (-0.033, 0.04), (0.233, -0.04), (0.233, 0.04)])
+)
+TRUNK_SPHERE_RADIUS = 0.057
+THIGH_GEOMS = tuple(f"{leg}_thigh" for leg in LEGS)
+CALF_GEOMS = tuple(f"{leg}_calf" for leg in LEGS)
+FLOOR_GEOM = "floor"
+TRUNK_BODY = "trunk"
+
+# Default joint angles (targets for action 0), policy order FR, FL, RR, RL x (hip, thigh, calf).
+DEFAULT_POSE = np.array(
+    [-0.1, 0.8, -1.5, 0.1, 0.8, -1.5, -0.1, 1.0, -1.5, 0.1, 1.0, -1.5], dtype=np.float32
+)
+HIP_RANGE = (-0.802851455917, 0.802851455917)
+THIGH_RANGE = (-1.0471975512, 4.18879020479)
+CALF_RANGE = (-2.69653369433, -0.916297857297)
+JOINT_LOWER = np.array([HIP_RANGE[0], THIGH_RANGE[0], CALF_RANGE[0]] * 4, dtype=np.float32)
+JOINT_UPPER = np.array([HIP_RANGE[1], THIGH_RANGE[1], CALF_RANGE[1]] * 4, dtype=np.float32)
+TORQUE_LIMITS = np.array([20.0, 30.0, 30.0] * 4, dtype=np.float32)
+HIP_INDICES = (0, 3, 6, 9)
+SPAWN_HEIGHT_M = 0.42
+NOMINAL_MASS_KG = 12.454
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class RobotConfig:
+    """Physics options of the A1 scene.
+
+    Attributes:
+        sim_dt: physics step in seconds.
+        trunk_shape: "spheres" (four spheres spanning the URDF box, the fast default) or
+            "box" (the URDF's 0.38 x 0.194 x 0.114 m box).
+        leg_collisions: add thigh and calf capsules that collide with the terrain (they cost
+            50 prisms per capsule-hfield pair in MJX; the feet and trunk always collide).
+        solver_iterations, ls_iterations: Newton solver budget per physics step.
+        armature: rotor inertia added to each leg joint (0 in the URDF).
+        foot_friction: tangential friction of the feet (the terrain has 1.0).
+    """
+
+    sim_dt: float = 0.005
+    trunk_shape: str = "spheres"
+    leg_collisions: bool = False
+    solver_iterations: int = 2
+    ls_iterations: int = 6
+    armature: float = 0.0
+    foot_friction: float = 1.0
+
+    def validate(self) -> None:
+        if not 0.0 < self.sim_dt <= 0.02:
+            raise ValueError(f"robot.sim_dt must be in (0, 0.02] s, got {self.sim_dt}")
+        if self.trunk_shape not in ("spheres", "box"):
+            raise ValueError(f"robot.trunk_shape must be 'spheres' or 'box', got {self.trunk_shape!r}")
+        if self.solver_iterations < 1 or self.ls_iterations < 1:
+            raise ValueError("robot.solver_iterations and robot.ls_iterations must be >= 1")
+        if self.armature < 0.0 or self.foot_friction <= 0.0:
+            raise ValueError("robot.armature must be >= 0 and robot.foot_friction > 0")
+
+
+# (mass, com, fullinertia ixx iyy izz ixy ixz iyz) per link, from the URDF.
+_TRUNK = (4.714, (0.012728, 0.002186, 0.000515),
+          (0.01683993, 0.056579028, 0.064713601, 8.3902e-05, 0.000597679, 2.5134e-05))
+_HIP = {
+    "FR": (0.696, (-0.003311, -0.000635, 3.1e-05),
+           (0.000469246, 0.00080749, 0.000552929, 9.409e-06, -3.42e-07, 4.66e-07)),
+    "FL": (0.696, (-0.003311, 0.000635, 3.1e-05),
+           (0.000469246, 0.00080749, 0.000552929, -9.409e-06, -3.42e-07, -4.66e-07)),
+    "RR": (0.696, (0.003311, -0.000635, 3.1e-05),
+           (0.000469246, 0.00080749, 0.000552929, -9.409e-06, 3.42e-07, 4.66e-07)),
+    "RL": (0.696, (0.003311, 0.000635, 3.1e-05),
+           (0.000469246, 0.00080749, 0.000552929, 9.409e-06, 3.42e-07, -4.66e-07)),
+}
+_THIGH_RIGHT = (1.013, (-0.003237, 0.022327, -0.027326),
+                (0.005529065, 0.005139339, 0.001367788, -4.825e-06, 0.000343869, -2.2448e-05))
+_THIGH_LEFT = (1.013, (-0.003237, -0.022327, -0.027326),
+               (0.005529065, 0.005139339, 0.001367788, 4.825e-06, 0.000343869, 2.2448e-05))
+_CALF = (0.166, (0.006435, 0.0, -0.107388),
+         (0.002997972, 0.003014022, 3.2426e-05, 0.0, -0.000141163, 0.0))
+_FOOT = (0.06, (0.0, 0.0, 0.0), (9.6e-06, 9.6e-06, 9.6e-06, 0.0, 0.0, 0.0))
+
+
+def _vec(v) -> str:
+    return " ".join(f"{x:.9g}" for x in v)
+
+
+def _inertial(link) -> str:
+    mass, com, inertia = link
+    return f'<inertial mass="{mass}" pos="{_vec(com)}" fullinertia="{_vec(inertia)}"/>'
+
+
+def _leg(leg: str, cfg: RobotConfig) -> str:
+    front = leg[0] == "F"
+    right = leg[1] == "R"
+    hip_pos = (0.183 if front else -0.183, -0.047 if right else 0.047, 0.0)
+    thigh_pos = (0.0, -0.08505 if right else 0.08505, 0.0)
+    thigh = _THIGH_RIGHT if right else _THIGH_LEFT
+    leg_aff = 1 if cfg.leg_collisions else 0
+    return f"""
+      <body name="{leg}_hip" pos="{_vec(hip_pos)}">
+        {_inertial(_HIP[leg])}
+        <joint name="{leg}_hip_joint" axis="1 0 0" range="{_vec(HIP_RANGE)}"/>
+        <body name="{leg}_thigh" pos="{_vec(thigh_pos)}">
+          {_inertial(thigh)}
+          <joint name="{leg}_thigh_joint" axis="0 1 0" range="{_vec(THIGH_RANGE)}"/>
+          <geom name="{leg}_thigh" type="capsule" fromto="0 0 -0.02 0 0 -0.18" size="0.017"
+                conaffinity="{leg_aff}"/>
+          <body name="{leg}_calf" pos="0 0 -0.2">
+            {_inertial(_CALF)}
+            <joint name="{leg}_calf_joint" axis="0 1 0" range="{_vec(CALF_RANGE)}"/>
+            <geom name="{leg}_calf" type="capsule" fromto="0 0 -0.02 0 0 -0.17" size="0.01"
+                  conaffinity="{leg_aff}"/>
+            <body name="{leg}_foot" pos="0 0 -0.2">
+              {_inertial(_FOOT)}
+              <geom name="{leg}_foot" type="sphere" size="0.02" conaffinity="1"
+                    friction="{cfg.foot_friction} 0.005 0.0001"/>
+            </body>
+          </body>
+        </body>
+      </body>"""
+
+
+def trunk_geom_names(cfg: RobotConfig) -> tuple[str, ...]:
+    return (TRUNK_GEOM,) if cfg.trunk_shape == "box" else tuple(n for n, _ in TRUNK_SPHERES)
+
+
+def _trunk_geoms(cfg: RobotConfig) -> str:
+    if cfg.trunk_shape == "box":
+        return f'<geom name="{TRUNK_GEOM}" type="box" size="0.19 0.097 0.057" pos="0.1 0 0" conaffinity="1"/>'
+    return "".join(
+        f'<geom name="{n}" type="sphere" size="{TRUNK_SPHERE_RADIUS}" pos="{_vec(p)}" conaffinity="1"/>'
+        for n, p in TRUNK_SPHERES
+    )
+
+
+def make_xml(cfg: RobotConfig, hfield: dict | None = None) -> str:
+    """MJCF of the A1 on a heightfield (or on a plane when `hfield` is None).
+
+    Args:
+        cfg: physics options.
+        hfield: dict(nrow, ncol, size=(rx, ry, elev, base), pos=(x, y, z)) of the terrain; the
+            elevation data are written into the compiled model afterwards.
+    Returns:
+        The MJCF text.
+    """
+    if hfield is None:
+        floor = f'<geom name="{FLOOR_GEOM}" type="plane" size="0 0 0.05" contype="1" conaffinity="0" priority="1"/>'
+        asset = ""
+    else:
+        asset = (f'<hfield name="terrain" nrow="{hfield["nrow"]}" ncol="{hfield["ncol"]}" '
+                 f'size="{_vec(hfield["size"])}"/>')
+        floor = (f'<geom name="{FLOOR_GEOM}" type="hfield" hfield="terrain" '
+                 f'pos="{_vec(hfield["pos"])}" contype="1" conaffinity="0" priority="1"/>')
+    motors = "\n".join(
+        f'<motor name="{j}" joint="{j}" ctrlrange="{-t} {t}"/>'
+        for j, t in zip(JOINT_NAMES, TORQUE_LIMITS, strict=True)
+    )
+    legs = "".join(_leg(leg, cfg) for leg in LEGS)
+    return f"""
+<mujoco model="a1_parkour">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="{cfg.sim_dt}" iterations="{cfg.solver_iterations}"
+          ls_iterations="{cfg.ls_iterations}" integrator="Euler">
+    <flag eulerdamp="disable"/>
+  </option>
+  <default>
+    <joint damping="0" armature="{cfg.armature}" frictionloss="0"/>
+    <geom contype="0" conaffinity="0" condim="3" friction="1 0.005 0.0001" rgba="0.3 0.3 0.35 1"/>
+  </default>
+  <asset>
+    <material name="ground" rgba="0.55 0.5 0.45 1"/>
+    {asset}
+  </asset>
+  <worldbody>
+    <light pos="0 0 5" dir="0 0 -1" directional="true"/>
+    {floor}
+    <body name="{TRUNK_BODY}" pos="0 0 {SPAWN_HEIGHT_M}">
+      <freejoint name="root"/>
+      {_inertial(_TRUNK)}
+      {_trunk_geoms(cfg)}
+      <camera name="track" mode="trackcom" pos="-1.2 -1.8 0.9" xyaxes="0.83 -0.55 0 0.25 0.38 0.89"/>
+      {legs}
+    </body>
+  </worldbody>
+  <actuator>
+{motors}
+  </actuator>
+</mujoco>
+"""

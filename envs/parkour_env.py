@@ -1,0 +1,456 @@
+"""The A1 parkour environment on MJX: pure-functional reset/step over flax.struct pytrees.
+
+One `ParkourEnv` holds the static parts (config, the compiled mjx.Model with the whole terrain
+grid as one heightfield, the JAX height map, goals and origins). `reset_to` and `step` are pure
+functions of one env's state; `envs.wrappers` vmaps them and adds auto-reset and the curriculum.
+Observation layout, rewards, termination and control follow Extreme Parkour
+(shared/reference/extreme_parkour.md §1, §3, §5, §7-§10); deviations are noted where they occur.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+from mujoco.mjx._src import support
+
+from envs import a1, observation, rewards, terrain
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class DomainRandConfig:
+    """Domain randomisation ranges (§10). Active only while `EnvState.dr_on` is 1."""
+
+    friction_range: tuple[float, float] = (0.6, 2.0)
+    added_mass_kg: tuple[float, float] = (0.0, 3.0)
+    com_shift_m: float = 0.2
+    motor_strength: tuple[float, float] = (0.8, 1.2)
+    push_interval_s: float = 8.0
+    push_vel_m_s: float = 0.5
+    action_delay: bool = True
+
+    def validate(self) -> None:
+        for name in ("friction_range", "added_mass_kg", "motor_strength"):
+            lo, hi = getattr(self, name)
+            if not lo <= hi:
+                raise ValueError(f"env.dr.{name} must be (low, high) with low <= high, got {(lo, hi)}")
+        if self.friction_range[0] <= 0 or self.motor_strength[0] <= 0:
+            raise ValueError("env.dr.friction_range and env.dr.motor_strength must be positive")
+        if self.com_shift_m < 0 or self.push_vel_m_s < 0 or self.push_interval_s <= 0:
+            raise ValueError("env.dr.com_shift_m, push_vel_m_s must be >= 0, push_interval_s > 0")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class EnvConfig:
+    """Everything that defines the parkour task; hashable, so it can be a static jit argument."""
+
+    num_envs: int = 2048
+    terrain: terrain.TerrainConfig = terrain.TerrainConfig()
+    robot: a1.RobotConfig = a1.RobotConfig()
+    rewards: rewards.RewardScales = rewards.RewardScales()
+    dr: DomainRandConfig = DomainRandConfig()
+    decimation: int = 4
+    episode_length_s: float = 20.0
+    kp: float = 40.0
+    kd: float = 1.0
+    action_scale: float = 0.25
+    clip_actions: float = 4.8
+    v_cmd_range: tuple[float, float] = (0.3, 0.8)
+    resample_command_s: float = 6.0
+    next_goal_threshold_m: float = 0.2
+    reach_goal_steps: int = 5
+    max_init_level: int = 5
+    joint_reset_noise: tuple[float, float] = (0.0, 0.9)
+    max_tilt_rad: float = 1.5
+    fall_height_m: float = -0.25
+    curriculum: bool = True
+
+    @property
+    def ctrl_dt(self) -> float:
+        return self.robot.sim_dt * self.decimation
+
+    @property
+    def init_level_cap(self) -> int:
+        """Highest starting level: max_init_level, capped by the grid's top row."""
+        return min(self.max_init_level, self.terrain.num_rows - 1)
+
+    @property
+    def max_episode_steps(self) -> int:
+        return int(np.ceil(self.episode_length_s / self.ctrl_dt))
+
+    def validate(self) -> None:
+        if self.num_envs < 1:
+            raise ValueError(f"env.num_envs must be >= 1, got {self.num_envs}")
+        if self.decimation < 1:
+            raise ValueError(f"env.decimation must be >= 1, got {self.decimation}")
+        if self.episode_length_s <= 0 or self.kp <= 0 or self.kd < 0 or self.clip_actions <= 0:
+            raise ValueError("env.episode_length_s, env.kp, env.clip_actions must be > 0, env.kd >= 0")
+        lo, hi = self.v_cmd_range
+        if not 0 < lo <= hi:
+            raise ValueError(f"env.v_cmd_range must satisfy 0 < low <= high, got {self.v_cmd_range}")
+        if self.max_init_level < 0:
+            raise ValueError(f"env.max_init_level must be >= 0, got {self.max_init_level}")
+        self.terrain.validate()
+        self.robot.validate()
+        self.dr.validate()
+
+
+@struct.dataclass
+class EnvState:
+    """State of one env (the wrappers add a leading [num_envs] axis)."""
+
+    data: mjx.Data
+    obs: jax.Array  # [753]
+    reward: jax.Array  # []
+    terminated: jax.Array  # [] bool: fell, tilted past max_tilt_rad, dropped below fall_height_m
+    truncated: jax.Array  # [] bool: time limit or last waypoint reached
+    step_count: jax.Array  # [] int32, control steps in this episode
+    level: jax.Array  # [] int32, terrain row (difficulty)
+    col: jax.Array  # [] int32, terrain column (type), fixed per env
+    goal_idx: jax.Array  # [] int32
+    goal_timer: jax.Array  # [] int32
+    v_cmd: jax.Array  # [] m/s
+    last_action: jax.Array  # [12] raw policy output of the previous step
+    last_applied: jax.Array  # [12] action applied at the previous step (delayed, clipped)
+    last_dof_vel: jax.Array  # [12]
+    last_torques: jax.Array  # [12]
+    last_contact: jax.Array  # [4] bool
+    history: jax.Array  # [10, 53] past proprioception, oldest first
+    friction: jax.Array  # [] sampled terrain friction (applied when dr_on)
+    added_mass: jax.Array  # [] kg
+    com_shift: jax.Array  # [3] m
+    kp_factor: jax.Array  # [12]
+    kd_factor: jax.Array  # [12]
+    dr_on: jax.Array  # [] float32, 0 or 1; the trainer flips it without recompiling
+    episode_return: jax.Array  # []
+    key: jax.Array
+    metrics: dict[str, jax.Array]
+
+
+def _quat_rotate_inv(quat: jax.Array, v: jax.Array) -> jax.Array:
+    """Rotates world vector v into the frame of the (w, x, y, z) quaternion."""
+    w, xyz = quat[0], quat[1:]
+    t = 2.0 * jnp.cross(xyz, v)
+    return v - w * t + jnp.cross(xyz, t)
+
+
+def _euler(quat: jax.Array) -> jax.Array:
+    w, x, y, z = quat
+    roll = jnp.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = jnp.arcsin(jnp.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return jnp.stack([roll, pitch, yaw])
+
+
+def wrap_angle(a: jax.Array) -> jax.Array:
+    return jnp.arctan2(jnp.sin(a), jnp.cos(a))
+
+
+class ParkourEnv:
+    """A1 parkour on one heightfield grid shared by all envs."""
+
+    def __init__(self, cfg: EnvConfig, grid: terrain.TerrainGrid | None = None):
+        cfg.validate()
+        self.cfg = cfg
+        self.grid = terrain.build_grid(cfg.terrain) if grid is None else grid
+        hf = terrain.hfield_params(self.grid)
+        self.mj_model = mujoco.MjModel.from_xml_string(a1.make_xml(cfg.robot, hf))
+        self.mj_model.hfield_data[:] = hf["data"]
+        self.model = mjx.put_model(self.mj_model, impl="jax")
+        self.heightmap = terrain.to_heightmap(self.grid)
+        self.goals = jnp.asarray(self.grid.goals_xy, jnp.float32)  # [rows, cols, G, 2]
+        self.origins = jnp.asarray(self.grid.origins, jnp.float32)  # [rows, cols, 3]
+        self.col_is_flat = jnp.asarray([name == "flat" for name in self.grid.col_names])
+        self.num_rows, self.num_cols = self.grid.origins.shape[:2]
+        self.num_goals = self.grid.goals_xy.shape[2]
+        self._name = lambda kind, n: mujoco.mj_name2id(self.mj_model, kind, n)
+        g = mujoco.mjtObj.mjOBJ_GEOM
+        self.floor_geom = self._name(g, a1.FLOOR_GEOM)
+        self.trunk_body = self._name(mujoco.mjtObj.mjOBJ_BODY, a1.TRUNK_BODY)
+        self.foot_geoms = np.array([self._name(g, n) for n in a1.FOOT_GEOMS])
+        self.penalised_geoms = np.array(
+            [self._name(g, n) for n in (*a1.trunk_geom_names(cfg.robot), *a1.THIGH_GEOMS, *a1.CALF_GEOMS)]
+        )
+        self.num_trunk_geoms = len(a1.trunk_geom_names(cfg.robot))
+        self._template = mjx.make_data(self.mj_model, impl="jax")
+        self._contact_maps()
+        self.default_pose = jnp.asarray(a1.DEFAULT_POSE)
+        self.torque_limits = jnp.asarray(a1.TORQUE_LIMITS)
+
+    def _contact_maps(self) -> None:
+        """Static maps from contact slots to feet and penalised geoms (slot geoms are fixed)."""
+        d = jax.jit(mjx.forward)(self.model, self._template)
+        geoms = np.asarray(d._impl.contact.geom)  # [ncon, 2]
+        self.num_contacts = geoms.shape[0]
+        robot = geoms.max(axis=1)  # the floor (geom 0) is always the lower id
+        self.foot_slots = (robot[None, :] == self.foot_geoms[:, None]).astype(np.float32)
+        self.penalised_slots = robot[None, :] == self.penalised_geoms[:, None]
+
+    @property
+    def observation_size(self) -> int:
+        return observation.OBS_SIZE
+
+    @property
+    def action_size(self) -> int:
+        return 12
+
+    def reset(self, key: jax.Array) -> EnvState:
+        """Resets to a random tile (level below max_init_level, any column)."""
+        key, key_level, key_col = jax.random.split(key, 3)
+        level = jax.random.randint(key_level, (), 0, self.cfg.init_level_cap + 1)
+        col = jax.random.randint(key_col, (), 0, self.num_cols)
+        return self.reset_to(key, level, col)
+
+    def reset_to(self, key: jax.Array, level: jax.Array, col: jax.Array) -> EnvState:
+        """Starts an episode at the origin of tile (level, col)."""
+        cfg = self.cfg
+        key, key_q, key_cmd, key_dr = jax.random.split(key, 4)
+        level = jnp.asarray(level, jnp.int32)
+        col = jnp.asarray(col, jnp.int32)
+        origin = self.origins[level, col]
+        z = terrain.height_at(self.heightmap, origin[:2]) + a1.SPAWN_HEIGHT_M
+        lo, hi = cfg.joint_reset_noise
+        q = self.default_pose + jax.random.uniform(key_q, (12,), minval=lo, maxval=hi)
+        q = jnp.clip(q, a1.JOINT_LOWER, a1.JOINT_UPPER)
+        qpos = jnp.concatenate([origin[:2], z[None], jnp.array([1.0, 0, 0, 0]), q])
+        data = self._template.replace(qpos=qpos, qvel=jnp.zeros(18), ctrl=jnp.zeros(12))
+        dr = _sample_dr(key_dr, cfg.dr)
+        zeros12 = jnp.zeros(12)
+        state = EnvState(
+            data=data,
+            obs=jnp.zeros(observation.OBS_SIZE),
+            reward=jnp.zeros(()),
+            terminated=jnp.zeros((), bool),
+            truncated=jnp.zeros((), bool),
+            step_count=jnp.zeros((), jnp.int32),
+            level=level,
+            col=col,
+            goal_idx=jnp.zeros((), jnp.int32),
+            goal_timer=jnp.zeros((), jnp.int32),
+            v_cmd=jax.random.uniform(key_cmd, (), minval=cfg.v_cmd_range[0], maxval=cfg.v_cmd_range[1]),
+            last_action=zeros12,
+            last_applied=zeros12,
+            last_dof_vel=zeros12,
+            last_torques=zeros12,
+            last_contact=jnp.zeros(4, bool),
+            history=jnp.zeros((observation.HISTORY_LEN, observation.N_PROPRIO)),
+            dr_on=jnp.zeros((), jnp.float32),
+            episode_return=jnp.zeros(()),
+            key=key,
+            metrics=self._zero_metrics(),
+            **dr,
+        )
+        proprio, obs = self._observe(state, data, jnp.zeros(4, bool))
+        history = observation.fill_history(proprio)
+        obs = obs.at[observation.SLICES["history"]].set(history.reshape(-1))
+        return state.replace(obs=obs, history=history)
+
+    def _zero_metrics(self) -> dict[str, jax.Array]:
+        m = {f"reward/{name}": jnp.zeros(()) for name in rewards.TERMS}
+        m["env/nan_resets"] = jnp.zeros(())
+        return m
+
+    def effective_dr(self, state: EnvState) -> dict[str, jax.Array]:
+        """DR values in force: nominal when dr_on is 0, the sampled ones when it is 1."""
+        on = state.dr_on
+        return {
+            "friction": 1.0 + on * (state.friction - 1.0),
+            "added_mass": on * state.added_mass,
+            "com_shift": on * state.com_shift,
+            "kp_factor": 1.0 + on * (state.kp_factor - 1.0),
+            "kd_factor": 1.0 + on * (state.kd_factor - 1.0),
+        }
+
+    def _model_for(self, dr: dict[str, jax.Array]) -> mjx.Model:
+        m = self.model
+        friction = m.geom_friction.at[self.floor_geom, 0].set(dr["friction"])
+        mass = m.body_mass.at[self.trunk_body].add(dr["added_mass"])
+        ipos = m.body_ipos.at[self.trunk_body].add(dr["com_shift"])
+        return m.replace(geom_friction=friction, body_mass=mass, body_ipos=ipos)
+
+    def step(self, state: EnvState, action: jax.Array) -> EnvState:
+        """One 50 Hz control step (decimation physics substeps); no reset here.
+
+        Args:
+            state: the env's state.
+            action: [12] raw policy output, policy order.
+        Returns:
+            The next state with reward, terminated and truncated of this step. A non-finite
+            simulator state sets terminated, zero reward and a zero observation, and counts
+            in metrics['env/nan_resets']; the wrapper then resets it.
+        """
+        cfg = self.cfg
+        key, key_push, key_cmd = jax.random.split(state.key, 3)
+        dr = self.effective_dr(state)
+        clipped = jnp.clip(action, -cfg.clip_actions, cfg.clip_actions)
+        delayed = jnp.clip(state.last_action, -cfg.clip_actions, cfg.clip_actions)
+        delay_on = (state.dr_on > 0) & cfg.dr.action_delay
+        applied = jnp.where(delay_on, delayed, clipped)
+        target = self.default_pose + cfg.action_scale * applied
+        model = self._model_for(dr)
+        kp, kd = cfg.kp * dr["kp_factor"], cfg.kd * dr["kd_factor"]
+
+        def substep(data, _):
+            q, qd = data.qpos[7:], data.qvel[6:]
+            tau = jnp.clip(kp * (target - q) - kd * qd, -self.torque_limits, self.torque_limits)
+            return mjx.step(model, data.replace(ctrl=tau)), tau
+
+        data, taus = jax.lax.scan(substep, state.data, None, length=cfg.decimation)
+        finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+        data = jax.tree.map(lambda new, old: jnp.where(finite, new, old), data, state.data)
+        step_count = state.step_count + 1
+
+        push_steps = int(round(cfg.dr.push_interval_s / cfg.ctrl_dt))
+        push = (state.dr_on > 0) & (step_count % push_steps == 0)
+        push_vel = jax.random.uniform(key_push, (2,), minval=-1, maxval=1) * cfg.dr.push_vel_m_s
+        data = data.replace(qvel=data.qvel.at[:2].set(jnp.where(push, push_vel, data.qvel[:2])))
+
+        resample = step_count % int(round(cfg.resample_command_s / cfg.ctrl_dt)) == 0
+        new_cmd = jax.random.uniform(key_cmd, (), minval=cfg.v_cmd_range[0], maxval=cfg.v_cmd_range[1])
+        v_cmd = jnp.where(resample, new_cmd, state.v_cmd)
+
+        base_xy = data.qpos[:2]
+        goal = self.goals[state.level, state.col, jnp.minimum(state.goal_idx, self.num_goals - 1)]
+        advance = state.goal_timer > cfg.reach_goal_steps
+        goal_idx = state.goal_idx + advance.astype(jnp.int32)
+        near = jnp.linalg.norm(goal - base_xy) < cfg.next_goal_threshold_m
+        goal_timer = jnp.where(advance, 0, state.goal_timer) + near.astype(jnp.int32)
+
+        contact = self._contacts(model, data)
+        contact["filtered"] = contact["now"] | state.last_contact
+        state = state.replace(
+            data=data, step_count=step_count, v_cmd=v_cmd, goal_idx=goal_idx, goal_timer=goal_timer,
+            key=key,
+        )
+        rpy = _euler(data.qpos[3:7])
+        terminated = (
+            (jnp.abs(rpy[0]) > cfg.max_tilt_rad)
+            | (jnp.abs(rpy[1]) > cfg.max_tilt_rad)
+            | (data.qpos[2] < cfg.fall_height_m)
+            | ~finite
+        )
+        truncated = (step_count >= cfg.max_episode_steps) | (goal_idx >= self.num_goals)
+        inputs = self._reward_inputs(state, data, applied, taus[-1], contact)
+        reward, terms = rewards.compute(inputs, cfg.rewards)
+        reward = jnp.where(finite, reward, 0.0)
+        proprio, obs = self._observe(state.replace(last_action=action), data, contact["filtered"])
+        obs = jnp.where(finite, obs, 0.0)
+        metrics = {f"reward/{k}": jnp.where(finite, v, 0.0) for k, v in terms.items()}
+        metrics["env/nan_resets"] = (~finite).astype(jnp.float32)
+        return state.replace(
+            obs=obs,
+            reward=reward,
+            terminated=terminated,
+            truncated=truncated & ~terminated,
+            last_action=jnp.where(finite, action, 0.0),
+            last_applied=applied,
+            last_dof_vel=data.qvel[6:],
+            last_torques=taus[-1],
+            last_contact=contact["now"],
+            history=observation.push_history(state.history, proprio),
+            episode_return=state.episode_return + reward,
+            metrics=metrics,
+        )
+
+    def _contacts(self, model: mjx.Model, data: mjx.Data) -> dict[str, jax.Array]:
+        # Every robot-floor contact has condim 3, so this returns all slots in order.
+        local, _ = support.contact_force_dim(model, data, 3)
+        frame = data._impl.contact.frame  # [ncon, 3, 3], rows are the contact axes
+        force = jnp.einsum("ci,cij->cj", local[:, :3], frame)  # world frame
+        force = jnp.where((data._impl.contact.dist < 0.0)[:, None], force, 0.0)
+        foot_force = jnp.asarray(self.foot_slots) @ force  # [4, 3]
+        now = jnp.linalg.norm(foot_force, axis=-1) > 2.0
+        stumble = jnp.linalg.norm(foot_force[:, :2], axis=-1) > 4.0 * jnp.abs(foot_force[:, 2])
+        slot_force = jnp.linalg.norm(force, axis=-1) > 0.1
+        penalised = jnp.any(jnp.asarray(self.penalised_slots) & slot_force[None, :], axis=1)
+        trunk = penalised[: self.num_trunk_geoms]
+        # Bodies, not geoms, are counted: the trunk is one body whatever its shape.
+        num_collisions = jnp.any(trunk).astype(jnp.int32) + jnp.sum(penalised[self.num_trunk_geoms:])
+        return {
+            "now": now,
+            "stumble": jnp.any(stumble & now),
+            "num_collisions": num_collisions,
+            "foot_xy": data.geom_xpos[self.foot_geoms, :2],
+        }
+
+    def _reward_inputs(self, state, data, applied, torques, contact) -> rewards.RewardInputs:
+        quat = data.qpos[3:7]
+        rpy = _euler(quat)
+        base_xy = data.qpos[:2]
+        goal = self.goals[state.level, state.col, jnp.minimum(state.goal_idx, self.num_goals - 1)]
+        rel = goal - base_xy
+        on_edge = terrain.edge_at(self.heightmap, contact["foot_xy"]) & contact["filtered"]
+        return rewards.RewardInputs(
+            world_lin_vel=data.qvel[:3],
+            body_lin_vel=_quat_rotate_inv(quat, data.qvel[:3]),
+            body_ang_vel=data.qvel[3:6],
+            projected_gravity=_quat_rotate_inv(quat, jnp.array([0.0, 0.0, -1.0])),
+            target_dir=rel / (jnp.linalg.norm(rel) + 1e-5),
+            yaw_error=wrap_angle(jnp.arctan2(rel[1], rel[0]) - rpy[2]),
+            v_cmd=state.v_cmd,
+            is_flat=self.col_is_flat[state.col],
+            dof_pos_error=data.qpos[7:] - self.default_pose,
+            dof_vel=data.qvel[6:],
+            last_dof_vel=state.last_dof_vel,
+            torques=torques,
+            last_torques=state.last_torques,
+            action=applied,
+            last_action=state.last_applied,
+            num_collisions=contact["num_collisions"],
+            foot_stumble=contact["stumble"],
+            feet_on_edge=jnp.sum(on_edge),
+            terrain_level=state.level,
+            ctrl_dt=self.cfg.ctrl_dt,
+        )
+
+    def _observe(self, state: EnvState, data: mjx.Data, contact_filt: jax.Array):
+        quat = data.qpos[3:7]
+        base = data.qpos[:3]
+        rpy = _euler(quat)
+        idx = jnp.minimum(state.goal_idx, self.num_goals - 1)
+        goals = self.goals[state.level, state.col]
+        rel = goals[idx] - base[:2]
+        rel_next = goals[jnp.minimum(idx + 1, self.num_goals - 1)] - base[:2]
+        yaw_to = lambda r: wrap_angle(jnp.arctan2(r[1], r[0]) - rpy[2])  # noqa: E731
+        is_flat = self.col_is_flat[state.col].astype(jnp.float32)
+        proprio = observation.proprio(
+            ang_vel=data.qvel[3:6],
+            roll_pitch=rpy[:2],
+            delta_yaw=jnp.stack([yaw_to(rel), yaw_to(rel_next)]),
+            v_cmd=state.v_cmd,
+            is_flat=is_flat,
+            dof_pos_error=data.qpos[7:] - self.default_pose,
+            dof_vel=data.qvel[6:],
+            last_action=state.last_action,
+            contact_filt=contact_filt,
+        )
+        points = observation.scan_points_world(base[:2], rpy[2])
+        scan = jnp.clip(base[2] - 0.3 - terrain.scandot_heights(self.heightmap, points), -1.0, 1.0)
+        dr = self.effective_dr(state)
+        priv_explicit = jnp.concatenate([2.0 * _quat_rotate_inv(quat, data.qvel[:3]), jnp.zeros(6)])
+        priv_latent = jnp.concatenate([
+            dr["added_mass"][None], dr["com_shift"], dr["friction"][None],
+            dr["kp_factor"] - 1.0, dr["kd_factor"] - 1.0,
+        ])
+        obs = jnp.concatenate([proprio, scan, priv_explicit, priv_latent, state.history.reshape(-1)])
+        return proprio, jnp.clip(obs, -100.0, 100.0)
+
+
+def _sample_dr(key: jax.Array, cfg: DomainRandConfig) -> dict[str, jax.Array]:
+    k = jax.random.split(key, 5)
+    u = lambda key, shape, lo_hi: jax.random.uniform(key, shape, minval=lo_hi[0], maxval=lo_hi[1])  # noqa: E731
+    mu = u(k[0], (), cfg.friction_range)
+    return {
+        # MuJoCo takes the floor's friction (it has priority); PhysX averaged the robot's sampled
+        # coefficient with the terrain's 1.0, so the floor gets the same average.
+        "friction": 0.5 * (mu + 1.0),
+        "added_mass": u(k[1], (), cfg.added_mass_kg),
+        "com_shift": u(k[2], (3,), (-cfg.com_shift_m, cfg.com_shift_m)),
+        "kp_factor": u(k[3], (12,), cfg.motor_strength),
+        "kd_factor": u(k[4], (12,), cfg.motor_strength),
+    }

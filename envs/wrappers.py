@@ -1,0 +1,101 @@
+"""Batching, auto-reset and the terrain curriculum around `ParkourEnv`.
+
+What auto-reset does, per env, when a step ends an episode (terminated or truncated):
+- the curriculum moves the env's level from the episode just ended (§6): up when the robot got
+  further than 0.8 * v_cmd * episode_length_s from its origin or reached the last waypoint, down
+  when it got less than 0.4 * v_cmd * episode_length_s; past the top level a random level;
+- a fresh episode starts at the origin of the new tile; the column, the DR switch `dr_on` and
+  the NaN counter survive;
+- the state's `reward`, `terminated` and `truncated` stay those of the step just taken, and
+  `terminal_obs` (returned beside the state) is the observation that step produced, before the
+  reset, so PPO can bootstrap from V(terminal_obs) on truncation.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from envs.parkour_env import EnvState, ParkourEnv
+
+
+@struct.dataclass
+class StepInfo:
+    """Per-env results of a step that the state alone no longer shows after auto-reset."""
+
+    terminal_obs: jax.Array  # [B, 753] observation before auto-reset
+    episode_return: jax.Array  # [B] return of the episode that ended here (0 where none ended)
+    episode_length: jax.Array  # [B] length in steps of the episode that ended here
+    done: jax.Array  # [B] bool
+
+
+def next_level(env: ParkourEnv, state: EnvState, key: jax.Array) -> jax.Array:
+    """The curriculum's level for the episode after `state`'s (§6)."""
+    cfg = env.cfg
+    if not cfg.curriculum:
+        return state.level
+    origin = env.origins[state.level, state.col, :2]
+    dist = jnp.linalg.norm(state.data.qpos[:2] - origin)
+    threshold = state.v_cmd * cfg.episode_length_s
+    finished = state.goal_idx >= env.num_goals
+    up = (dist > 0.8 * threshold) | finished
+    down = (dist < 0.4 * threshold) & ~finished
+    level = state.level + up.astype(jnp.int32) - down.astype(jnp.int32)
+    random_level = jax.random.randint(key, (), 0, env.num_rows)
+    return jnp.where(level >= env.num_rows, random_level, jnp.maximum(level, 0))
+
+
+def _step_one(env: ParkourEnv, state: EnvState, action: jax.Array):
+    stepped = env.step(state, action)
+    done = stepped.terminated | stepped.truncated
+    key, key_level, key_reset = jax.random.split(stepped.key, 3)
+    stepped = stepped.replace(key=key)
+    level = next_level(env, stepped, key_level)
+    fresh = env.reset_to(key_reset, level, stepped.col)
+    fresh = fresh.replace(
+        reward=stepped.reward,
+        terminated=stepped.terminated,
+        truncated=stepped.truncated,
+        dr_on=stepped.dr_on,
+        metrics=stepped.metrics,
+    )
+    new = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, stepped)
+    info = StepInfo(
+        terminal_obs=stepped.obs,
+        episode_return=jnp.where(done, stepped.episode_return, 0.0),
+        episode_length=jnp.where(done, stepped.step_count, 0),
+        done=done,
+    )
+    return new, info
+
+
+def step(env: ParkourEnv, state: EnvState, action: jax.Array) -> tuple[EnvState, StepInfo]:
+    """Batched step with auto-reset. state: [B]-leading EnvState; action: [B, 12]."""
+    return jax.vmap(lambda s, a: _step_one(env, s, a))(state, action)
+
+
+def reset(env: ParkourEnv, key: jax.Array, num_envs: int,
+          randomize_episode_step: bool = True) -> EnvState:
+    """Resets num_envs envs: env i gets column i * num_cols // num_envs (fixed for the run) and a
+    level uniform in [0, max_init_level]; episode counters start uniformly in [0, max steps) so
+    that time-outs do not arrive all at once (rsl_rl's init_at_random_ep_len).
+    """
+    key_levels, key_steps, key_envs = jax.random.split(key, 3)
+    cols = (jnp.arange(num_envs) * env.num_cols) // num_envs
+    levels = jax.random.randint(key_levels, (num_envs,), 0, env.cfg.init_level_cap + 1)
+    state = jax.vmap(env.reset_to)(jax.random.split(key_envs, num_envs), levels, cols)
+    if randomize_episode_step:
+        steps = jax.random.randint(key_steps, (num_envs,), 0, env.cfg.max_episode_steps)
+        state = state.replace(step_count=steps.astype(jnp.int32))
+    return state
+
+
+def set_domain_randomization(state: EnvState, on: jax.Array) -> EnvState:
+    """Switches DR on or off for every env; traced, so it never recompiles."""
+    return state.replace(dr_on=jnp.broadcast_to(jnp.asarray(on, jnp.float32), state.dr_on.shape))
+
+
+def terrain_level(state: EnvState) -> jax.Array:
+    """Mean terrain level over all envs (the `mean terrain level` metric)."""
+    return jnp.mean(state.level.astype(jnp.float32))
