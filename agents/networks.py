@@ -1,0 +1,431 @@
+"""Extreme Parkour networks with an MLP or mixture-of-experts actor, as pure init/apply functions.
+
+Modules (ELU everywhere, PyTorch-default kernel init U(+-1/sqrt(fan_in)), zero biases):
+
+- scan encoder 132 -> 128 -> 64 -> 32 (Tanh), priv encoder 29 -> 64 -> 20 (ELU),
+- history encoder: per step Linear 53 -> 30, Conv1d 30 -> 20 (k4, s2), Conv1d 20 -> 10 (k2, s1),
+  flatten 30 -> 20,
+- actor on 114 = proprio 53 + scan latent 32 + priv_explicit 9 + latent 20,
+- critic on the full 753 observation, estimator 53 -> 128 -> 64 -> 9.
+
+The MoE actor's gate is an MLP on the same 114-value input with zero-initialised logit and noise
+heads. Noisy logits are H = q + eps * s with eps drawn by the caller at acting time, stored with
+the transition and reused in every update pass (moe_policy.md 3.4, option A); eps = 0 at
+evaluation. MoE maths (top-k, losses, entropy, metrics) lives in ``agents.moe``.
+"""
+
+import dataclasses
+import functools
+import math
+from collections.abc import Callable
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from agents import moe
+
+Params = dict[str, Any]
+
+_ACTORS = ("mlp", "moe")
+_GATE_NOISE = ("linear", "param", "none")
+_EVAL_ACTIONS = ("mean", "top")
+_kernel_init = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ObsLayout:
+    """Sizes of the observation blocks, in order proprio, scan, priv_explicit, priv_latent, history.
+
+    The history block holds ``history_len`` proprio frames, oldest first.
+    """
+
+    n_proprio: int = 53
+    n_scan: int = 132
+    n_priv_explicit: int = 9
+    n_priv_latent: int = 29
+    history_len: int = 10
+
+    @property
+    def proprio(self) -> slice:
+        """Current proprioception frame."""
+        return slice(0, self.n_proprio)
+
+    @property
+    def scan(self) -> slice:
+        """Scandot heights."""
+        return slice(self.proprio.stop, self.proprio.stop + self.n_scan)
+
+    @property
+    def priv_explicit(self) -> slice:
+        """Privileged explicit state (base velocity), the estimator target."""
+        return slice(self.scan.stop, self.scan.stop + self.n_priv_explicit)
+
+    @property
+    def priv_latent(self) -> slice:
+        """Privileged physics parameters, the priv encoder input."""
+        return slice(self.priv_explicit.stop, self.priv_explicit.stop + self.n_priv_latent)
+
+    @property
+    def history(self) -> slice:
+        """Past proprio frames, oldest first."""
+        start = self.priv_latent.stop
+        return slice(start, start + self.history_len * self.n_proprio)
+
+    @property
+    def obs_size(self) -> int:
+        """Length of the whole observation vector (753 by default)."""
+        return self.history.stop
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class NetworkConfig:
+    """Actor type, MoE gating and Extreme Parkour module sizes.
+
+    ``importance_ddof``: variance convention of the importance CV^2. 1 (unbiased) matches
+    ``torch.Tensor.var()`` and therefore a coefficient tuned in PyTorch; 0 is the population
+    variance of TF and ``jnp.var``. At one-hot collapse CV^2 = N (ddof 1) or N - 1 (ddof 0).
+    ``gate_noise_floor`` is added to the softplus noise std, as in tensor2tensor (0.01).
+    """
+
+    actor: str = "mlp"
+    num_experts: int = 5
+    top_k: int | None = None
+    actor_hidden: tuple[int, ...] = (512, 256, 128)
+    critic_hidden: tuple[int, ...] = (512, 256, 128)
+    gate_hidden: tuple[int, ...] = (256, 128)
+    gate_noise: str = "linear"
+    gate_noise_floor: float = 0.01
+    init_std: float = 1.0
+    eval_action: str = "mean"
+    importance_coef: float = 0.01
+    importance_ddof: int = 1
+    load_coef: float = 0.0
+    scan_hidden: tuple[int, ...] = (128, 64)
+    scan_latent_size: int = 32
+    priv_hidden: tuple[int, ...] = (64,)
+    latent_size: int = 20
+    history_step_size: int = 30
+    history_channels: tuple[int, int] = (20, 10)
+    estimator_hidden: tuple[int, ...] = (128, 64)
+
+    def validate(self) -> None:
+        """Raises ValueError naming the valid values of the first bad field."""
+        if self.actor not in _ACTORS:
+            raise ValueError(f"actor must be one of {_ACTORS}, got {self.actor!r}")
+        if self.num_experts < 1:
+            raise ValueError(f"num_experts must be >= 1, got {self.num_experts}")
+        if self.top_k is not None and not 1 <= self.top_k <= self.num_experts:
+            raise ValueError(
+                f"top_k must be None (dense) or in 1..num_experts={self.num_experts}, "
+                f"got {self.top_k}"
+            )
+        if self.gate_noise not in _GATE_NOISE:
+            raise ValueError(f"gate_noise must be one of {_GATE_NOISE}, got {self.gate_noise!r}")
+        if self.eval_action not in _EVAL_ACTIONS:
+            raise ValueError(
+                f"eval_action must be one of {_EVAL_ACTIONS}, got {self.eval_action!r}"
+            )
+        if self.importance_ddof not in (0, 1):
+            raise ValueError(f"importance_ddof must be one of (0, 1), got {self.importance_ddof}")
+        if not self.init_std > 0:
+            raise ValueError(f"init_std must be > 0, got {self.init_std}")
+        if self.gate_noise_floor < 0:
+            raise ValueError(f"gate_noise_floor must be >= 0, got {self.gate_noise_floor}")
+        for name in ("importance_coef", "load_coef"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.load_coef > 0 and self.actor == "moe" and not self.has_load_loss:
+            raise ValueError(
+                "load_coef > 0 needs a sparse noisy gate: top_k in 1..num_experts-1 and "
+                f"gate_noise in ('linear', 'param'); got top_k={self.top_k}, "
+                f"gate_noise={self.gate_noise!r}"
+            )
+        for name in ("actor_hidden", "critic_hidden", "gate_hidden", "estimator_hidden"):
+            sizes = getattr(self, name)
+            if len(sizes) == 0 or min(sizes) < 1:
+                raise ValueError(f"{name} must be a non-empty tuple of positive ints, got {sizes}")
+
+    @property
+    def has_load_loss(self) -> bool:
+        """The smooth load estimator needs k < N and a positive noise std."""
+        sparse = self.top_k is not None and self.top_k < self.num_experts
+        return self.actor == "moe" and sparse and self.gate_noise != "none"
+
+
+PolicyOutput = moe.PolicyOutput  # re-exported: networks.policy returns it
+
+
+class _MLP(nn.Module):
+    """Dense stack with ELU between layers; ``final`` is 'none', 'elu' or 'tanh'."""
+
+    features: tuple[int, ...]
+    final: str = "none"
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for i, size in enumerate(self.features):
+            x = nn.Dense(size, kernel_init=_kernel_init, name=f"dense_{i}")(x)
+            if i < len(self.features) - 1 or self.final == "elu":
+                x = nn.elu(x)
+            elif self.final == "tanh":
+                x = jnp.tanh(x)
+        return x
+
+
+class _Gate(nn.Module):
+    """Gating MLP: clean logits q(x) and noise std s(x), both heads zero-initialised."""
+
+    num_experts: int
+    hidden: tuple[int, ...]
+    noise: str
+    noise_floor: float
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> tuple[jax.Array, jax.Array]:
+        h = _MLP(self.hidden, final="elu", name="hidden")(x)
+        zeros = nn.initializers.zeros
+        logits = nn.Dense(self.num_experts, kernel_init=zeros, name="logits")(h)
+        if self.noise == "linear":
+            raw = nn.Dense(self.num_experts, kernel_init=zeros, name="noise")(h)
+        elif self.noise == "param":
+            raw = jnp.broadcast_to(self.param("noise", zeros, (self.num_experts,)), logits.shape)
+        else:
+            return logits, jnp.zeros_like(logits)
+        return logits, jax.nn.softplus(raw) + self.noise_floor
+
+
+class _Actor(nn.Module):
+    """Scan and priv encoders plus an MLP backbone or a gated set of stacked experts."""
+
+    cfg: NetworkConfig
+    layout: ObsLayout
+    action_size: int
+
+    def setup(self):
+        cfg = self.cfg
+        self.scan_encoder = _MLP(cfg.scan_hidden + (cfg.scan_latent_size,), final="tanh")
+        self.priv_encoder = _MLP(cfg.priv_hidden + (cfg.latent_size,), final="elu")
+        features = cfg.actor_hidden + (self.action_size,)
+        log_std_init = nn.initializers.constant(math.log(cfg.init_std))
+        if cfg.actor == "mlp":
+            self.backbone = _MLP(features)
+            self.log_std = self.param("log_std", log_std_init, (self.action_size,))
+            return
+        self.gate = _Gate(cfg.num_experts, cfg.gate_hidden, cfg.gate_noise, cfg.gate_noise_floor)
+        stacked = nn.vmap(
+            _MLP,
+            in_axes=None,  # every expert sees the same input
+            out_axes=1,  # [B, N, A]
+            variable_axes={"params": 0},  # kernels [N, in, out]
+            split_rngs={"params": True},  # independent initialisation per expert
+            axis_size=cfg.num_experts,
+        )
+        self.experts = stacked(features)
+        self.log_std = self.param("log_std", log_std_init, (cfg.num_experts, self.action_size))
+
+    def encode_priv(self, obs: jax.Array) -> jax.Array:
+        return self.priv_encoder(obs[..., self.layout.priv_latent])
+
+    def __call__(
+        self,
+        obs: jax.Array,
+        gate_noise: jax.Array | None,
+        latent: jax.Array | None,
+        priv_explicit: jax.Array | None,
+    ) -> PolicyOutput:
+        lay = self.layout
+        if latent is None:
+            latent = self.encode_priv(obs)
+        if priv_explicit is None:
+            priv_explicit = obs[..., lay.priv_explicit]
+        scan_latent = self.scan_encoder(obs[..., lay.scan])
+        x = jnp.concatenate([obs[..., lay.proprio], scan_latent, priv_explicit, latent], axis=-1)
+        if self.cfg.actor == "mlp":
+            loc = self.backbone(x)[:, None, :]
+            ones = jnp.ones(loc.shape[:2], loc.dtype)
+            zeros = jnp.zeros_like(ones)
+            return PolicyOutput(
+                loc=loc,
+                scale=jnp.broadcast_to(jnp.exp(self.log_std), loc.shape),
+                log_weights=zeros,
+                gate=ones,
+                clean_logits=zeros,
+                noisy_logits=zeros,
+                noise_std=zeros,
+                topk_mask=ones > 0,
+                is_mixture=False,
+            )
+        clean, noise_std = self.gate(x)
+        noisy = clean
+        if gate_noise is not None and self.cfg.gate_noise != "none":
+            noisy = clean + gate_noise * noise_std
+        masked, mask = moe.keep_top_k(noisy, self.cfg.top_k)
+        loc = self.experts(x)
+        return PolicyOutput(
+            loc=loc,
+            scale=jnp.broadcast_to(jnp.exp(self.log_std), loc.shape),
+            log_weights=jax.nn.log_softmax(masked, axis=-1),
+            gate=jax.nn.softmax(masked, axis=-1),
+            clean_logits=clean,
+            noisy_logits=noisy,
+            noise_std=noise_std,
+            topk_mask=mask,
+            is_mixture=True,
+            top_k=self.cfg.top_k,
+        )
+
+
+class _HistoryEncoder(nn.Module):
+    """Per-step Linear, two valid Conv1d layers over time, flatten, Linear; all ELU."""
+
+    layout: ObsLayout
+    step_size: int
+    channels: tuple[int, int]
+    latent_size: int
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        lay = self.layout
+        h = obs[..., lay.history].reshape(obs.shape[:-1] + (lay.history_len, lay.n_proprio))
+        h = nn.elu(nn.Dense(self.step_size, kernel_init=_kernel_init, name="step")(h))
+        conv = functools.partial(nn.Conv, padding="VALID", kernel_init=_kernel_init)
+        h = nn.elu(conv(self.channels[0], (4,), (2,), name="conv_0")(h))  # length (L - 4) // 2 + 1
+        h = nn.elu(conv(self.channels[1], (2,), (1,), name="conv_1")(h))  # one shorter
+        h = h.reshape(obs.shape[:-1] + (-1,))
+        return nn.elu(nn.Dense(self.latent_size, kernel_init=_kernel_init, name="out")(h))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Networks:
+    """Pure functions over a params dict {'actor', 'critic', 'estimator', 'history_encoder'}.
+
+    Hashable by identity, so it can be a static argument of ``jax.jit``.
+
+    Attributes:
+        init: key -> params.
+        policy: (params, obs [B, O], gate_noise [B, N] | None, *, latent [B, L] | None,
+            priv_explicit [B, 9] | None) -> PolicyOutput. ``latent`` replaces the priv-encoder
+            latent (e.g. with ``history_latent``), ``priv_explicit`` the observed slice (e.g. with
+            ``estimate``). gate_noise None means eps = 0.
+        value: (params, obs [B, O]) -> [B].
+        estimate: (params, proprio [B, n_proprio]) -> [B, n_priv_explicit].
+        history_latent, priv_latent: (params, obs [B, O]) -> [B, latent_size].
+        deterministic_action: (params, obs, *, latent, priv_explicit) -> [B, A], eps = 0.
+        num_gate_noise: N for a MoE actor with gate noise, else 0.
+    """
+
+    cfg: NetworkConfig
+    layout: ObsLayout
+    action_size: int
+    num_gate_noise: int
+    init: Callable[[jax.Array], Params]
+    policy: Callable[..., PolicyOutput]
+    value: Callable[[Params, jax.Array], jax.Array]
+    estimate: Callable[[Params, jax.Array], jax.Array]
+    history_latent: Callable[[Params, jax.Array], jax.Array]
+    priv_latent: Callable[[Params, jax.Array], jax.Array]
+    deterministic_action: Callable[..., jax.Array]
+
+
+def make_networks(cfg: NetworkConfig, layout: ObsLayout, action_size: int = 12) -> Networks:
+    """Builds the actor, critic, estimator and history encoder as pure functions.
+
+    Args:
+        cfg: network configuration (validated here).
+        layout: observation block sizes.
+        action_size: number of actions (12 joints on the A1).
+
+    Returns:
+        A Networks container.
+    """
+    cfg.validate()
+    if layout.history_len < 6:
+        raise ValueError(f"history_len must be >= 6 for the two Conv1d layers, got {layout}")
+    actor = _Actor(cfg, layout, action_size)
+    critic = _MLP(cfg.critic_hidden + (1,))
+    estimator = _MLP(cfg.estimator_hidden + (layout.n_priv_explicit,))
+    history = _HistoryEncoder(layout, cfg.history_step_size, cfg.history_channels, cfg.latent_size)
+    num_gate_noise = cfg.num_experts if cfg.actor == "moe" and cfg.gate_noise != "none" else 0
+
+    @jax.jit  # one compile instead of hundreds of eager initialiser ops
+    def init(key: jax.Array) -> Params:
+        key_actor, key_critic, key_estimator, key_history = jax.random.split(key, 4)
+        obs = jnp.zeros((1, layout.obs_size), jnp.float32)
+        noise = jnp.zeros((1, num_gate_noise), jnp.float32)
+        proprio = obs[:, layout.proprio]
+        return {
+            "actor": actor.init(key_actor, obs, noise, None, None)["params"],
+            "critic": critic.init(key_critic, obs)["params"],
+            "estimator": estimator.init(key_estimator, proprio)["params"],
+            "history_encoder": history.init(key_history, obs)["params"],
+        }
+
+    def policy(params, obs, gate_noise=None, *, latent=None, priv_explicit=None):
+        return actor.apply({"params": params["actor"]}, obs, gate_noise, latent, priv_explicit)
+
+    def value(params, obs):
+        return critic.apply({"params": params["critic"]}, obs)[..., 0]
+
+    def estimate(params, proprio):
+        return estimator.apply({"params": params["estimator"]}, proprio)
+
+    def history_latent(params, obs):
+        return history.apply({"params": params["history_encoder"]}, obs)
+
+    def priv_latent(params, obs):
+        return actor.apply({"params": params["actor"]}, obs, method=_Actor.encode_priv)
+
+    def deterministic_action(params, obs, *, latent=None, priv_explicit=None):
+        out = policy(params, obs, None, latent=latent, priv_explicit=priv_explicit)
+        return out.top_action() if cfg.eval_action == "top" else out.mean_action()
+
+    return Networks(
+        cfg=cfg,
+        layout=layout,
+        action_size=action_size,
+        num_gate_noise=num_gate_noise,
+        init=init,
+        policy=policy,
+        value=value,
+        estimate=estimate,
+        history_latent=history_latent,
+        priv_latent=priv_latent,
+        deterministic_action=deterministic_action,
+    )
+
+
+def sample_gate_noise(key: jax.Array, batch: int, networks: Networks) -> jax.Array:
+    """Standard-normal gate noise eps [batch, num_gate_noise] (width 0 when there is none)."""
+    return jax.random.normal(key, (batch, networks.num_gate_noise), jnp.float32)
+
+
+def entropy(out: PolicyOutput, key: jax.Array) -> jax.Array:
+    """Per-state policy entropy [B]: exact for the MLP, unbiased estimate for the MoE."""
+    return out.entropy(key)
+
+
+def importance_loss(out: PolicyOutput, cfg: NetworkConfig) -> jax.Array:
+    """w_importance * CV(sum_batch G)^2 with ``cfg.importance_ddof``; zero for the MLP."""
+    if not out.is_mixture:
+        return jnp.zeros((), jnp.float32)
+    return cfg.importance_coef * moe.importance_cv2(out.gate, cfg.importance_ddof)
+
+
+def load_loss(out: PolicyOutput, cfg: NetworkConfig) -> jax.Array:
+    """w_load * CV(sum_batch P(x, i))^2 (smooth estimator); zero when dense, noiseless or MLP."""
+    if not cfg.has_load_loss or cfg.load_coef == 0:
+        return jnp.zeros((), jnp.float32)
+    assert cfg.top_k is not None  # has_load_loss implies a sparse gate
+    load = moe.smooth_load(
+        out.clean_logits, out.noisy_logits, out.noise_std, out.topk_mask, cfg.top_k
+    )
+    return cfg.load_coef * moe.cv_squared(jnp.sum(load, axis=0), cfg.importance_ddof)
+
+
+def gate_metrics(out: PolicyOutput, cfg: NetworkConfig) -> dict[str, jax.Array]:
+    """Expert-usage metrics of a batch (see ``moe.gate_metrics``); empty for the MLP."""
+    if not out.is_mixture:
+        return {}
+    return moe.gate_metrics(out.gate, out.topk_mask, cfg.importance_ddof)
