@@ -1,0 +1,76 @@
+"""Shared helpers of the benchmark scripts: device name, commit, timing of a jitted function."""
+
+from __future__ import annotations
+
+import datetime
+import json
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+
+import jax
+
+
+def device_name() -> str:
+    d = jax.devices()[0]
+    return f"{d.platform}:{getattr(d, 'device_kind', d.platform)} x{jax.device_count()}"
+
+
+def commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True).stdout.strip()
+        return out.stdout.strip() + ("-dirty" if dirty else "")
+    except OSError:
+        return "unknown"
+
+
+def row(name: str, **fields) -> dict:
+    """A result row with the provenance every committed row carries."""
+    return {
+        "name": name,
+        "device": device_name(),
+        "commit": commit(),
+        "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d"),
+        "command": " ".join(["python", *sys.argv]),
+        "jax": jax.__version__,
+        **fields,
+    }
+
+
+def emit(r: dict, path: str | None = None) -> None:
+    line = json.dumps(r)
+    print(line, flush=True)
+    if path:
+        with open(path, "a") as f:
+            f.write(line + "\n")
+
+
+def peak_memory_gb() -> float | None:
+    stats = jax.devices()[0].memory_stats() or {}
+    peak = stats.get("peak_bytes_in_use")
+    return None if peak is None else peak / 2**30
+
+
+def time_jitted(fn: Callable, *args, repeats: int = 1):
+    """Times a jax.jit function whose outputs can be fed back as its arguments.
+
+    The first call compiles; two more warm up (a retrace there would show in `retraced`); then
+    `repeats` calls are timed. Returns (compile_s, seconds per timed call, retraced, outputs),
+    compile_s being the first call's time less one timed call.
+    """
+    n = len(args)
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(*args))
+    first_s = time.perf_counter() - t0
+    for _ in range(2):
+        out = fn(*out[:n])
+    jax.block_until_ready(out)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        out = fn(*out[:n])
+    jax.block_until_ready(out)
+    per_call = (time.perf_counter() - t0) / repeats
+    return max(first_s - per_call, 0.0), per_call, fn._cache_size() > 1, out

@@ -1,0 +1,139 @@
+"""Env steps per second of the A1 parkour env, side by side with MuJoCo Playground's Go1 rough.
+
+Both run in the same harness: jit of a lax.scan over `unroll` vmapped steps with random actions,
+after warm-up (first call compiles, two more warm up, the next is timed). Prints one JSON line per
+(env, variant, num_envs) and appends it to --out.
+
+  python benchmarks/env_throughput.py --envs 1024 4096 8192 --peer \
+      --out benchmarks/results/env_throughput.jsonl
+
+Variants (--variants) change the physics to profile the cost: default, box (URDF trunk box
+instead of four spheres), legs (thigh/calf capsules collide), iter1 (1 Newton iteration).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+from benchmarks import common  # noqa: E402
+from envs import a1, parkour_env, terrain, wrappers  # noqa: E402
+
+VARIANTS = {
+    "default": {},
+    "box": {"trunk_shape": "box"},
+    "legs": {"leg_collisions": True},
+    "iter1": {"solver_iterations": 1, "ls_iterations": 4},
+}
+
+
+def rollout_fn(step_fn, num_envs: int, action_size: int, unroll: int):
+    """jit(scan) of `unroll` batched steps under random actions; state is donated."""
+
+    def body(carry, _):
+        state, key = carry
+        key, key_a = jax.random.split(key)
+        action = 0.3 * jax.random.normal(key_a, (num_envs, action_size))
+        return (step_fn(state, action), key), None
+
+    def run(state, key):
+        (state, key), _ = jax.lax.scan(body, (state, key), None, length=unroll)
+        return state, key
+
+    return jax.jit(run, donate_argnums=0)
+
+
+def measure(name: str, variant: str, state, step_fn, num_envs: int, action_size: int,
+            unroll: int, substeps: int, **extra) -> dict:
+    fn = rollout_fn(step_fn, num_envs, action_size, unroll)
+    compile_s, per_call, retraced, _ = common.time_jitted(fn, state, jax.random.key(1))
+    sps = num_envs * unroll / per_call
+    return common.row(
+        name, variant=variant, num_envs=num_envs, unroll=unroll, substeps=substeps,
+        env_steps_per_s=round(sps), physics_steps_per_s=round(sps * substeps),
+        compile_s=round(compile_s, 2), retraced=retraced, peak_mem_gb=common.peak_memory_gb(),
+        **extra,
+    )
+
+
+def parkour(num_envs: int, variant: str, unroll: int, rows: int, cols: int) -> dict:
+    robot = dataclasses.replace(a1.RobotConfig(), **VARIANTS[variant])
+    cfg = parkour_env.EnvConfig(
+        num_envs=num_envs, robot=robot, terrain=terrain.TerrainConfig(num_rows=rows, num_cols=cols)
+    )
+    env = parkour_env.ParkourEnv(cfg)
+    state = jax.jit(lambda k: wrappers.reset(env, k, num_envs))(jax.random.key(0))
+    step = lambda s, a: wrappers.step(env, s, a)[0]  # noqa: E731
+    return measure("a1_parkour", variant, state, step, num_envs, 12, unroll, cfg.decimation,
+                   obs_size=int(state.obs.shape[-1]), hfield=list(env.grid.heights_m.shape),
+                   num_contacts=env.num_contacts)
+
+
+def _placeholder_menagerie_meshes() -> None:
+    """Playground's Go1 XML names Menagerie meshes for its visual geoms (contype 0, explicit
+    inertials); offline, tetrahedra stand in for them. Collisions and dynamics are unchanged."""
+    from mujoco_playground._src import mjx_env
+
+    assets = Path(mjx_env.MENAGERIE_PATH) / "unitree_go1" / "assets"
+    assets.mkdir(parents=True, exist_ok=True)
+    tetra = (
+        "solid t\n" + "".join(
+            f"facet normal 0 0 0\nouter loop\n{a}\n{b}\n{c}\nendloop\nendfacet\n"
+            for a, b, c in [
+                ("vertex 0 0 0", "vertex 0.01 0 0", "vertex 0 0.01 0"),
+                ("vertex 0 0 0", "vertex 0 0 0.01", "vertex 0.01 0 0"),
+                ("vertex 0 0 0", "vertex 0 0.01 0", "vertex 0 0 0.01"),
+                ("vertex 0.01 0 0", "vertex 0 0 0.01", "vertex 0 0.01 0"),
+            ]
+        ) + "endsolid t\n"
+    )
+    for name in ("trunk", "hip", "thigh_mirror", "calf", "thigh"):
+        path = assets / f"{name}.stl"
+        if not path.exists():
+            path.write_text(tetra)
+
+
+def playground_go1(num_envs: int, unroll: int) -> dict:
+    _placeholder_menagerie_meshes()
+    from mujoco_playground import registry, wrapper
+
+    env = registry.load("Go1JoystickRoughTerrain", config_overrides={"impl": "jax"})
+    env = wrapper.wrap_for_brax_training(env, episode_length=1000, action_repeat=1)
+    keys = jax.random.split(jax.random.key(0), num_envs)
+    state = jax.jit(env.reset)(keys)
+    substeps = int(round(env.unwrapped._config.ctrl_dt / env.unwrapped._config.sim_dt))
+    return measure("playground_go1_rough", "impl=jax", state, env.step, num_envs, env.action_size,
+                   unroll, substeps, obs_size=int(jnp.size(state.obs["state"][0])))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--envs", type=int, nargs="+", default=[1024, 4096, 8192])
+    p.add_argument("--variants", nargs="+", default=["default"], choices=list(VARIANTS))
+    p.add_argument("--variant-envs", type=int, default=8192, help="num_envs for non-default variants")
+    p.add_argument("--unroll", type=int, default=100)
+    p.add_argument("--rows", type=int, default=10)
+    p.add_argument("--cols", type=int, default=40)
+    p.add_argument("--peer", action="store_true", help="also run Playground Go1JoystickRoughTerrain")
+    p.add_argument("--out", default=None)
+    args = p.parse_args()
+    os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+    for variant in args.variants:
+        sizes = args.envs if variant == "default" else [args.variant_envs]
+        for n in sizes:
+            common.emit(parkour(n, variant, args.unroll, args.rows, args.cols), args.out)
+    if args.peer:
+        for n in args.envs:
+            common.emit(playground_go1(n, args.unroll), args.out)
+
+
+if __name__ == "__main__":
+    main()
