@@ -238,7 +238,11 @@ def restore(
         )
     leaves, treedef = jax.tree_util.tree_flatten_with_path(target)
     names = _leaf_names(leaves)
-    abstract = {name: _abstract(leaf) for name, (_, leaf) in zip(names, leaves, strict=True)}
+    abstract = {
+        name: _abstract(leaf)
+        for name, (_, leaf) in zip(names, leaves, strict=True)
+        if not _is_empty(leaf)
+    }
     manager = _read_manager(run_dir / CHECKPOINT_DIR)
     try:
         metadata = manager.item_metadata(step)[STATE_ITEM]
@@ -250,7 +254,8 @@ def restore(
     finally:
         manager.close()
     out = [
-        _from_stored(restored[name], leaf) for name, (_, leaf) in zip(names, leaves, strict=True)
+        _empty_like(leaf) if _is_empty(leaf) else _from_stored(restored[name], leaf)
+        for name, (_, leaf) in zip(names, leaves, strict=True)
     ]
     return step, jax.tree_util.tree_unflatten(treedef, out)
 
@@ -326,11 +331,25 @@ def _leaf_names(leaves: list[tuple[Any, Any]]) -> list[str]:
     return names
 
 
+def _is_empty(leaf: Any) -> bool:
+    """Zero-size arrays (orbax cannot store them) carry no data: they come from the target."""
+    shape = getattr(leaf, "shape", None)
+    return shape is not None and 0 in tuple(shape)
+
+
+def _empty_like(leaf: Any) -> Any:
+    if isinstance(leaf, jax.ShapeDtypeStruct):
+        return jnp.zeros(leaf.shape, leaf.dtype)
+    return leaf
+
+
 def _to_storable(state: PyTree) -> dict[str, Any]:
     leaves, _ = jax.tree_util.tree_flatten_with_path(state)
     names = _leaf_names(leaves)
     flat = {}
     for name, (_, leaf) in zip(names, leaves, strict=True):
+        if _is_empty(leaf):
+            continue
         if _is_key(leaf):
             leaf = jax.random.key_data(leaf)
         elif isinstance(leaf, bool | int | float | np.generic):

@@ -1,0 +1,16 @@
+"""The report's modified baseline: MLP actor, 2048 envs, 8 epochs x 4 minibatches, fixed learning
+rate (no adaptive KL) and no value clipping, so that it compares directly with the MoE runs."""
+
+from agents import networks, ppo
+from envs import parkour_env
+from mjx_parkour import config
+
+
+def get_config() -> config.TrainConfig:
+    return config.TrainConfig(
+        name="baseline_modified",
+        env=parkour_env.EnvConfig(num_envs=2048),
+        network=networks.NetworkConfig(actor="mlp"),
+        ppo=ppo.PPOConfig(num_epochs=8, num_minibatches=4, schedule="fixed", clip_value_loss=False),
+        num_iterations=6000,
+    )

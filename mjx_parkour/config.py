@@ -1,0 +1,97 @@
+"""TrainConfig: the env, network and PPO configs composed with the run's own fields.
+
+`load(argv)` runs a configs/*.py file (or a path), applies dotted `key.sub=value` overrides and
+validates the result; see `mjx_parkour.configlib` for the override syntax and error messages.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from pathlib import Path
+
+from agents import networks, ppo
+from envs import parkour_env
+from mjx_parkour import configlib
+
+CONFIGS_DIR = Path(__file__).resolve().parents[1] / "configs"
+RESERVED_KEYS = ("resume", "run_dir")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class TrainConfig:
+    """One training run.
+
+    Attributes:
+        name: label of the run (run directory name, plot legend).
+        unroll_length: control steps per env per iteration (rollout length T).
+        num_iterations: PPO iterations (one rollout + one update each).
+        iterations_per_chunk: iterations scanned inside one jitted host call.
+        checkpoint_every: iterations between checkpoints (a multiple of iterations_per_chunk).
+        dr_start_iteration: domain randomisation switches on at this iteration, inside the
+            same compiled function.
+        runs_dir: parent of the run directory when run_dir is not given.
+    """
+
+    name: str = "run"
+    seed: int = 1
+    env: parkour_env.EnvConfig = parkour_env.EnvConfig()
+    network: networks.NetworkConfig = networks.NetworkConfig()
+    ppo: ppo.PPOConfig = ppo.PPOConfig()
+    unroll_length: int = 24
+    num_iterations: int = 6000
+    iterations_per_chunk: int = 10
+    checkpoint_every: int = 500
+    keep_checkpoints: int = 3
+    dr_start_iteration: int = 8000
+    runs_dir: str = "runs"
+
+    @property
+    def batch_size(self) -> int:
+        return self.env.num_envs * self.unroll_length
+
+    def validate(self) -> None:
+        for name in ("unroll_length", "num_iterations", "iterations_per_chunk",
+                     "checkpoint_every", "keep_checkpoints"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {getattr(self, name)}")
+        if self.num_iterations % self.iterations_per_chunk:
+            raise ValueError(
+                f"num_iterations ({self.num_iterations}) must be a multiple of "
+                f"iterations_per_chunk ({self.iterations_per_chunk})"
+            )
+        if self.checkpoint_every % self.iterations_per_chunk:
+            raise ValueError(
+                f"checkpoint_every ({self.checkpoint_every}) must be a multiple of "
+                f"iterations_per_chunk ({self.iterations_per_chunk})"
+            )
+        if self.batch_size % self.ppo.num_minibatches:
+            raise ValueError(
+                f"num_envs * unroll_length = {self.batch_size} must be divisible by "
+                f"ppo.num_minibatches = {self.ppo.num_minibatches}"
+            )
+        if self.dr_start_iteration < 0:
+            raise ValueError(f"dr_start_iteration must be >= 0, got {self.dr_start_iteration}")
+
+
+def load(argv: Sequence[str]) -> tuple[TrainConfig, dict[str, str]]:
+    """Parses `config=NAME_OR_PATH key=value ... [resume=RUN_DIR] [run_dir=DIR]`.
+
+    With resume=RUN_DIR and no config=, the run's saved config.json is the base.
+    Returns:
+        (validated TrainConfig, the reserved keys given, e.g. {'resume': 'runs/x'}).
+    """
+    name, overrides, extra = configlib.parse_argv(list(argv), reserved=RESERVED_KEYS)
+    if name is None and "resume" in extra:
+        cfg = configlib.load_json(TrainConfig, Path(extra["resume"]) / "config.json")
+        cfg = configlib.apply_overrides(cfg, overrides)
+    elif name is None:
+        raise configlib.ConfigError(
+            "missing config=NAME_OR_PATH; available configs: "
+            + ", ".join(configlib.available_configs(CONFIGS_DIR))
+        )
+    else:
+        cfg = configlib.load(name, overrides, CONFIGS_DIR)
+    if not isinstance(cfg, TrainConfig):
+        raise configlib.ConfigError(f"get_config() must return a TrainConfig, got {type(cfg).__name__}")
+    return cfg, extra
