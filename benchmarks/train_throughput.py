@@ -1,0 +1,133 @@
+"""End-to-end training throughput: env steps/s of rollout + PPO update, compile excluded.
+
+For each (config, num_envs): the jitted training chunk of `--iterations` scanned iterations is
+compiled (first call), warmed up twice, and the next call is timed. In the same process, the raw
+env throughput (`env_throughput.parkour`) and optionally Brax PPO on Playground's
+Go1JoystickRoughTerrain (impl="jax") give the ratios.
+
+  python benchmarks/train_throughput.py --configs baseline_modified moe_dense --envs 2048 8192 \
+      --raw --brax --out benchmarks/results/train_throughput.jsonl
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+from benchmarks import common, env_throughput  # noqa: E402
+from envs import parkour_env  # noqa: E402
+from mjx_parkour import config, train  # noqa: E402
+
+
+def parkour_train(name: str, num_envs: int, iterations: int, rows: int, cols: int) -> dict:
+    cfg, _ = config.load([f"config={name}"])
+    cfg = dataclasses.replace(
+        cfg,
+        env=dataclasses.replace(cfg.env, num_envs=num_envs,
+                                terrain=dataclasses.replace(cfg.env.terrain, num_rows=rows,
+                                                            num_cols=cols)),
+        iterations_per_chunk=iterations,
+        num_iterations=iterations,
+        checkpoint_every=iterations,
+    )
+    env = parkour_env.ParkourEnv(cfg.env)
+    networks = train.make_networks(cfg)
+    carry = jax.device_put(train.init_carry(env, networks, cfg), jax.devices()[0])
+    chunk = train.make_train_chunk(env, networks, cfg)
+    compile_s, per_call, retraced, out = common.time_jitted(chunk, carry)
+    losses = {k: float(jnp.mean(v)) for k, v in out[1].items() if k.startswith("loss/")}
+    sps = iterations * cfg.batch_size / per_call
+    return common.row(
+        "a1_parkour_train", config=name, actor=cfg.network.actor, num_envs=num_envs,
+        unroll=cfg.unroll_length, iterations=iterations, epochs=cfg.ppo.num_epochs,
+        minibatches=cfg.ppo.num_minibatches, env_steps_per_s=round(sps),
+        iteration_s=round(per_call / iterations, 4), compile_s=round(compile_s, 2),
+        retraced=retraced, peak_mem_gb=common.peak_memory_gb(),
+        finite_losses=all(v == v for v in losses.values()),
+    )
+
+
+def _shim_device_put_replicated() -> None:
+    """Brax 0.14.2 calls jax.device_put_replicated, which jax 0.11 removed."""
+    if hasattr(jax, "device_put_replicated"):
+        return
+
+    def device_put_replicated(x, devices):
+        n = len(devices)
+        return jax.tree.map(lambda a: jnp.stack([jnp.asarray(a)] * n), x)
+
+    jax.device_put_replicated = device_put_replicated
+
+
+def brax_ppo_go1(num_envs: int) -> dict:
+    _shim_device_put_replicated()
+    env_throughput._placeholder_menagerie_meshes()
+    from brax.training.agents.ppo import networks as ppo_networks
+    from brax.training.agents.ppo import train as ppo_train
+    from mujoco_playground import registry, wrapper
+    from mujoco_playground.config import locomotion_params
+
+    name = "Go1JoystickRoughTerrain"
+    env = registry.load(name, config_overrides={"impl": "jax"})
+    params = locomotion_params.brax_ppo_config(name, "jax")
+    params = params.to_dict()
+    net = dict(params.pop("network_factory"))
+    params.pop("num_timesteps", None)
+    params.pop("num_evals", None)
+    params["num_envs"] = num_envs
+    per_step = params["batch_size"] * params["num_minibatches"] * params["unroll_length"]
+    sps = []
+
+    def progress(step, metrics):
+        if "training/sps" in metrics:
+            sps.append(float(metrics["training/sps"]))
+
+    t0 = time.perf_counter()
+    ppo_train.train(
+        environment=env,
+        num_timesteps=per_step * 10 * 3,
+        num_evals=3,
+        run_evals=False,
+        wrap_env_fn=wrapper.wrap_for_brax_training,
+        network_factory=lambda *a, **k: ppo_networks.make_ppo_networks(*a, **k, **net),
+        progress_fn=progress,
+        **params,
+    )
+    return common.row(
+        "brax_ppo_go1_rough", num_envs=num_envs, env_steps_per_s=round(sps[-1]) if sps else None,
+        sps_per_epoch=[round(s) for s in sps], wall_s=round(time.perf_counter() - t0, 1),
+        unroll=params["unroll_length"], minibatches=params["num_minibatches"],
+        epochs=params["num_updates_per_batch"],
+    )
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--configs", nargs="+", default=["baseline_modified", "moe_dense"])
+    p.add_argument("--envs", type=int, nargs="+", default=[2048, 8192])
+    p.add_argument("--iterations", type=int, default=4)
+    p.add_argument("--rows", type=int, default=10)
+    p.add_argument("--cols", type=int, default=40)
+    p.add_argument("--raw", action="store_true", help="also time the raw env at the same sizes")
+    p.add_argument("--brax", action="store_true", help="also run Brax PPO on Playground Go1 rough")
+    p.add_argument("--out", default=None)
+    args = p.parse_args()
+    for n in args.envs:
+        if args.raw:
+            common.emit(env_throughput.parkour(n, "default", 24, args.rows, args.cols), args.out)
+        for name in args.configs:
+            common.emit(parkour_train(name, n, args.iterations, args.rows, args.cols), args.out)
+    if args.brax:
+        common.emit(brax_ppo_go1(8192), args.out)
+
+
+if __name__ == "__main__":
+    main()
