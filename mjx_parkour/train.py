@@ -124,7 +124,9 @@ def summarize(chunk_metrics: dict[str, jax.Array]) -> dict[str, float]:
 
 def _mesh() -> jax.sharding.Mesh | None:
     n = jax.device_count()
-    return None if n == 1 else jax.make_mesh((n,), ("envs",))
+    # Auto axes: XLA propagates the env-axis sharding through the vmapped env and the update.
+    auto = (jax.sharding.AxisType.Auto,)
+    return None if n == 1 else jax.make_mesh((n,), ("envs",), axis_types=auto)
 
 
 def train(cfg: TrainConfig, run_dir: str | Path, resume: bool = False,
