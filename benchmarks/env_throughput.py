@@ -126,14 +126,16 @@ def main() -> None:
     p.add_argument("--out", default=None)
     args = p.parse_args()
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
-    for variant in args.variants:
-        sizes = args.envs if variant == "default" else [args.variant_envs]
-        for n in sizes:
-            common.emit(parkour(n, variant, args.unroll, args.rows, args.cols), args.out)
-    if args.peer:
-        for n in args.envs:
+    # Largest size first, ours then the peer, so that a time limit cuts the least useful rows.
+    for n in sorted(args.envs, reverse=True):
+        if "default" in args.variants:
+            common.emit(parkour(n, "default", args.unroll, args.rows, args.cols), args.out)
+        if args.peer:
             common.emit(playground_go1(n, args.unroll), args.out)
-
+    for variant in args.variants:
+        if variant != "default":
+            common.emit(parkour(args.variant_envs, variant, args.unroll, args.rows, args.cols),
+                        args.out)
 
 if __name__ == "__main__":
     main()
