@@ -1,0 +1,727 @@
+"""Generalisation benchmark: a trained policy on the unseen rocky field (or the training grid).
+
+  python -m mjx_parkour.evaluate checkpoint=RUN_DIR [benchmark=rocky_field|training_terrains]
+      [protocol=report|statistical] [num_robots=N] [time_limit_s=T] [step=N] [seed=S]
+      [field_seed=F] [out=results.jsonl]
+
+The rocky course (``terrain.rocky_field``, never a training type) is, per 18 x 4 m tile: a flat
+start x in [0, 3) m, then an 8 m x 4 m field of 60-120 irregular ellipsoidal boulders (1.9-3.75
+per m^2 at uniform random centres, so spacing is random and rocks merge where they overlap; major
+radius 0.15-0.45 m, aspect 0.6-1, heights 0.08-0.30 m, dome profiles curved in both directions,
+lobed outlines), then flat ground, all with the training roughness on top. The training tiles
+are plateaus, ramps and pits with straight edges: full-width gaps of 0.1-0.8 m, six hurdle bars
+0.10-0.40 m high, three rises of 0.10-0.45 m up and down, and alternating tilted stones over a
+pit. The final goal is 2 m beyond the field on the tile's centre line, 12 m from the start.
+
+Protocol of one evaluation (the same for every policy; fields fixed by ``field_seed``):
+- Robot r drives lane r: tile r % num_tiles, lateral offset spread evenly over ``lane_span_m``
+  around the centre line; its start and waypoints are the tile's, shifted by that offset, so
+  the waypoint commands (heading observations) point along the lane as in training.
+- Every robot acts with the deterministic action (``ppo.act_deterministic``) on nominal physics
+  (no domain randomisation); the env's velocity command is sampled as in training.
+- All robots run in one ``lax.scan`` of ``floor(time_limit_s / ctrl_dt)`` control steps, with no
+  auto-reset. A robot succeeds at the first step at which its base is within ``goal_radius_m``
+  of its lane's final goal, or the env's waypoint logic has passed the last waypoint (the env's
+  last-waypoint truncation counts as success), and it is then frozen there.
+- A fall (the env's termination: tilt, drop, non-finite state) or leaving the tile sideways (a
+  detour around the field) resets that robot to its start; it keeps trying until the limit.
+  Falls and exits are counted; progress is the best distance along the lane over all attempts.
+
+Two protocols: ``report`` (the report's: 10 robots on one field, 75 s, success %) and
+``statistical`` (1024 robots on 4 x 8 fields, 75 s, success % with a 95% Wilson interval).
+``benchmark=training_terrains`` runs robots from the tile origins of the training grid for the
+training episode length and reports last-waypoint success per terrain type and level.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import logging
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from agents import networks as networks_lib
+from agents import ppo
+from envs import parkour_env, terrain, wrappers
+from mjx_parkour import checkpoint, configlib, train
+from mjx_parkour.config import TrainConfig
+
+log = logging.getLogger("mjx_parkour.evaluate")
+
+BENCHMARKS = ("rocky_field", "training_terrains")
+PolicyFn = Callable[[jax.Array], jax.Array]  # obs [R, O] -> action [R, 12]
+_Z95 = 1.959963984540054
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class CourseConfig:
+    """Which course the robots run and how success is scored.
+
+    Attributes:
+        benchmark: "rocky_field" or "training_terrains" (the run's own training grid).
+        field_seeds: rows x cols rocky tile seeds (rocky_field only).
+        rocky: rock parameters of the field.
+        lane_span_m: lateral spread of the lanes on one tile, centred on its centre line.
+        goal_radius_m: success radius around the final goal; 0 scores only the env's waypoints.
+    """
+
+    benchmark: str = "rocky_field"
+    field_seeds: tuple[tuple[int, ...], ...] = ((0,),)
+    rocky: terrain.RockyConfig = terrain.RockyConfig()
+    lane_span_m: float = 2.0
+    goal_radius_m: float = 0.3
+
+    def validate(self, tile_width_m: float) -> CourseConfig:
+        """Returns self, or raises ValueError naming the bad field."""
+        if self.benchmark not in BENCHMARKS:
+            raise ValueError(f"benchmark must be one of {BENCHMARKS}, got {self.benchmark!r}")
+        if not 0 <= self.lane_span_m < tile_width_m:
+            raise ValueError(f"lane_span_m must be in [0, {tile_width_m}), got {self.lane_span_m}")
+        if self.goal_radius_m < 0:
+            raise ValueError(f"goal_radius_m must be >= 0, got {self.goal_radius_m}")
+        return self
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Protocol:
+    """A named evaluation protocol on the rocky field."""
+
+    name: str
+    num_robots: int
+    time_limit_s: float
+    field_shape: tuple[int, int]  # rows x cols of field seeds field_seed, field_seed + 1, ...
+
+
+PROTOCOLS = {
+    "report": Protocol(name="report", num_robots=10, time_limit_s=75.0, field_shape=(1, 1)),
+    "statistical": Protocol(
+        name="statistical", num_robots=1024, time_limit_s=75.0, field_shape=(4, 8)
+    ),
+}
+
+
+@struct.dataclass
+class Lanes:
+    """Per-robot course geometry, world frame."""
+
+    start_xy: jax.Array  # [R, 2]
+    goal_xy: jax.Array  # [R, 2] final goal
+    y_bounds: jax.Array  # [R, 2] lateral extent of the robot's tile
+
+
+@struct.dataclass
+class Outcome:
+    """Per-robot result of one evaluation (also the running tally inside the scan)."""
+
+    success: jax.Array  # [R] bool: reached the goal within the limit
+    time_to_goal_s: jax.Array  # [R] float32 from the first start, falls included; inf if not
+    falls: jax.Array  # [R] int32
+    exits: jax.Array  # [R] int32, left the tile sideways
+    progress_m: jax.Array  # [R] float32, best distance along the lane, in [0, lane length]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Scoring:
+    """Static scoring constants: goal radius, control period and the limit in control steps."""
+
+    goal_radius_m: float
+    ctrl_dt: float
+    limit_steps: int
+
+
+def limit_steps(time_limit_s: float, ctrl_dt: float) -> int:
+    """Control steps that fit in the limit: a step k counts when k * ctrl_dt <= time_limit_s."""
+    return int(math.floor(time_limit_s / ctrl_dt + 1e-6))
+
+
+def init_outcome(num_robots: int) -> Outcome:
+    return Outcome(
+        success=jnp.zeros(num_robots, bool),
+        time_to_goal_s=jnp.full(num_robots, jnp.inf, jnp.float32),
+        falls=jnp.zeros(num_robots, jnp.int32),
+        exits=jnp.zeros(num_robots, jnp.int32),
+        progress_m=jnp.zeros(num_robots, jnp.float32),
+    )
+
+
+def tally_step(
+    tally: Outcome,
+    step: jax.Array,
+    base_xy: jax.Array,
+    terminated: jax.Array,
+    last_waypoint: jax.Array,
+    lanes: Lanes,
+    scoring: Scoring,
+) -> tuple[Outcome, jax.Array]:
+    """Scores one control step of every robot.
+
+    Args:
+        tally: the outcome so far.
+        step: [] int32, 1-based control step just taken (time = step * ctrl_dt).
+        base_xy: [R, 2] base position after the step.
+        terminated: [R] bool, the env's fall flag of the step.
+        last_waypoint: [R] bool, the env's waypoint logic has passed the last waypoint.
+        lanes: course geometry.
+        scoring: goal radius and limit.
+    Returns:
+        (updated tally, [R] bool restart: the attempt ended in a fall or an exit).
+    """
+    active = ~tally.success & (step <= scoring.limit_steps)
+    along = lanes.goal_xy - lanes.start_xy
+    length = jnp.linalg.norm(along, axis=-1)
+    progress = jnp.clip(jnp.sum((base_xy - lanes.start_xy) * along, -1) / length, 0.0, length)
+    y = base_xy[:, 1]
+    exited = ((y < lanes.y_bounds[:, 0]) | (y > lanes.y_bounds[:, 1])) & ~terminated
+    near = jnp.linalg.norm(base_xy - lanes.goal_xy, axis=-1) < scoring.goal_radius_m
+    upright = active & ~terminated & ~exited
+    hit = upright & (near | last_waypoint)
+    new = Outcome(
+        success=tally.success | hit,
+        time_to_goal_s=jnp.where(hit, step * scoring.ctrl_dt, tally.time_to_goal_s),
+        falls=tally.falls + (active & terminated).astype(jnp.int32),
+        exits=tally.exits + (active & exited).astype(jnp.int32),
+        progress_m=jnp.where(upright, jnp.maximum(progress, tally.progress_m), tally.progress_m),
+    )
+    return new, active & (terminated | exited)
+
+
+def score_trajectory(
+    base_xy: jax.Array,
+    terminated: jax.Array,
+    last_waypoint: jax.Array,
+    lanes: Lanes,
+    scoring: Scoring,
+) -> Outcome:
+    """Scores a recorded trajectory with the rules of the rollout (no resets are simulated).
+
+    Args:
+        base_xy: [T, R, 2]; row t is the state after control step t + 1.
+        terminated, last_waypoint: [T, R] bool.
+        lanes, scoring: as in ``tally_step``.
+    Returns:
+        The Outcome.
+    """
+
+    def body(tally, inputs):
+        step, xy, term, last = inputs
+        return tally_step(tally, step, xy, term, last, lanes, scoring)[0], None
+
+    steps = jnp.arange(1, base_xy.shape[0] + 1, dtype=jnp.int32)
+    inputs = (steps, base_xy, terminated, last_waypoint)
+    return jax.lax.scan(body, init_outcome(base_xy.shape[1]), inputs)[0]
+
+
+def _tree_where(mask: jax.Array, a: Any, b: Any) -> Any:
+    return jax.vmap(lambda m, x, y: jax.tree.map(lambda u, v: jnp.where(m, u, v), x, y))(mask, a, b)
+
+
+def run_course(
+    env: parkour_env.ParkourEnv,
+    lanes: Lanes,
+    policy_fn: PolicyFn,
+    key: jax.Array,
+    scoring: Scoring,
+    record: bool = False,
+) -> tuple[Outcome, jax.Array | None]:
+    """Runs every robot on its lane for ``scoring.limit_steps`` control steps in one scan.
+
+    Robot r starts at lane r (the env grid's tile (0, r)); a fall or exit resets it there, and a
+    robot that has reached the goal is frozen. Pure; jit it with env, policy_fn and scoring fixed.
+
+    Args:
+        env: env on a lane grid with one (0, r) entry per robot.
+        lanes: [R] course geometry matching the env's lanes.
+        policy_fn: obs [R, O] -> action [R, 12].
+        key: PRNG key (joint noise and velocity commands of every attempt).
+        scoring: goal radius, control period and limit.
+        record: also return the base and joint positions of every step.
+    Returns:
+        (Outcome, qpos [T, R, nq] time-major if record else None).
+    """
+    num_robots = lanes.start_xy.shape[0]
+    cols = jnp.arange(num_robots, dtype=jnp.int32)
+    rows = jnp.zeros(num_robots, jnp.int32)
+    state = jax.vmap(env.reset_to)(jax.random.split(key, num_robots), rows, cols)
+
+    def body(carry, step):
+        state, tally = carry
+        stepped = jax.vmap(env.step)(state, policy_fn(state.obs))
+        last_waypoint = stepped.goal_idx >= env.num_goals
+        new_tally, restart = tally_step(
+            tally, step, stepped.data.qpos[:, :2], stepped.terminated, last_waypoint, lanes, scoring
+        )
+        keys = jax.vmap(jax.random.split)(stepped.key)
+        stepped = stepped.replace(key=keys[:, 0])
+        fresh = jax.vmap(env.reset_to)(keys[:, 1], stepped.level, stepped.col)
+        nxt = _tree_where(tally.success, state, _tree_where(restart, fresh, stepped))
+        return (nxt, new_tally), (nxt.data.qpos if record else None)
+
+    steps = jnp.arange(1, scoring.limit_steps + 1, dtype=jnp.int32)
+    (_, outcome), qpos = jax.lax.scan(body, (state, init_outcome(num_robots)), steps)
+    return outcome, qpos
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Course:
+    """A course ready to run: the env on a lane grid and each robot's lane."""
+
+    env: parkour_env.ParkourEnv  # on `grid`, episode_length_s = the time limit
+    tiles: terrain.TerrainGrid  # the course as generated (rocky tiles or the training grid)
+    lanes: Lanes  # [R]
+    tile_ij: np.ndarray  # [R, 2] int (row, col) of each robot's tile
+    offsets_m: np.ndarray  # [R] lateral offset of each lane from its tile's centre line
+
+
+def course_tiles(course: CourseConfig, terrain_cfg: terrain.TerrainConfig) -> terrain.TerrainGrid:
+    """The rocky field of ``course.field_seeds`` or the training grid of ``terrain_cfg``."""
+    if course.benchmark == "training_terrains":
+        return terrain.build_grid(terrain_cfg)
+    return terrain.rocky_field(course.field_seeds, terrain_cfg, rocky=course.rocky)
+
+
+def lane_grid(
+    tiles: terrain.TerrainGrid, tile_ij: np.ndarray, offsets_m: np.ndarray
+) -> terrain.TerrainGrid:
+    """The tiles' heightfield with one (0, r) entry per lane: origin and goals shifted sideways.
+
+    Args:
+        tiles: the course.
+        tile_ij: [R, 2] tile of each lane.
+        offsets_m: [R] lateral offsets.
+    Returns:
+        A TerrainGrid of 1 x R lanes (is_flat and the type name follow each lane's tile).
+    """
+    i, j = tile_ij[:, 0], tile_ij[:, 1]
+    shift = np.stack([np.zeros_like(offsets_m), offsets_m], -1).astype(np.float32)
+    extent = None if tiles.field_extent_m is None else tiles.field_extent_m[i, j][None]
+    return terrain.TerrainGrid(
+        heights_m=tiles.heights_m,
+        edge_mask=tiles.edge_mask,
+        goals_xy=(tiles.goals_xy[i, j] + shift[:, None])[None],
+        origins=(tiles.origins[i, j] + np.pad(shift, ((0, 0), (0, 1))))[None],
+        col_types=tiles.col_types[j],
+        difficulty=tiles.difficulty[i, j][None],
+        cfg=dataclasses.replace(tiles.cfg, num_rows=1, num_cols=len(offsets_m)),
+        field_extent_m=extent,
+    )
+
+
+@functools.lru_cache(maxsize=4)
+def build_course(
+    env_cfg: parkour_env.EnvConfig, course: CourseConfig, num_robots: int, time_limit_s: float
+) -> Course:
+    """Generates the course, spreads num_robots over its tiles and lanes, builds the env.
+
+    Cached: the same arguments return the same Course (and env) in one process.
+    """
+    if num_robots < 1:
+        raise ValueError(f"num_robots must be >= 1, got {num_robots}")
+    if not time_limit_s > 0:
+        raise ValueError(f"time_limit_s must be > 0, got {time_limit_s}")
+    course.validate(env_cfg.terrain.tile_width_m)
+    tiles = course_tiles(course, env_cfg.terrain)
+    rows, cols = tiles.origins.shape[:2]
+    robot = np.arange(num_robots)
+    tile, lane = robot % (rows * cols), robot // (rows * cols)
+    per_tile = -(-num_robots // (rows * cols))
+    spread = np.linspace(-0.5, 0.5, per_tile) if per_tile > 1 else np.zeros(1)
+    offsets = (spread * course.lane_span_m)[lane]
+    tile_ij = np.stack([tile // cols, tile % cols], -1)
+    grid = lane_grid(tiles, tile_ij, offsets)
+    width = tiles.cfg.tile_width_m
+    cfg = dataclasses.replace(
+        env_cfg,
+        num_envs=num_robots,
+        terrain=grid.cfg,
+        episode_length_s=float(time_limit_s),
+        curriculum=False,
+    )
+    lanes = Lanes(
+        start_xy=jnp.asarray(grid.origins[0, :, :2]),
+        goal_xy=jnp.asarray(grid.final_goals[0]),
+        y_bounds=jnp.asarray(np.stack([tile_ij[:, 1], tile_ij[:, 1] + 1], -1) * width, jnp.float32),
+    )
+    env = parkour_env.ParkourEnv(cfg, grid=grid)
+    return Course(env=env, tiles=tiles, lanes=lanes, tile_ij=tile_ij, offsets_m=offsets)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Evaluator:
+    """A course, the policy networks and the jitted rollout.
+
+    ``run(params, key, lanes) -> (Outcome, qpos or None)``: lanes (normally ``course.lanes``)
+    are data, so scoring another geometry on the same course does not recompile.
+    """
+
+    course: Course
+    networks: networks_lib.Networks
+    scoring: Scoring
+    run: Callable[[networks_lib.Params, jax.Array, Lanes], tuple[Outcome, jax.Array | None]]
+
+    def __call__(self, params: networks_lib.Params, key: jax.Array) -> tuple[Outcome, Any]:
+        """Runs the course's own lanes; inputs are committed to the first device first."""
+        # jit caches committed and uncommitted arguments separately; commit all of them.
+        args = jax.device_put((params, key, self.course.lanes), jax.devices()[0])
+        return self.run(*args)
+
+
+@functools.lru_cache(maxsize=4)
+def make_evaluator(
+    config: TrainConfig,
+    course: CourseConfig,
+    num_robots: int,
+    time_limit_s: float = 75.0,
+    record: bool = False,
+) -> Evaluator:
+    """Builds (once per process for the same arguments) the course and its compiled rollout."""
+    built = build_course(config.env, course, num_robots, float(time_limit_s))
+    networks = train.make_networks(config)
+    scoring = Scoring(
+        goal_radius_m=course.goal_radius_m,
+        ctrl_dt=built.env.cfg.ctrl_dt,
+        limit_steps=limit_steps(time_limit_s, built.env.cfg.ctrl_dt),
+    )
+
+    def run(params: networks_lib.Params, key: jax.Array, lanes: Lanes):
+        policy_fn = functools.partial(ppo.act_deterministic, networks, params)
+        return run_course(built.env, lanes, policy_fn, key, scoring, record)
+
+    return Evaluator(course=built, networks=networks, scoring=scoring, run=jax.jit(run))
+
+
+def evaluate(
+    params: networks_lib.Params,
+    config: TrainConfig,
+    key: jax.Array,
+    num_robots: int,
+    time_limit_s: float = 75.0,
+    *,
+    course: CourseConfig = CourseConfig(),  # noqa: B008  (frozen, hence safe as a default)
+) -> Outcome:
+    """Runs num_robots robots of the deterministic policy on the course (see the module doc).
+
+    Compiles once per (config, course, num_robots, time_limit_s) in a process.
+
+    Args:
+        params: the agent's params (``Carry.agent.params``).
+        config: the run's TrainConfig (network, robot and control settings).
+        key: PRNG key of the robots' initial joint noise and velocity commands.
+        num_robots: robots, spread over the course's tiles and lanes.
+        time_limit_s: time each robot has to reach its goal.
+        course: the course and the goal radius.
+    Returns:
+        Outcome with [num_robots] arrays.
+    """
+    return make_evaluator(config, course, int(num_robots), float(time_limit_s))(params, key)[0]
+
+
+def wilson_interval(successes: int, n: int, z: float = _Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (95% for the default z); n = 0 -> (0, 1)."""
+    if n == 0:
+        return 0.0, 1.0
+    p, z2 = successes / n, z * z
+    denom = 1.0 + z2 / n
+    centre = (p + z2 / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / denom
+    # Exact ends at 0/n and n/n, where centre -/+ half cancel up to rounding.
+    lo = 0.0 if successes == 0 else max(0.0, centre - half)
+    hi = 1.0 if successes == n else min(1.0, centre + half)
+    return lo, hi
+
+
+def load_config(run_dir: str | Path, step: int | None = None) -> tuple[TrainConfig, int]:
+    """The run's TrainConfig (stored with the step, else config.json) and the resolved step.
+
+    Raises:
+        FileNotFoundError: no run directory, no checkpoints, or no config.
+        ValueError: the step is not on disk, or the config is invalid.
+    """
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise FileNotFoundError(f"checkpoint directory {str(run_dir)!r} does not exist")
+    steps = checkpoint.all_steps(run_dir)
+    if not steps:
+        raise FileNotFoundError(
+            f"no checkpoints in {str(run_dir / checkpoint.CHECKPOINT_DIR)!r}; "
+            "checkpoint= must be a run directory written by mjx_parkour.train"
+        )
+    if step is None:
+        step = steps[-1]
+    elif step not in steps:
+        raise ValueError(
+            f"no checkpoint step {step} in {str(run_dir)!r}; available steps: "
+            + ", ".join(map(str, steps))
+        )
+    try:
+        config_dict = checkpoint.read_config(run_dir, step)
+    except FileNotFoundError:
+        config_dict = checkpoint.read_config(run_dir)
+    cfg = configlib.from_dict(TrainConfig, config_dict)
+    configlib.validate_tree(cfg)
+    return cfg, step
+
+
+def restore_params(
+    run_dir: str | Path, config: TrainConfig, step: int, env: parkour_env.ParkourEnv
+) -> networks_lib.Params:
+    """Restores the agent params of a checkpoint; nothing is compiled or run for the target.
+
+    The target Carry is built with ``jax.eval_shape``: the agent from ``config``, the env state
+    for the saved ``config.env.num_envs`` on ``env`` (its shapes depend only on the robot model,
+    not on the terrain). A checkpoint saved with another network raises a ValueError naming the
+    mismatching leaves.
+    """
+    networks = train.make_networks(config)
+    key = jax.random.key(0)
+    target = train.Carry(
+        agent=jax.eval_shape(lambda k: ppo.init_agent(networks, k, config.ppo), key),
+        env_state=jax.eval_shape(lambda k: wrappers.reset(env, k, config.env.num_envs), key),
+        key=jax.eval_shape(lambda: key),
+        iteration=jax.ShapeDtypeStruct((), jnp.int32),
+    )
+    return checkpoint.restore(run_dir, target, step)[1].agent.params
+
+
+def summarize(outcome: Outcome, course: Course) -> dict[str, Any]:
+    """Host-side aggregates of an Outcome: counts, success rate, Wilson 95% interval, means."""
+    o = jax.tree.map(np.asarray, jax.device_get(outcome))
+    n, k = int(o.success.size), int(o.success.sum())
+    lo, hi = wilson_interval(k, n)
+    lengths = np.linalg.norm(np.asarray(course.lanes.goal_xy - course.lanes.start_xy), axis=-1)
+    row: dict[str, Any] = {
+        "num_robots": n,
+        "successes": k,
+        "success_rate": k / n,
+        "ci95": [lo, hi],
+        "mean_time_to_goal_s": float(o.time_to_goal_s[o.success].mean()) if k else None,
+        "falls_per_robot": float(o.falls.mean()),
+        "robots_fallen": int((o.falls > 0).sum()),
+        "exits_per_robot": float(o.exits.mean()),
+        "mean_progress_m": float(o.progress_m.mean()),
+        "course_length_m": float(lengths.mean()),
+    }
+    if course.tiles.field_extent_m is None:  # the training grid
+        row["by_type"] = per_type_level(o.success, course.tiles, course.tile_ij)
+    return row
+
+
+def per_type_level(
+    success: np.ndarray, tiles: terrain.TerrainGrid, tile_ij: np.ndarray
+) -> dict[str, dict[str, list]]:
+    """Success rate per terrain type and level (tile row) of robots on the training grid.
+
+    Args:
+        success: [R] bool.
+        tiles: the grid the robots ran on.
+        tile_ij: [R, 2] tile (row, col) of each robot.
+    Returns:
+        {type name: {"levels": [...], "success_rate": [...], "num_robots": [...]}}, types in
+        column order, levels ascending, only cells that had robots.
+    """
+    names = np.asarray(tiles.col_names)[tile_ij[:, 1]]
+    out = {}
+    for name in dict.fromkeys(names.tolist()):
+        levels = np.unique(tile_ij[names == name, 0])
+        cells = [(names == name) & (tile_ij[:, 0] == lv) for lv in levels]
+        out[name] = {
+            "levels": levels.tolist(),
+            "success_rate": [float(success[c].mean()) for c in cells],
+            "num_robots": [int(c.sum()) for c in cells],
+        }
+    return out
+
+
+def format_table(row: dict[str, Any]) -> str:
+    """A short terminal table of a result row."""
+    head = f"{row['benchmark']} / {row['protocol']}  {row['checkpoint']}  step {row['step']}"
+    lo, hi = row["ci95"]
+    t = row["mean_time_to_goal_s"]
+    lines = [
+        head,
+        f"{'robots':>7} {'success':>8} {'95% CI':>15} {'to goal':>8} {'falls/robot':>11} "
+        f"{'progress':>14}",
+        f"{row['num_robots']:>7} {100 * row['success_rate']:>7.1f}% "
+        f"{f'[{100 * lo:.1f}, {100 * hi:.1f}]%':>15} {'-' if t is None else f'{t:.1f} s':>8} "
+        f"{row['falls_per_robot']:>11.2f} "
+        f"{row['mean_progress_m']:>6.1f} / {row['course_length_m']:.1f} m",
+    ]
+    by_type = row.get("by_type")
+    if by_type:
+        levels = sorted({lv for v in by_type.values() for lv in v["levels"]})
+        lines.append("success % per type (rows) and level (columns)")
+        lines.append(f"{'':>8}" + "".join(f"{lv:>6}" for lv in levels))
+        for name, v in by_type.items():
+            cells = dict(zip(v["levels"], v["success_rate"], strict=True))
+            lines.append(
+                f"{name:>8}"
+                + "".join(
+                    f"{100 * cells[lv]:>6.0f}" if lv in cells else f"{'':>6}" for lv in levels
+                )
+            )
+    return "\n".join(lines)
+
+
+def _json_safe(x: Any) -> Any:
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_json_safe(v) for v in x]
+    return x
+
+
+def benchmark_setup(
+    config: TrainConfig,
+    benchmark: str = "rocky_field",
+    protocol: str = "report",
+    num_robots: int | None = None,
+    time_limit_s: float | None = None,
+    field_seed: int = 0,
+) -> tuple[CourseConfig, int, float]:
+    """(course, num_robots, time_limit_s) of a benchmark and protocol; None takes its default.
+
+    rocky_field: the protocol's robots, limit and fields (seeds field_seed, field_seed + 1, ...).
+    training_terrains: the run's training grid, robots from the tile origins (one per tile for
+    ``report``, at least 1000 in all for ``statistical``), the training episode length, and
+    success = the env's last waypoint reached.
+    """
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"protocol must be one of {tuple(PROTOCOLS)}, got {protocol!r}")
+    p = PROTOCOLS[protocol]
+    if benchmark == "rocky_field":
+        rows, cols = p.field_shape
+        seeds = (field_seed + np.arange(rows * cols)).reshape(rows, cols)
+        course = CourseConfig(field_seeds=tuple(tuple(r) for r in seeds.tolist()))
+        default_robots, default_limit = p.num_robots, p.time_limit_s
+    elif benchmark == "training_terrains":
+        course = CourseConfig(benchmark=benchmark, lane_span_m=0.0, goal_radius_m=0.0)
+        tiles = config.env.terrain.num_rows * config.env.terrain.num_cols
+        per_tile = 1 if protocol == "report" else -(-1000 // tiles)
+        default_robots, default_limit = tiles * per_tile, config.env.episode_length_s
+    else:
+        raise ValueError(f"benchmark must be one of {BENCHMARKS}, got {benchmark!r}")
+    num_robots = default_robots if num_robots is None else num_robots
+    time_limit_s = default_limit if time_limit_s is None else time_limit_s
+    return course, int(num_robots), float(time_limit_s)
+
+
+def run_benchmark(
+    run_dir: str | Path,
+    *,
+    benchmark: str = "rocky_field",
+    protocol: str = "report",
+    num_robots: int | None = None,
+    time_limit_s: float | None = None,
+    step: int | None = None,
+    seed: int = 0,
+    field_seed: int = 0,
+) -> dict[str, Any]:
+    """Loads a checkpoint, evaluates it and returns the JSON result row.
+
+    Raises:
+        FileNotFoundError, ValueError: bad run directory, step, config or checkpoint; the
+            message names the path and what is wrong.
+    """
+    cfg, step = load_config(run_dir, step)
+    course, num_robots, time_limit_s = benchmark_setup(
+        cfg, benchmark, protocol, num_robots, time_limit_s, field_seed
+    )
+    log.info("building %s course for %d robots", benchmark, num_robots)
+    evaluator = make_evaluator(cfg, course, num_robots, time_limit_s)
+    params = restore_params(run_dir, cfg, step, evaluator.course.env)
+    t0 = time.perf_counter()
+    outcome = jax.block_until_ready(
+        evaluate(params, cfg, jax.random.key(seed), num_robots, time_limit_s, course=course)
+    )
+    row = {
+        "benchmark": benchmark,
+        "protocol": protocol,
+        "checkpoint": str(run_dir),
+        "step": step,
+        "config": cfg.name,
+        "actor": cfg.network.actor,
+        "time_limit_s": time_limit_s,
+        "field_seeds": course.field_seeds if benchmark == "rocky_field" else None,
+        "goal_radius_m": course.goal_radius_m,
+        "seed": seed,
+        **summarize(outcome, evaluator.course),
+        "wall_s": time.perf_counter() - t0,  # compile + run
+        "device": str(jax.devices()[0].device_kind),
+    }
+    return _json_safe(row)
+
+
+_CLI_KEYS = {
+    "checkpoint": str,
+    "benchmark": str,
+    "protocol": str,
+    "num_robots": int,
+    "time_limit_s": float,
+    "step": int,
+    "seed": int,
+    "field_seed": int,
+    "out": str,
+}
+
+
+def parse_kv(argv: Sequence[str], keys: dict[str, type]) -> dict[str, Any]:
+    """Parses ``key=value`` items into ``{key: keys[key](value)}``; checkpoint= is required.
+
+    Raises:
+        ValueError: an unknown key (lists the valid ones), a bad value, or no checkpoint=.
+    """
+    args: dict[str, Any] = {}
+    for item in argv:
+        key, sep, value = item.partition("=")
+        if not sep or key not in keys:
+            raise ValueError(f"unknown argument {item!r}; valid keys: {', '.join(keys)}")
+        try:
+            args[key] = keys[key](value)
+        except ValueError:
+            raise ValueError(f"{key} must be {keys[key].__name__}, got {value!r}") from None
+    if "checkpoint" not in args:
+        raise ValueError("missing checkpoint=RUN_DIR (a run directory of mjx_parkour.train)")
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """CLI entry point; returns the exit code (2 for bad arguments or checkpoints)."""
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    # Our progress lines only: the root may already have a handler (importing orbax adds one),
+    # and INFO there would let orbax's own chatter through.
+    logging.getLogger("mjx_parkour").setLevel(logging.INFO)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if any(a in ("-h", "--help") for a in argv):
+        print(__doc__)
+        return 0
+    try:
+        args = parse_kv(argv, _CLI_KEYS)
+        out = args.pop("out", None)
+        row = run_benchmark(args.pop("checkpoint"), **args)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(format_table(row))
+    line = json.dumps(row)
+    print(line)
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        with open(out, "a") as f:
+            f.write(line + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,441 @@
+"""Videos and a top-down picture of a trained policy on an evaluation course.
+
+  MUJOCO_GL=egl python -m mjx_parkour.render checkpoint=RUN_DIR [benchmark=rocky_field]
+      [out=video.mp4] [gif=true] [png=course.png] [num_robots=3] [seconds=20] [step=N] [seed=S]
+      [field_seed=F] [width=640] [height=480] [fps=25]
+
+The trajectory is simulated by the jitted MJX rollout of ``mjx_parkour.evaluate`` (same course,
+lanes, deterministic policy and scoring, with the joint positions recorded), then replayed into
+C MuJoCo ``MjData`` and drawn with ``mujoco.Renderer`` from a camera that follows the robots;
+the other robots are added to the first one's scene with ``mjv_addGeoms``, each robot tinted
+with its colour in the picture. ``out=none`` skips the video and writes only the picture.
+
+OpenGL: MuJoCo reads ``MUJOCO_GL`` once, when it is first imported, so set it in the shell:
+
+- ``MUJOCO_GL=egl``: the GPU driver's EGL on NVIDIA machines; on CPU-only Debian/Ubuntu, Mesa's
+  (``apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri``).
+- ``MUJOCO_GL=osmesa``: Mesa software rendering (``apt-get install libosmesa6``).
+
+The MP4 is written with imageio-ffmpeg (``pip install imageio-ffmpeg``, which bundles an ffmpeg
+binary), the GIF with Pillow (half size, every other frame) and the PNG with matplotlib.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+import sys
+import warnings
+from collections.abc import Iterable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+import mujoco
+import numpy as np
+
+from envs import a1, terrain
+from mjx_parkour import evaluate
+
+log = logging.getLogger("mjx_parkour.render")
+
+_GL_HELP = (
+    "offscreen rendering needs an OpenGL backend chosen with MUJOCO_GL before Python starts: "
+    "MUJOCO_GL=egl (NVIDIA driver, or on CPU: apt-get install libegl1 libegl-mesa0 "
+    "libgl1-mesa-dri) or MUJOCO_GL=osmesa (apt-get install libosmesa6); "
+    "pass out=none to write only the PNG"
+)
+_FLOOR_RGBA = (0.72, 0.66, 0.56, 1.0)
+
+
+class RenderError(RuntimeError):
+    """Rendering or video writing is not possible here; the message says what to install."""
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Recording:
+    """A simulated evaluation: the course, every robot's joint positions and its outcome."""
+
+    course: evaluate.Course
+    qpos: np.ndarray  # [T, R, nq], row t after control step t + 1
+    outcome: evaluate.Outcome  # numpy leaves
+    ctrl_dt: float
+    goal_radius_m: float
+
+
+def simulate(
+    run_dir: str | Path,
+    *,
+    benchmark: str = "rocky_field",
+    num_robots: int = 3,
+    seconds: float = 20.0,
+    step: int | None = None,
+    seed: int = 0,
+    field_seed: int = 0,
+) -> Recording:
+    """Loads a checkpoint and records its robots on the course (report fields, given robots)."""
+    cfg, step = evaluate.load_config(run_dir, step)
+    course, num_robots, seconds = evaluate.benchmark_setup(
+        cfg, benchmark, "report", num_robots, seconds, field_seed
+    )
+    evaluator = evaluate.make_evaluator(cfg, course, num_robots, seconds, record=True)
+    params = evaluate.restore_params(run_dir, cfg, step, evaluator.course.env)
+    outcome, qpos = jax.device_get(evaluator(params, jax.random.key(seed)))
+    return Recording(
+        course=evaluator.course,
+        qpos=np.asarray(qpos),
+        outcome=jax.tree.map(np.asarray, outcome),
+        ctrl_dt=evaluator.scoring.ctrl_dt,
+        goal_radius_m=course.goal_radius_m,
+    )
+
+
+def robot_colors(num_robots: int) -> np.ndarray:
+    """[R, 4] RGBA per robot (matplotlib's tab10, repeating)."""
+    from matplotlib import colormaps
+
+    return np.asarray([colormaps["tab10"](r % 10) for r in range(num_robots)], np.float32)
+
+
+def _paths(xy: np.ndarray) -> np.ndarray:
+    """[T, R, 2] -> a copy with NaN at each step after a reset (a jump > 0.5 m): lines break."""
+    xy = np.array(xy, np.float64)
+    jump = np.linalg.norm(np.diff(xy, axis=0), axis=-1) > 0.5
+    xy[1:][jump] = np.nan
+    return xy
+
+
+def course_png(
+    tiles: terrain.TerrainGrid,
+    start_xy: np.ndarray,
+    goal_xy: np.ndarray,
+    path: str | Path,
+    *,
+    trajectories_xy: np.ndarray | None = None,
+    time_to_goal_s: np.ndarray | None = None,
+    goal_radius_m: float = 0.0,
+    dpi: int = 150,
+) -> None:
+    """Top-down picture of the course with starts, goals and trajectories.
+
+    Args:
+        tiles: the course grid (heights, and the rock fields' extents if any).
+        start_xy, goal_xy: [R, 2] lane starts and final goals.
+        path: output PNG.
+        trajectories_xy: [T, R, 2] base positions; lines break where a robot was reset.
+        time_to_goal_s: [R], inf where not reached (legend text).
+        goal_radius_m: drawn around each goal when > 0.
+        dpi: resolution.
+    """
+    from matplotlib import patches
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    cfg = tiles.cfg
+    nx, ny = tiles.heights_m.shape
+    h, border = cfg.horizontal_scale_m, cfg.border_m
+    rows, cols = tiles.origins.shape[:2]
+    x1, y1 = rows * cfg.tile_length_m, cols * cfg.tile_width_m
+    extent = (-border, (nx - 1) * h - border, -border, (ny - 1) * h - border)
+    fig = Figure(figsize=(10.0, max(2.5, 10.0 * y1 / x1) + 0.8))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    image = ax.imshow(tiles.heights_m.T, origin="lower", extent=extent, cmap="terrain")
+    fig.colorbar(image, ax=ax, label="height [m]", fraction=0.03)
+    if tiles.field_extent_m is not None:
+        for fx0, fx1, fy0, fy1 in tiles.field_extent_m.reshape(-1, 4):
+            ax.add_patch(
+                patches.Rectangle(
+                    (fx0, fy0), fx1 - fx0, fy1 - fy0, fill=False, ec="k", ls="--", lw=0.8
+                )
+            )
+    colors = robot_colors(len(start_xy))
+    for r, (start, goal) in enumerate(zip(start_xy, goal_xy, strict=True)):
+        label = None
+        if time_to_goal_s is not None and len(start_xy) <= 10:
+            t = time_to_goal_s[r]
+            label = f"robot {r}: " + (f"goal in {t:.1f} s" if np.isfinite(t) else "no goal")
+        if trajectories_xy is not None:
+            line = _paths(trajectories_xy[:, r])
+            ax.plot(line[:, 0], line[:, 1], "-", color=colors[r], lw=1.0, label=label)
+        ax.plot(*start, "o", color=colors[r], ms=4, mec="k", mew=0.5)
+        ax.plot(*goal, "*", color=colors[r], ms=9, mec="k", mew=0.5)
+        if goal_radius_m > 0:
+            ax.add_patch(patches.Circle(goal, goal_radius_m, fill=False, ec=colors[r], lw=0.8))
+    ax.set_xlim(-0.5, x1 + 0.5)
+    ax.set_ylim(-0.5, y1 + 0.5)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]  (o start, * goal, dashed: rock field)")
+    ax.set_ylabel("y [m]")
+    if ax.get_legend_handles_labels()[1]:
+        ax.legend(loc="upper left", fontsize=6, framealpha=0.8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+
+
+def mj_model(grid: terrain.TerrainGrid, robot: a1.RobotConfig) -> mujoco.MjModel:
+    """The C MuJoCo model of the A1 on a grid, as ``ParkourEnv`` builds it (no MJX compile)."""
+    hf = terrain.hfield_params(grid)
+    model = mujoco.MjModel.from_xml_string(a1.make_xml(robot, hf))
+    model.hfield_data[:] = hf["data"]
+    # Brighter than the training scene: a sand-coloured floor and a stronger headlight.
+    model.geom_rgba[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, a1.FLOOR_GEOM)] = _FLOOR_RGBA
+    model.vis.headlight.ambient[:] = 0.45
+    model.vis.headlight.diffuse[:] = 0.55
+    return model
+
+
+def _renderer(model: mujoco.MjModel, width: int, height: int) -> mujoco.Renderer:
+    model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
+    model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+    try:
+        return mujoco.Renderer(model, height, width)
+    except Exception as e:  # noqa: BLE001  (GLFW, EGL and OSMesa each raise their own types)
+        backend = os.environ.get("MUJOCO_GL", "") or "unset (glfw)"
+        raise RenderError(
+            f"MuJoCo could not create an OpenGL context (MUJOCO_GL={backend}): "
+            f"{type(e).__name__}: {e}; {_GL_HELP}"
+        ) from e
+
+
+def check_gl() -> None:
+    """Raises RenderError (naming the packages to install) unless offscreen rendering works."""
+    model = mujoco.MjModel.from_xml_string("<mujoco><worldbody/></mujoco>")
+    renderer = _renderer(model, 16, 16)
+    try:
+        renderer.render()
+    finally:
+        renderer.close()
+
+
+def _tint(scene: mujoco.MjvScene, first: int, rgba: np.ndarray) -> None:
+    for i in range(first, scene.ngeom):
+        if scene.geoms[i].category == mujoco.mjtCatBit.mjCAT_DYNAMIC:
+            scene.geoms[i].rgba[:] = rgba
+
+
+def render_frames(
+    model: mujoco.MjModel,
+    qpos: np.ndarray,
+    *,
+    every: int = 2,
+    width: int = 640,
+    height: int = 480,
+) -> Iterator[np.ndarray]:
+    """Replays every ``every``-th step of all robots into one view that follows them.
+
+    Args:
+        model: C model of one robot on the course (``mj_model``).
+        qpos: [T, R, nq] joint positions.
+        every: step stride between frames.
+        width, height: pixels.
+    Yields:
+        [height, width, 3] uint8 frames, one per ``every`` steps.
+    Raises:
+        RenderError: no OpenGL context could be made (on the first frame).
+    """
+    renderer = _renderer(model, width, height)
+    datas = [mujoco.MjData(model) for _ in range(qpos.shape[1])]
+    colors = robot_colors(qpos.shape[1])
+    option, perturb = mujoco.MjvOption(), mujoco.MjvPerturb()
+    camera = mujoco.MjvCamera()
+    camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+    camera.azimuth, camera.elevation = 45.0, -25.0  # behind the robots' left, looking along +x
+    lookat = distance = None
+    try:
+        for t in range(0, qpos.shape[0], every):
+            for data, q in zip(datas, qpos[t], strict=True):
+                data.qpos[:] = q
+                mujoco.mj_kinematics(model, data)
+            base = qpos[t, :, :3]
+            spread = float(np.ptp(base[:, :2], axis=0).max())
+            # Exponential smoothing keeps the view steady when a fallen robot restarts.
+            lookat = base.mean(0) if lookat is None else lookat + 0.1 * (base.mean(0) - lookat)
+            want = float(np.clip(2.5 + 1.2 * spread, 3.0, 12.0))
+            distance = want if distance is None else distance + 0.1 * (want - distance)
+            camera.lookat[:], camera.distance = lookat, distance
+            renderer.update_scene(datas[0], camera=camera)
+            _tint(renderer.scene, 0, colors[0])
+            for r in range(1, len(datas)):
+                first = renderer.scene.ngeom
+                mujoco.mjv_addGeoms(
+                    model, datas[r], option, perturb, mujoco.mjtCatBit.mjCAT_DYNAMIC, renderer.scene
+                )
+                _tint(renderer.scene, first, colors[r])
+            yield renderer.render().copy()
+    finally:
+        renderer.close()
+
+
+def _mp4_writer(path: Path, width: int, height: int, fps: float):
+    try:
+        import imageio_ffmpeg
+    except ImportError as e:
+        raise RenderError(
+            "writing MP4 needs imageio-ffmpeg: pip install imageio-ffmpeg "
+            "(or pass gif=true out=none for a GIF only)"
+        ) from e
+    with warnings.catch_warnings():
+        # JAX warns on every fork; the child execs ffmpeg at once and never touches JAX.
+        warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called")
+        writer = imageio_ffmpeg.write_frames(
+            str(path),
+            (width, height),
+            fps=fps,
+            codec="libx264",
+            pix_fmt_out="yuv420p",
+            macro_block_size=2,
+            output_params=["-loglevel", "error"],
+        )
+        writer.send(None)  # starts ffmpeg
+    return writer
+
+
+def write_video(
+    frames: Iterable[np.ndarray],
+    fps: float,
+    *,
+    mp4_path: str | Path | None = None,
+    gif_path: str | Path | None = None,
+) -> int:
+    """Streams frames into an H.264 MP4 (imageio-ffmpeg) and/or a GIF (Pillow).
+
+    The GIF has half the size and every other frame, since GIFs of full videos get large.
+
+    Args:
+        frames: [H, W, 3] uint8 images (even H and W for the MP4).
+        fps: frames per second of the input.
+        mp4_path, gif_path: outputs; None skips one.
+    Returns:
+        The number of frames read.
+    """
+    from PIL import Image
+
+    writer, gif, count = None, [], 0
+    try:
+        for count, frame in enumerate(frames, start=1):
+            if mp4_path is not None:
+                if writer is None:
+                    writer = _mp4_writer(Path(mp4_path), frame.shape[1], frame.shape[0], fps)
+                writer.send(np.ascontiguousarray(frame))
+            if gif_path is not None and count % 2 == 1:
+                gif.append(Image.fromarray(frame).reduce(2))
+    finally:
+        if writer is not None:
+            writer.close()
+    if gif_path is not None and gif:
+        duration_ms = round(2000 / fps)
+        gif[0].save(gif_path, save_all=True, append_images=gif[1:], loop=0, duration=duration_ms)
+    return count
+
+
+def active_steps(recording: Recording) -> int:
+    """Steps until every robot has reached its goal (plus 1 s), or all steps."""
+    t = recording.outcome.time_to_goal_s
+    total = recording.qpos.shape[0]
+    if not np.isfinite(t).all():
+        return total
+    return min(total, int(round((float(t.max()) + 1.0) / recording.ctrl_dt)))
+
+
+_CLI_KEYS = {
+    "checkpoint": str,
+    "benchmark": str,
+    "out": str,
+    "gif": str,
+    "png": str,
+    "num_robots": int,
+    "seconds": float,
+    "step": int,
+    "seed": int,
+    "field_seed": int,
+    "width": int,
+    "height": int,
+    "fps": float,
+}
+
+
+def parse_args(argv: Sequence[str]) -> dict[str, Any]:
+    """Parses ``key=value`` arguments (see the module doc); ValueError names the bad one."""
+    args = evaluate.parse_kv(argv, _CLI_KEYS)
+    gif = args.get("gif", "false").lower()
+    if gif not in ("true", "false", "1", "0"):
+        raise ValueError(f"gif must be true or false, got {args['gif']!r}")
+    args["gif"] = gif in ("true", "1")
+    out = args.get("out", "video.mp4")
+    args["out"] = None if out.lower() == "none" else Path(out)
+    default_png = (args["out"] or Path("course.mp4")).with_suffix(".png")
+    args["png"] = Path(args.get("png", default_png))
+    for key in ("width", "height"):  # yuv420p needs even sizes
+        args[key] = 2 * (args.get(key, 640 if key == "width" else 480) // 2)
+        if args[key] < 16:
+            raise ValueError(f"{key} must be >= 16, got {args[key]}")
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """CLI entry point; returns the exit code (2 for bad arguments, checkpoints or no GL)."""
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    # Our progress lines only: the root may already have a handler (importing orbax adds one),
+    # and INFO there would let orbax's own chatter through.
+    logging.getLogger("mjx_parkour").setLevel(logging.INFO)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if any(a in ("-h", "--help") for a in argv):
+        print(__doc__)
+        return 0
+    try:
+        args = parse_args(argv)
+        video = args["out"] is not None or args["gif"]
+        if video:
+            check_gl()  # before the minute-long simulation
+        rec = simulate(
+            args["checkpoint"],
+            benchmark=args.get("benchmark", "rocky_field"),
+            num_robots=args.get("num_robots", 3),
+            seconds=args.get("seconds", 20.0),
+            step=args.get("step"),
+            seed=args.get("seed", 0),
+            field_seed=args.get("field_seed", 0),
+        )
+        for path in (args["png"], args["out"]):
+            if path is not None:
+                path.parent.mkdir(parents=True, exist_ok=True)
+        lanes = rec.course.lanes
+        course_png(
+            rec.course.tiles,
+            np.asarray(lanes.start_xy),
+            np.asarray(lanes.goal_xy),
+            args["png"],
+            trajectories_xy=rec.qpos[:, :, :2],
+            time_to_goal_s=rec.outcome.time_to_goal_s,
+            goal_radius_m=rec.goal_radius_m,
+        )
+        log.info("wrote %s", args["png"])
+        if video:
+            every = max(1, round(1.0 / (args.get("fps", 25.0) * rec.ctrl_dt)))
+            model = mj_model(rec.course.env.grid, rec.course.env.cfg.robot)
+            frames = render_frames(
+                model,
+                rec.qpos[: active_steps(rec)],
+                every=every,
+                width=args["width"],
+                height=args["height"],
+            )
+            gif_path = (args["out"] or args["png"]).with_suffix(".gif") if args["gif"] else None
+            count = write_video(
+                frames, 1.0 / (every * rec.ctrl_dt), mp4_path=args["out"], gif_path=gif_path
+            )
+            log.info(
+                "wrote %d frames to %s",
+                count,
+                ", ".join(str(p) for p in (args["out"], gif_path) if p is not None),
+            )
+    except (FileNotFoundError, ValueError, RenderError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,239 @@
+"""mjx_parkour.evaluate: scoring rules, the rocky course, a zero-action policy, compile count, CLI.
+
+One smoke-config evaluator (2 robots, 1 s) is compiled once for the module and shared.
+"""
+
+import dataclasses
+import json
+import re
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from agents import ppo
+from configs import smoke
+from envs import terrain, wrappers
+from mjx_parkour import checkpoint, evaluate, train
+
+NUM_ROBOTS = 2
+TIME_LIMIT_S = 1.0  # 50 control steps
+
+
+def _lanes(num_robots: int) -> evaluate.Lanes:
+    return evaluate.Lanes(
+        start_xy=jnp.tile(jnp.array([[1.0, 2.0]]), (num_robots, 1)),
+        goal_xy=jnp.tile(jnp.array([[13.0, 2.0]]), (num_robots, 1)),
+        y_bounds=jnp.tile(jnp.array([[0.0, 4.0]]), (num_robots, 1)),
+    )
+
+
+def test_success_detection_on_synthetic_trajectories():
+    scoring = evaluate.Scoring(goal_radius_m=0.3, ctrl_dt=0.02, limit_steps=50)
+    steps, robots = 60, 7
+    xy = np.tile(np.array([1.0, 2.0]), (steps, robots, 1))
+    fell = np.zeros((steps, robots), bool)
+    last_waypoint = np.zeros((steps, robots), bool)
+    xy[9:, 0] = (13.0 - 0.29, 2.0)  # just inside the radius at step 10 ...
+    fell[19, 0] = True  # ... then falls: already finished, so it does not count
+    xy[9:, 1] = (13.0 - 0.31, 2.0)  # just outside
+    xy[49:, 2] = (13.0, 2.0)  # at the goal on the last step of the limit
+    xy[50:, 3] = (13.0, 2.0)  # one step after the limit
+    xy[29, 4], fell[29, 4] = (13.0, 2.0), True  # tumbles into the goal: a fall, not a success
+    xy[4, 5] = (7.0, 4.2)  # leaves the tile sideways for one step
+    xy[19:, 6], last_waypoint[19:, 6] = (12.0, 2.0), True  # the env's last-waypoint truncation
+
+    out = evaluate.score_trajectory(
+        jnp.asarray(xy), jnp.asarray(fell), jnp.asarray(last_waypoint), _lanes(robots), scoring
+    )
+    out = jax.tree.map(np.asarray, out)
+    np.testing.assert_array_equal(out.success, [True, False, True, False, False, False, True])
+    np.testing.assert_allclose(out.time_to_goal_s[[0, 2, 6]], [0.2, 1.0, 0.4], rtol=1e-6)
+    assert np.isinf(out.time_to_goal_s[[1, 3, 4, 5]]).all()
+    np.testing.assert_array_equal(out.falls, [0, 0, 0, 0, 1, 0, 0])
+    np.testing.assert_array_equal(out.exits, [0, 0, 0, 0, 0, 1, 0])
+    np.testing.assert_allclose(out.progress_m[[0, 1, 3, 4, 5]], [11.71, 11.69, 0, 0, 0], atol=1e-5)
+
+
+@pytest.mark.parametrize(
+    ("k", "n", "lo", "hi"),
+    [
+        (0, 10, 0.0, 0.2775),
+        (3, 10, 0.1078, 0.6032),
+        (50, 100, 0.4038, 0.5962),
+        (10, 10, 0.7225, 1.0),
+    ],
+)
+def test_wilson_interval_known_values(k, n, lo, hi):
+    got = evaluate.wilson_interval(k, n)
+    np.testing.assert_allclose(got, (lo, hi), atol=1e-4)
+    assert (got[0] == 0.0) == (k == 0) and (got[1] == 1.0) == (k == n)
+
+
+def test_rocky_course_fixed_by_seed_lanes_cross_the_field():
+    cfg = smoke.get_config()
+    course, robots, limit = evaluate.benchmark_setup(cfg, "rocky_field", "report")
+    assert (robots, limit, course.field_seeds) == (10, 75.0, ((0,),))
+    stat, robots, _ = evaluate.benchmark_setup(cfg, "rocky_field", "statistical", field_seed=5)
+    assert robots >= 1000 and len({s for row in stat.field_seeds for s in row}) == 32
+    assert min(min(row) for row in stat.field_seeds) == 5
+
+    tiles = evaluate.course_tiles(course, cfg.env.terrain)
+    again = evaluate.course_tiles(course, cfg.env.terrain)
+    other = evaluate.course_tiles(dataclasses.replace(course, field_seeds=((1,),)), cfg.env.terrain)
+    np.testing.assert_array_equal(tiles.heights_m, again.heights_m)
+    assert not np.array_equal(tiles.heights_m, other.heights_m)
+    # Never a training type, and not in the grid the policies train on.
+    assert set(tiles.col_names) == {"rocky"} and "rocky" not in cfg.env.terrain.types
+    assert (terrain.build_grid(cfg.env.terrain).col_types >= 0).all()
+
+    offsets = np.linspace(-1.0, 1.0, 10)
+    grid = evaluate.lane_grid(tiles, np.zeros((10, 2), int), offsets)
+    x0, x1, y0, y1 = tiles.field_extent_m[0, 0]
+    starts, goals = grid.origins[0, :, :2], grid.final_goals[0]
+    np.testing.assert_allclose(starts[:, 1], 2.0 + offsets, atol=1e-6)
+    np.testing.assert_allclose(goals[:, 1], starts[:, 1])  # straight lanes along x
+    assert (starts[:, 0] < x0).all() and (goals[:, 0] > x1).all()
+    assert ((goals[:, 1] > y0) & (goals[:, 1] < y1)).all()
+    h, border = cfg.env.terrain.horizontal_scale_m, cfg.env.terrain.border_m
+    ix = slice(round((x0 + border) / h), round((x1 + border) / h))
+    for y in starts[:, 1]:  # every lane's 0.3 m wide corridor crosses rocks
+        iy = slice(round((y - 0.15 + border) / h), round((y + 0.15 + border) / h))
+        assert tiles.heights_m[ix, iy].max() > 0.1
+        start_cell = round((starts[0, 0] + border) / h), round((y + border) / h)
+        assert abs(tiles.heights_m[start_cell]) <= 0.06 + 1e-6  # flat start: roughness only
+
+
+def test_training_terrains_setup_and_table():
+    cfg = smoke.get_config()
+    course, robots, limit = evaluate.benchmark_setup(cfg, "training_terrains", "report")
+    assert (robots, limit, course.goal_radius_m) == (10, cfg.env.episode_length_s, 0.0)
+    assert evaluate.benchmark_setup(cfg, "training_terrains", "statistical")[1] >= 1000
+    tiles = evaluate.course_tiles(course, cfg.env.terrain)
+    tile_ij = np.array([[0, 0], [0, 0], [1, 0], [1, 4], [0, 3]])
+    success = np.array([True, False, True, False, True])
+    table = evaluate.per_type_level(success, tiles, tile_ij)
+    first, last, fourth = tiles.col_names[0], tiles.col_names[4], tiles.col_names[3]
+    assert table[first] == {"levels": [0, 1], "success_rate": [0.5, 1.0], "num_robots": [2, 1]}
+    assert table[last]["success_rate"] == [0.0] and table[fourth]["success_rate"] == [1.0]
+    with pytest.raises(ValueError, match="benchmark must be one of"):
+        evaluate.benchmark_setup(cfg, "stairs")
+    with pytest.raises(ValueError, match="protocol must be one of"):
+        evaluate.benchmark_setup(cfg, "rocky_field", "quick")
+
+
+@dataclasses.dataclass
+class _Fixture:
+    cfg: object
+    evaluator: evaluate.Evaluator
+    params: dict
+    zero_params: dict
+
+
+@pytest.fixture(scope="module")
+def smoke_eval() -> _Fixture:
+    cfg = smoke.get_config()
+    evaluator = evaluate.make_evaluator(cfg, evaluate.CourseConfig(), NUM_ROBOTS, TIME_LIMIT_S)
+    params = ppo.init_agent(evaluator.networks, jax.random.key(0), cfg.ppo).params
+    # Every actor weight zero: experts, gate and encoders output 0, so the action is 0.
+    zero = dict(params, actor=jax.tree.map(jnp.zeros_like, params["actor"]))
+    return _Fixture(cfg=cfg, evaluator=evaluator, params=params, zero_params=zero)
+
+
+@pytest.mark.slow
+def test_zero_action_policy_scores_zero(smoke_eval):
+    obs = jax.random.normal(jax.random.key(1), (NUM_ROBOTS, 753))
+    action = ppo.act_deterministic(smoke_eval.evaluator.networks, smoke_eval.zero_params, obs)
+    np.testing.assert_array_equal(action, 0.0)
+    out = evaluate.evaluate(
+        smoke_eval.zero_params, smoke_eval.cfg, jax.random.key(2), NUM_ROBOTS, TIME_LIMIT_S
+    )
+    assert out.success.shape == (NUM_ROBOTS,) and not out.success.any()
+    assert np.isinf(np.asarray(out.time_to_goal_s)).all()
+    np.testing.assert_array_equal(out.falls, 0)  # it stands at its start
+    assert float(out.progress_m.max()) < 0.3
+    row = evaluate.summarize(out, smoke_eval.evaluator.course)
+    assert row["success_rate"] == 0.0 and row["ci95"][0] == 0.0 and row["course_length_m"] == 12.0
+
+
+@pytest.mark.slow
+def test_rollout_resets_exits_freezes_finishers_and_compiles_once(smoke_eval):
+    ev = smoke_eval.evaluator
+    lanes = ev.course.lanes
+    # Robot 0's goal is its own start (done at step 1); robot 1's tile excludes its start, so
+    # every step is an exit followed by a reset to the start.
+    lanes = lanes.replace(
+        goal_xy=lanes.goal_xy.at[0].set(lanes.start_xy[0]),
+        y_bounds=lanes.y_bounds.at[1].set(jnp.array([10.0, 11.0])),
+    )
+    args = jax.device_put((smoke_eval.params, jax.random.key(3), lanes), jax.devices()[0])
+    out, _ = ev.run(*args)
+    np.testing.assert_array_equal(out.success, [True, False])
+    np.testing.assert_allclose(out.time_to_goal_s[0], ev.scoring.ctrl_dt, rtol=1e-6)
+    np.testing.assert_array_equal(out.exits, [0, ev.scoring.limit_steps])
+    evaluate.evaluate(
+        smoke_eval.params, smoke_eval.cfg, jax.random.key(4), NUM_ROBOTS, TIME_LIMIT_S
+    )
+    evaluate.evaluate(smoke_eval.zero_params, smoke_eval.cfg, jax.random.key(5), 2, 1.0)
+    assert ev.run._cache_size() == 1
+
+
+def _save_fresh_run(run_dir: Path, cfg, saved_cfg, env) -> dict:
+    """A checkpoint of an untrained Carry (env state zeros) without compiling the env."""
+    agent = ppo.init_agent(train.make_networks(cfg), jax.random.key(7), cfg.ppo)
+    shapes = jax.eval_shape(lambda k: wrappers.reset(env, k, cfg.env.num_envs), jax.random.key(0))
+
+    def concrete(s):
+        if jax.dtypes.issubdtype(s.dtype, jax.dtypes.prng_key):
+            return jax.random.split(jax.random.key(0), s.shape[0])
+        return jnp.zeros(s.shape, s.dtype)
+
+    carry = train.Carry(
+        agent=agent,
+        env_state=jax.tree.map(concrete, shapes),
+        key=jax.random.key(1),
+        iteration=jnp.zeros((), jnp.int32),
+    )
+    checkpoint.save(run_dir, 0, carry, saved_cfg)
+    return agent.params
+
+
+@pytest.mark.slow
+def test_checkpoint_restore_cli_and_bad_checkpoints(smoke_eval, tmp_path, capsys):
+    cfg, env = smoke_eval.cfg, smoke_eval.evaluator.course.env
+    run_dir = tmp_path / "run"
+    saved = _save_fresh_run(run_dir, cfg, cfg, env)
+    loaded_cfg, step = evaluate.load_config(run_dir)
+    assert (loaded_cfg, step) == (cfg, 0)
+    restored = evaluate.restore_params(run_dir, loaded_cfg, step, env)
+    for a, b in zip(jax.tree.leaves(saved), jax.tree.leaves(restored), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+    out = tmp_path / "results.jsonl"
+    argv = [f"checkpoint={run_dir}", f"num_robots={NUM_ROBOTS}", f"time_limit_s={TIME_LIMIT_S}"]
+    assert evaluate.main([*argv, f"out={out}"]) == 0
+    row = json.loads(out.read_text().splitlines()[-1])
+    assert row["benchmark"] == "rocky_field" and row["step"] == 0 and row["num_robots"] == 2
+    assert row["field_seeds"] == [[0]] and 0.0 <= row["success_rate"] <= 1.0
+    assert "rocky_field / report" in capsys.readouterr().out
+    assert smoke_eval.evaluator.run._cache_size() == 1  # the CLI reused the compiled rollout
+
+    other = dataclasses.replace(cfg, network=dataclasses.replace(cfg.network, actor_hidden=(32,)))
+    mismatched = tmp_path / "mismatched"
+    _save_fresh_run(mismatched, cfg, other, env)  # arrays of cfg, config of `other`
+    (tmp_path / "empty").mkdir()
+    cases = [
+        ([f"checkpoint={tmp_path / 'missing'}"], "'.*missing' does not exist"),
+        ([f"checkpoint={tmp_path / 'empty'}"], "no checkpoints in '.*empty/checkpoints'"),
+        ([*argv, "step=7"], "no checkpoint step 7 in .*; available steps: 0"),
+        ([f"checkpoint={mismatched}", *argv[1:]], "does not match the target state .*actor"),
+        (["num_robots=2"], "missing checkpoint=RUN_DIR"),
+        ([*argv, "robots=3"], "unknown argument 'robots=3'; valid keys: checkpoint"),
+        ([*argv, "benchmark=stairs"], "benchmark must be one of"),
+    ]
+    for args, message in cases:
+        capsys.readouterr()
+        assert evaluate.main(args) == 2, args
+        assert re.search(message, capsys.readouterr().err), args
