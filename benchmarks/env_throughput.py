@@ -51,15 +51,31 @@ def rollout_fn(step_fn, num_envs: int, action_size: int, unroll: int):
     return jax.jit(run, donate_argnums=0)
 
 
-def measure(name: str, variant: str, state, step_fn, num_envs: int, action_size: int,
-            unroll: int, substeps: int, **extra) -> dict:
+def measure(
+    name: str,
+    variant: str,
+    state,
+    step_fn,
+    num_envs: int,
+    action_size: int,
+    unroll: int,
+    substeps: int,
+    **extra,
+) -> dict:
     fn = rollout_fn(step_fn, num_envs, action_size, unroll)
     compile_s, per_call, retraced, _ = common.time_jitted(fn, state, jax.random.key(1))
     sps = num_envs * unroll / per_call
     return common.row(
-        name, variant=variant, num_envs=num_envs, unroll=unroll, substeps=substeps,
-        env_steps_per_s=round(sps), physics_steps_per_s=round(sps * substeps),
-        compile_s=round(compile_s, 2), retraced=retraced, peak_mem_gb=common.peak_memory_gb(),
+        name,
+        variant=variant,
+        num_envs=num_envs,
+        unroll=unroll,
+        substeps=substeps,
+        env_steps_per_s=round(sps),
+        physics_steps_per_s=round(sps * substeps),
+        compile_s=round(compile_s, 2),
+        retraced=retraced,
+        peak_mem_gb=common.peak_memory_gb(),
         **extra,
     )
 
@@ -72,9 +88,19 @@ def parkour(num_envs: int, variant: str, unroll: int, rows: int, cols: int) -> d
     env = parkour_env.ParkourEnv(cfg)
     state = jax.jit(lambda k: wrappers.reset(env, k, num_envs))(jax.random.key(0))
     step = lambda s, a: wrappers.step(env, s, a)[0]  # noqa: E731
-    return measure("a1_parkour", variant, state, step, num_envs, 12, unroll, cfg.decimation,
-                   obs_size=int(state.obs.shape[-1]), hfield=list(env.grid.heights_m.shape),
-                   num_contacts=env.num_contacts)
+    return measure(
+        "a1_parkour",
+        variant,
+        state,
+        step,
+        num_envs,
+        12,
+        unroll,
+        cfg.decimation,
+        obs_size=int(state.obs.shape[-1]),
+        hfield=list(env.grid.heights_m.shape),
+        num_contacts=env.num_contacts,
+    )
 
 
 def _placeholder_menagerie_meshes() -> None:
@@ -85,7 +111,8 @@ def _placeholder_menagerie_meshes() -> None:
     assets = Path(mjx_env.MENAGERIE_PATH) / "unitree_go1" / "assets"
     assets.mkdir(parents=True, exist_ok=True)
     tetra = (
-        "solid t\n" + "".join(
+        "solid t\n"
+        + "".join(
             f"facet normal 0 0 0\nouter loop\n{a}\n{b}\n{c}\nendloop\nendfacet\n"
             for a, b, c in [
                 ("vertex 0 0 0", "vertex 0.01 0 0", "vertex 0 0.01 0"),
@@ -93,7 +120,8 @@ def _placeholder_menagerie_meshes() -> None:
                 ("vertex 0 0 0", "vertex 0 0.01 0", "vertex 0 0 0.01"),
                 ("vertex 0.01 0 0", "vertex 0 0 0.01", "vertex 0 0.01 0"),
             ]
-        ) + "endsolid t\n"
+        )
+        + "endsolid t\n"
     )
     for name in ("trunk", "hip", "thigh_mirror", "calf", "thigh"):
         path = assets / f"{name}.stl"
@@ -110,19 +138,32 @@ def playground_go1(num_envs: int, unroll: int) -> dict:
     keys = jax.random.split(jax.random.key(0), num_envs)
     state = jax.jit(env.reset)(keys)
     substeps = int(round(env.unwrapped._config.ctrl_dt / env.unwrapped._config.sim_dt))
-    return measure("playground_go1_rough", "impl=jax", state, env.step, num_envs, env.action_size,
-                   unroll, substeps, obs_size=int(jnp.size(state.obs["state"][0])))
+    return measure(
+        "playground_go1_rough",
+        "impl=jax",
+        state,
+        env.step,
+        num_envs,
+        env.action_size,
+        unroll,
+        substeps,
+        obs_size=int(jnp.size(state.obs["state"][0])),
+    )
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--envs", type=int, nargs="+", default=[1024, 4096, 8192])
     p.add_argument("--variants", nargs="+", default=["default"], choices=list(VARIANTS))
-    p.add_argument("--variant-envs", type=int, default=8192, help="num_envs for non-default variants")
+    p.add_argument(
+        "--variant-envs", type=int, default=8192, help="num_envs for non-default variants"
+    )
     p.add_argument("--unroll", type=int, default=100)
     p.add_argument("--rows", type=int, default=10)
     p.add_argument("--cols", type=int, default=40)
-    p.add_argument("--peer", action="store_true", help="also run Playground Go1JoystickRoughTerrain")
+    p.add_argument(
+        "--peer", action="store_true", help="also run Playground Go1JoystickRoughTerrain"
+    )
     p.add_argument("--out", default=None)
     args = p.parse_args()
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
@@ -134,8 +175,10 @@ def main() -> None:
             common.emit(playground_go1(n, args.unroll), args.out)
     for variant in args.variants:
         if variant != "default":
-            common.emit(parkour(args.variant_envs, variant, args.unroll, args.rows, args.cols),
-                        args.out)
+            common.emit(
+                parkour(args.variant_envs, variant, args.unroll, args.rows, args.cols), args.out
+            )
+
 
 if __name__ == "__main__":
     main()

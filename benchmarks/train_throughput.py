@@ -31,9 +31,11 @@ def parkour_train(name: str, num_envs: int, iterations: int, rows: int, cols: in
     cfg, _ = config.load([f"config={name}"])
     cfg = dataclasses.replace(
         cfg,
-        env=dataclasses.replace(cfg.env, num_envs=num_envs,
-                                terrain=dataclasses.replace(cfg.env.terrain, num_rows=rows,
-                                                            num_cols=cols)),
+        env=dataclasses.replace(
+            cfg.env,
+            num_envs=num_envs,
+            terrain=dataclasses.replace(cfg.env.terrain, num_rows=rows, num_cols=cols),
+        ),
         iterations_per_chunk=iterations,
         num_iterations=iterations,
         checkpoint_every=iterations,
@@ -46,11 +48,19 @@ def parkour_train(name: str, num_envs: int, iterations: int, rows: int, cols: in
     losses = {k: float(jnp.mean(v)) for k, v in out[1].items() if k.startswith("loss/")}
     sps = iterations * cfg.batch_size / per_call
     return common.row(
-        "a1_parkour_train", config=name, actor=cfg.network.actor, num_envs=num_envs,
-        unroll=cfg.unroll_length, iterations=iterations, epochs=cfg.ppo.num_epochs,
-        minibatches=cfg.ppo.num_minibatches, env_steps_per_s=round(sps),
-        iteration_s=round(per_call / iterations, 4), compile_s=round(compile_s, 2),
-        retraced=retraced, peak_mem_gb=common.peak_memory_gb(),
+        "a1_parkour_train",
+        config=name,
+        actor=cfg.network.actor,
+        num_envs=num_envs,
+        unroll=cfg.unroll_length,
+        iterations=iterations,
+        epochs=cfg.ppo.num_epochs,
+        minibatches=cfg.ppo.num_minibatches,
+        env_steps_per_s=round(sps),
+        iteration_s=round(per_call / iterations, 4),
+        compile_s=round(compile_s, 2),
+        retraced=retraced,
+        peak_mem_gb=common.peak_memory_gb(),
         finite_losses=all(v == v for v in losses.values()),
     )
 
@@ -102,9 +112,13 @@ def brax_ppo_go1(num_envs: int) -> dict:
         **params,
     )
     return common.row(
-        "brax_ppo_go1_rough", num_envs=num_envs, env_steps_per_s=round(sps[-1]) if sps else None,
-        sps_per_epoch=[round(s) for s in sps], wall_s=round(time.perf_counter() - t0, 1),
-        unroll=params["unroll_length"], minibatches=params["num_minibatches"],
+        "brax_ppo_go1_rough",
+        num_envs=num_envs,
+        env_steps_per_s=round(sps[-1]) if sps else None,
+        sps_per_epoch=[round(s) for s in sps],
+        wall_s=round(time.perf_counter() - t0, 1),
+        unroll=params["unroll_length"],
+        minibatches=params["num_minibatches"],
         epochs=params["num_updates_per_batch"],
     )
 

@@ -10,7 +10,9 @@ def get_config() -> config.TrainConfig:
     return config.TrainConfig(
         name="moe_dense",
         env=parkour_env.EnvConfig(num_envs=2048),
-        network=networks.NetworkConfig(actor="moe", num_experts=5, top_k=None, importance_coef=0.01),
+        network=networks.NetworkConfig(
+            actor="moe", num_experts=5, top_k=None, importance_coef=0.01
+        ),
         ppo=ppo.PPOConfig(num_epochs=8, num_minibatches=1, schedule="fixed", clip_value_loss=False),
         num_iterations=6000,
     )

@@ -11,7 +11,8 @@ def get_config() -> config.TrainConfig:
         name="moe_sparse",
         env=parkour_env.EnvConfig(num_envs=2048),
         network=networks.NetworkConfig(actor="moe", num_experts=5, top_k=2, importance_coef=0.01),
-        ppo=ppo.PPOConfig(num_epochs=8, num_minibatches=4, schedule="fixed", clip_value_loss=False,
-                          dual_clip=3.0),
+        ppo=ppo.PPOConfig(
+            num_epochs=8, num_minibatches=4, schedule="fixed", clip_value_loss=False, dual_clip=3.0
+        ),
         num_iterations=6000,
     )

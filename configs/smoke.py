@@ -8,9 +8,14 @@ from mjx_parkour import config
 def get_config() -> config.TrainConfig:
     return config.TrainConfig(
         name="smoke",
-        env=parkour_env.EnvConfig(num_envs=32, terrain=terrain.TerrainConfig(num_rows=2, num_cols=5)),
+        env=parkour_env.EnvConfig(
+            num_envs=32, terrain=terrain.TerrainConfig(num_rows=2, num_cols=5)
+        ),
         network=networks.NetworkConfig(
-            actor="moe", num_experts=3, actor_hidden=(64, 64), critic_hidden=(64, 64),
+            actor="moe",
+            num_experts=3,
+            actor_hidden=(64, 64),
+            critic_hidden=(64, 64),
             gate_hidden=(32,),
         ),
         ppo=ppo.PPOConfig(num_epochs=2, num_minibatches=2),

@@ -22,8 +22,8 @@ TRUNK_GEOM = "trunk"
 # The trunk box as four spheres of its half-height: box-heightfield collisions (SAT against
 # 2 x 10 x 10 prisms) made the whole physics step about 30x slower in MJX-JAX on CPU.
 TRUNK_SPHERES = tuple(
-    (f"trunk_{i}", (x, y, 0.0)) for i, (x, y) in enumerate(
-        [(-0.033, -0.04), (-0.033, 0.04), (0.233, -0.04), (0.233, 0.04)])
+    (f"trunk_{i}", (x, y, 0.0))
+    for i, (x, y) in enumerate([(-0.033, -0.04), (-0.033, 0.04), (0.233, -0.04), (0.233, 0.04)])
 )
 TRUNK_SPHERE_RADIUS = 0.057
 THIGH_GEOMS = tuple(f"{leg}_thigh" for leg in LEGS)
@@ -73,7 +73,9 @@ class RobotConfig:
         if not 0.0 < self.sim_dt <= 0.02:
             raise ValueError(f"robot.sim_dt must be in (0, 0.02] s, got {self.sim_dt}")
         if self.trunk_shape not in ("spheres", "box"):
-            raise ValueError(f"robot.trunk_shape must be 'spheres' or 'box', got {self.trunk_shape!r}")
+            raise ValueError(
+                f"robot.trunk_shape must be 'spheres' or 'box', got {self.trunk_shape!r}"
+            )
         if self.solver_iterations < 1 or self.ls_iterations < 1:
             raise ValueError("robot.solver_iterations and robot.ls_iterations must be >= 1")
         if self.armature < 0.0 or self.foot_friction <= 0.0:
@@ -81,24 +83,48 @@ class RobotConfig:
 
 
 # (mass, com, fullinertia ixx iyy izz ixy ixz iyz) per link, from the URDF.
-_TRUNK = (4.714, (0.012728, 0.002186, 0.000515),
-          (0.01683993, 0.056579028, 0.064713601, 8.3902e-05, 0.000597679, 2.5134e-05))
+_TRUNK = (
+    4.714,
+    (0.012728, 0.002186, 0.000515),
+    (0.01683993, 0.056579028, 0.064713601, 8.3902e-05, 0.000597679, 2.5134e-05),
+)
 _HIP = {
-    "FR": (0.696, (-0.003311, -0.000635, 3.1e-05),
-           (0.000469246, 0.00080749, 0.000552929, 9.409e-06, -3.42e-07, 4.66e-07)),
-    "FL": (0.696, (-0.003311, 0.000635, 3.1e-05),
-           (0.000469246, 0.00080749, 0.000552929, -9.409e-06, -3.42e-07, -4.66e-07)),
-    "RR": (0.696, (0.003311, -0.000635, 3.1e-05),
-           (0.000469246, 0.00080749, 0.000552929, -9.409e-06, 3.42e-07, 4.66e-07)),
-    "RL": (0.696, (0.003311, 0.000635, 3.1e-05),
-           (0.000469246, 0.00080749, 0.000552929, 9.409e-06, 3.42e-07, -4.66e-07)),
+    "FR": (
+        0.696,
+        (-0.003311, -0.000635, 3.1e-05),
+        (0.000469246, 0.00080749, 0.000552929, 9.409e-06, -3.42e-07, 4.66e-07),
+    ),
+    "FL": (
+        0.696,
+        (-0.003311, 0.000635, 3.1e-05),
+        (0.000469246, 0.00080749, 0.000552929, -9.409e-06, -3.42e-07, -4.66e-07),
+    ),
+    "RR": (
+        0.696,
+        (0.003311, -0.000635, 3.1e-05),
+        (0.000469246, 0.00080749, 0.000552929, -9.409e-06, 3.42e-07, 4.66e-07),
+    ),
+    "RL": (
+        0.696,
+        (0.003311, 0.000635, 3.1e-05),
+        (0.000469246, 0.00080749, 0.000552929, 9.409e-06, 3.42e-07, -4.66e-07),
+    ),
 }
-_THIGH_RIGHT = (1.013, (-0.003237, 0.022327, -0.027326),
-                (0.005529065, 0.005139339, 0.001367788, -4.825e-06, 0.000343869, -2.2448e-05))
-_THIGH_LEFT = (1.013, (-0.003237, -0.022327, -0.027326),
-               (0.005529065, 0.005139339, 0.001367788, 4.825e-06, 0.000343869, 2.2448e-05))
-_CALF = (0.166, (0.006435, 0.0, -0.107388),
-         (0.002997972, 0.003014022, 3.2426e-05, 0.0, -0.000141163, 0.0))
+_THIGH_RIGHT = (
+    1.013,
+    (-0.003237, 0.022327, -0.027326),
+    (0.005529065, 0.005139339, 0.001367788, -4.825e-06, 0.000343869, -2.2448e-05),
+)
+_THIGH_LEFT = (
+    1.013,
+    (-0.003237, -0.022327, -0.027326),
+    (0.005529065, 0.005139339, 0.001367788, 4.825e-06, 0.000343869, 2.2448e-05),
+)
+_CALF = (
+    0.166,
+    (0.006435, 0.0, -0.107388),
+    (0.002997972, 0.003014022, 3.2426e-05, 0.0, -0.000141163, 0.0),
+)
 _FOOT = (0.06, (0.0, 0.0, 0.0), (9.6e-06, 9.6e-06, 9.6e-06, 0.0, 0.0, 0.0))
 
 
@@ -148,9 +174,13 @@ def trunk_geom_names(cfg: RobotConfig) -> tuple[str, ...]:
 
 def _trunk_geoms(cfg: RobotConfig) -> str:
     if cfg.trunk_shape == "box":
-        return f'<geom name="{TRUNK_GEOM}" type="box" size="0.19 0.097 0.057" pos="0.1 0 0" conaffinity="1"/>'
+        return (
+            f'<geom name="{TRUNK_GEOM}" type="box" size="0.19 0.097 0.057" pos="0.1 0 0" '
+            'conaffinity="1"/>'
+        )
     return "".join(
-        f'<geom name="{n}" type="sphere" size="{TRUNK_SPHERE_RADIUS}" pos="{_vec(p)}" conaffinity="1"/>'
+        f'<geom name="{n}" type="sphere" size="{TRUNK_SPHERE_RADIUS}" pos="{_vec(p)}" '
+        'conaffinity="1"/>'
         for n, p in TRUNK_SPHERES
     )
 
@@ -166,13 +196,20 @@ def make_xml(cfg: RobotConfig, hfield: dict | None = None) -> str:
         The MJCF text.
     """
     if hfield is None:
-        floor = f'<geom name="{FLOOR_GEOM}" type="plane" size="0 0 0.05" contype="1" conaffinity="0" priority="1"/>'
+        floor = (
+            f'<geom name="{FLOOR_GEOM}" type="plane" size="0 0 0.05" contype="1" '
+            'conaffinity="0" priority="1"/>'
+        )
         asset = ""
     else:
-        asset = (f'<hfield name="terrain" nrow="{hfield["nrow"]}" ncol="{hfield["ncol"]}" '
-                 f'size="{_vec(hfield["size"])}"/>')
-        floor = (f'<geom name="{FLOOR_GEOM}" type="hfield" hfield="terrain" '
-                 f'pos="{_vec(hfield["pos"])}" contype="1" conaffinity="0" priority="1"/>')
+        asset = (
+            f'<hfield name="terrain" nrow="{hfield["nrow"]}" ncol="{hfield["ncol"]}" '
+            f'size="{_vec(hfield["size"])}"/>'
+        )
+        floor = (
+            f'<geom name="{FLOOR_GEOM}" type="hfield" hfield="terrain" '
+            f'pos="{_vec(hfield["pos"])}" contype="1" conaffinity="0" priority="1"/>'
+        )
     motors = "\n".join(
         f'<motor name="{j}" joint="{j}" ctrlrange="{-t} {t}"/>'
         for j, t in zip(JOINT_NAMES, TORQUE_LIMITS, strict=True)
@@ -200,7 +237,8 @@ def make_xml(cfg: RobotConfig, hfield: dict | None = None) -> str:
       <freejoint name="root"/>
       {_inertial(_TRUNK)}
       {_trunk_geoms(cfg)}
-      <camera name="track" mode="trackcom" pos="-1.2 -1.8 0.9" xyaxes="0.83 -0.55 0 0.25 0.38 0.89"/>
+      <camera name="track" mode="trackcom" pos="-1.2 -1.8 0.9"
+              xyaxes="0.83 -0.55 0 0.25 0.38 0.89"/>
       {legs}
     </body>
   </worldbody>

@@ -23,32 +23,48 @@ _sizes = {
 _ends = np.cumsum(list(_sizes.values()))
 # Named slices of the observation vector, in order: proprio, scan, priv_explicit, priv_latent,
 # history (10 frames x 53, oldest first).
-SLICES = {name: slice(int(e - n), int(e)) for (name, n), e in zip(_sizes.items(), _ends, strict=True)}
+SLICES = {
+    name: slice(int(e - n), int(e)) for (name, n), e in zip(_sizes.items(), _ends, strict=True)
+}
 # Inside proprio: the two heading slots that the history stores as zeros.
 DELTA_YAW = slice(6, 8)
 
 # Scandot grid in the yaw-aligned base frame: 12 x 11 points, x-major.
 SCAN_X = np.linspace(-0.45, 1.2, 12)
 SCAN_Y = np.linspace(-0.75, 0.75, 11)
-SCAN_POINTS = np.stack(np.meshgrid(SCAN_X, SCAN_Y, indexing="ij"), -1).reshape(-1, 2).astype(np.float32)
+SCAN_POINTS = (
+    np.stack(np.meshgrid(SCAN_X, SCAN_Y, indexing="ij"), -1).reshape(-1, 2).astype(np.float32)
+)
 
 
-def proprio(*, ang_vel, roll_pitch, delta_yaw, v_cmd, is_flat, dof_pos_error, dof_vel,
-            last_action, contact_filt) -> jax.Array:
+def proprio(
+    *,
+    ang_vel,
+    roll_pitch,
+    delta_yaw,
+    v_cmd,
+    is_flat,
+    dof_pos_error,
+    dof_vel,
+    last_action,
+    contact_filt,
+) -> jax.Array:
     """The 53 proprioceptive values (§8.2), policy order throughout."""
-    return jnp.concatenate([
-        0.25 * ang_vel,
-        roll_pitch,
-        jnp.zeros(1),
-        delta_yaw,
-        jnp.zeros(2),
-        jnp.reshape(v_cmd, (1,)),
-        jnp.stack([1.0 - is_flat, is_flat]),
-        dof_pos_error,
-        0.05 * dof_vel,
-        last_action,
-        contact_filt.astype(jnp.float32) - 0.5,
-    ])
+    return jnp.concatenate(
+        [
+            0.25 * ang_vel,
+            roll_pitch,
+            jnp.zeros(1),
+            delta_yaw,
+            jnp.zeros(2),
+            jnp.reshape(v_cmd, (1,)),
+            jnp.stack([1.0 - is_flat, is_flat]),
+            dof_pos_error,
+            0.05 * dof_vel,
+            last_action,
+            contact_filt.astype(jnp.float32) - 0.5,
+        ]
+    )
 
 
 def scan_points_world(base_xy: jax.Array, yaw: jax.Array) -> jax.Array:

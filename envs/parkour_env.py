@@ -19,30 +19,7 @@ from flax import struct
 from mujoco import mjx
 from mujoco.mjx._src import support
 
-from envs import a1, observation, rewards, terrain
-
-
-@dataclasses.dataclass(frozen=True, kw_only=True)
-class DomainRandConfig:
-    """Domain randomisation ranges (§10). Active only while `EnvState.dr_on` is 1."""
-
-    friction_range: tuple[float, float] = (0.6, 2.0)
-    added_mass_kg: tuple[float, float] = (0.0, 3.0)
-    com_shift_m: float = 0.2
-    motor_strength: tuple[float, float] = (0.8, 1.2)
-    push_interval_s: float = 8.0
-    push_vel_m_s: float = 0.5
-    action_delay: bool = True
-
-    def validate(self) -> None:
-        for name in ("friction_range", "added_mass_kg", "motor_strength"):
-            lo, hi = getattr(self, name)
-            if not lo <= hi:
-                raise ValueError(f"env.dr.{name} must be (low, high) with low <= high, got {(lo, hi)}")
-        if self.friction_range[0] <= 0 or self.motor_strength[0] <= 0:
-            raise ValueError("env.dr.friction_range and env.dr.motor_strength must be positive")
-        if self.com_shift_m < 0 or self.push_vel_m_s < 0 or self.push_interval_s <= 0:
-            raise ValueError("env.dr.com_shift_m, push_vel_m_s must be >= 0, push_interval_s > 0")
+from envs import a1, domain_rand, observation, rewards, terrain
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -53,7 +30,7 @@ class EnvConfig:
     terrain: terrain.TerrainConfig = terrain.TerrainConfig()
     robot: a1.RobotConfig = a1.RobotConfig()
     rewards: rewards.RewardScales = rewards.RewardScales()
-    dr: DomainRandConfig = DomainRandConfig()
+    dr: domain_rand.DomainRandConfig = domain_rand.DomainRandConfig()
     decimation: int = 4
     episode_length_s: float = 20.0
     kp: float = 40.0
@@ -89,10 +66,14 @@ class EnvConfig:
         if self.decimation < 1:
             raise ValueError(f"env.decimation must be >= 1, got {self.decimation}")
         if self.episode_length_s <= 0 or self.kp <= 0 or self.kd < 0 or self.clip_actions <= 0:
-            raise ValueError("env.episode_length_s, env.kp, env.clip_actions must be > 0, env.kd >= 0")
+            raise ValueError(
+                "env.episode_length_s, env.kp, env.clip_actions must be > 0, env.kd >= 0"
+            )
         lo, hi = self.v_cmd_range
         if not 0 < lo <= hi:
-            raise ValueError(f"env.v_cmd_range must satisfy 0 < low <= high, got {self.v_cmd_range}")
+            raise ValueError(
+                f"env.v_cmd_range must satisfy 0 < low <= high, got {self.v_cmd_range}"
+            )
         if self.max_init_level < 0:
             raise ValueError(f"env.max_init_level must be >= 0, got {self.max_init_level}")
         self.terrain.validate()
@@ -174,7 +155,10 @@ class ParkourEnv:
         self.trunk_body = self._name(mujoco.mjtObj.mjOBJ_BODY, a1.TRUNK_BODY)
         self.foot_geoms = np.array([self._name(g, n) for n in a1.FOOT_GEOMS])
         self.penalised_geoms = np.array(
-            [self._name(g, n) for n in (*a1.trunk_geom_names(cfg.robot), *a1.THIGH_GEOMS, *a1.CALF_GEOMS)]
+            [
+                self._name(g, n)
+                for n in (*a1.trunk_geom_names(cfg.robot), *a1.THIGH_GEOMS, *a1.CALF_GEOMS)
+            ]
         )
         self.num_trunk_geoms = len(a1.trunk_geom_names(cfg.robot))
         self._template = mjx.make_data(self.mj_model, impl="jax")
@@ -219,7 +203,7 @@ class ParkourEnv:
         q = jnp.clip(q, a1.JOINT_LOWER, a1.JOINT_UPPER)
         qpos = jnp.concatenate([origin[:2], z[None], jnp.array([1.0, 0, 0, 0]), q])
         data = self._template.replace(qpos=qpos, qvel=jnp.zeros(18), ctrl=jnp.zeros(12))
-        dr = _sample_dr(key_dr, cfg.dr)
+        dr = domain_rand.sample(key_dr, cfg.dr)
         zeros12 = jnp.zeros(12)
         state = EnvState(
             data=data,
@@ -232,7 +216,9 @@ class ParkourEnv:
             col=col,
             goal_idx=jnp.zeros((), jnp.int32),
             goal_timer=jnp.zeros((), jnp.int32),
-            v_cmd=jax.random.uniform(key_cmd, (), minval=cfg.v_cmd_range[0], maxval=cfg.v_cmd_range[1]),
+            v_cmd=jax.random.uniform(
+                key_cmd, (), minval=cfg.v_cmd_range[0], maxval=cfg.v_cmd_range[1]
+            ),
             last_action=zeros12,
             last_applied=zeros12,
             last_dof_vel=zeros12,
@@ -311,7 +297,9 @@ class ParkourEnv:
         data = data.replace(qvel=data.qvel.at[:2].set(jnp.where(push, push_vel, data.qvel[:2])))
 
         resample = step_count % int(round(cfg.resample_command_s / cfg.ctrl_dt)) == 0
-        new_cmd = jax.random.uniform(key_cmd, (), minval=cfg.v_cmd_range[0], maxval=cfg.v_cmd_range[1])
+        new_cmd = jax.random.uniform(
+            key_cmd, (), minval=cfg.v_cmd_range[0], maxval=cfg.v_cmd_range[1]
+        )
         v_cmd = jnp.where(resample, new_cmd, state.v_cmd)
 
         base_xy = data.qpos[:2]
@@ -324,7 +312,11 @@ class ParkourEnv:
         contact = self._contacts(model, data)
         contact["filtered"] = contact["now"] | state.last_contact
         state = state.replace(
-            data=data, step_count=step_count, v_cmd=v_cmd, goal_idx=goal_idx, goal_timer=goal_timer,
+            data=data,
+            step_count=step_count,
+            v_cmd=v_cmd,
+            goal_idx=goal_idx,
+            goal_timer=goal_timer,
             key=key,
         )
         rpy = _euler(data.qpos[3:7])
@@ -370,7 +362,9 @@ class ParkourEnv:
         penalised = jnp.any(jnp.asarray(self.penalised_slots) & slot_force[None, :], axis=1)
         trunk = penalised[: self.num_trunk_geoms]
         # Bodies, not geoms, are counted: the trunk is one body whatever its shape.
-        num_collisions = jnp.any(trunk).astype(jnp.int32) + jnp.sum(penalised[self.num_trunk_geoms:])
+        num_collisions = jnp.any(trunk).astype(jnp.int32) + jnp.sum(
+            penalised[self.num_trunk_geoms :]
+        )
         return {
             "now": now,
             "stumble": jnp.any(stumble & now),
@@ -433,24 +427,16 @@ class ParkourEnv:
         scan = jnp.clip(base[2] - 0.3 - terrain.scandot_heights(self.heightmap, points), -1.0, 1.0)
         dr = self.effective_dr(state)
         priv_explicit = jnp.concatenate([2.0 * _quat_rotate_inv(quat, data.qvel[:3]), jnp.zeros(6)])
-        priv_latent = jnp.concatenate([
-            dr["added_mass"][None], dr["com_shift"], dr["friction"][None],
-            dr["kp_factor"] - 1.0, dr["kd_factor"] - 1.0,
-        ])
-        obs = jnp.concatenate([proprio, scan, priv_explicit, priv_latent, state.history.reshape(-1)])
+        priv_latent = jnp.concatenate(
+            [
+                dr["added_mass"][None],
+                dr["com_shift"],
+                dr["friction"][None],
+                dr["kp_factor"] - 1.0,
+                dr["kd_factor"] - 1.0,
+            ]
+        )
+        obs = jnp.concatenate(
+            [proprio, scan, priv_explicit, priv_latent, state.history.reshape(-1)]
+        )
         return proprio, jnp.clip(obs, -100.0, 100.0)
-
-
-def _sample_dr(key: jax.Array, cfg: DomainRandConfig) -> dict[str, jax.Array]:
-    k = jax.random.split(key, 5)
-    u = lambda key, shape, lo_hi: jax.random.uniform(key, shape, minval=lo_hi[0], maxval=lo_hi[1])  # noqa: E731
-    mu = u(k[0], (), cfg.friction_range)
-    return {
-        # MuJoCo takes the floor's friction (it has priority); PhysX averaged the robot's sampled
-        # coefficient with the terrain's 1.0, so the floor gets the same average.
-        "friction": 0.5 * (mu + 1.0),
-        "added_mass": u(k[1], (), cfg.added_mass_kg),
-        "com_shift": u(k[2], (3,), (-cfg.com_shift_m, cfg.com_shift_m)),
-        "kp_factor": u(k[3], (12,), cfg.motor_strength),
-        "kd_factor": u(k[4], (12,), cfg.motor_strength),
-    }

@@ -75,8 +75,9 @@ def step(env: ParkourEnv, state: EnvState, action: jax.Array) -> tuple[EnvState,
     return jax.vmap(lambda s, a: _step_one(env, s, a))(state, action)
 
 
-def reset(env: ParkourEnv, key: jax.Array, num_envs: int,
-          randomize_episode_step: bool = True) -> EnvState:
+def reset(
+    env: ParkourEnv, key: jax.Array, num_envs: int, randomize_episode_step: bool = True
+) -> EnvState:
     """Resets num_envs envs: env i gets column i * num_cols // num_envs (fixed for the run) and a
     level uniform in [0, max_init_level]; episode counters start uniformly in [0, max steps) so
     that time-outs do not arrive all at once (rsl_rl's init_at_random_ep_len).

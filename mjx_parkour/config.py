@@ -51,8 +51,13 @@ class TrainConfig:
         return self.env.num_envs * self.unroll_length
 
     def validate(self) -> None:
-        for name in ("unroll_length", "num_iterations", "iterations_per_chunk",
-                     "checkpoint_every", "keep_checkpoints"):
+        for name in (
+            "unroll_length",
+            "num_iterations",
+            "iterations_per_chunk",
+            "checkpoint_every",
+            "keep_checkpoints",
+        ):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be an int >= 1, got {getattr(self, name)}")
         if self.num_iterations % self.iterations_per_chunk:
@@ -93,5 +98,7 @@ def load(argv: Sequence[str]) -> tuple[TrainConfig, dict[str, str]]:
     else:
         cfg = configlib.load(name, overrides, CONFIGS_DIR)
     if not isinstance(cfg, TrainConfig):
-        raise configlib.ConfigError(f"get_config() must return a TrainConfig, got {type(cfg).__name__}")
+        raise configlib.ConfigError(
+            f"get_config() must return a TrainConfig, got {type(cfg).__name__}"
+        )
     return cfg, extra

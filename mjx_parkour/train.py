@@ -54,8 +54,9 @@ def make_networks(cfg: TrainConfig) -> networks_lib.Networks:
     return networks_lib.make_networks(cfg.network, layout, action_size=12)
 
 
-def init_carry(env: parkour_env.ParkourEnv, networks: networks_lib.Networks,
-               cfg: TrainConfig) -> Carry:
+def init_carry(
+    env: parkour_env.ParkourEnv, networks: networks_lib.Networks, cfg: TrainConfig
+) -> Carry:
     key = jax.random.key(cfg.seed)
     key, key_agent, key_env = jax.random.split(key, 3)
     agent = ppo.init_agent(networks, key_agent, cfg.ppo)
@@ -63,8 +64,9 @@ def init_carry(env: parkour_env.ParkourEnv, networks: networks_lib.Networks,
     return Carry(agent=agent, env_state=env_state, key=key, iteration=jnp.zeros((), jnp.int32))
 
 
-def train_step(env: parkour_env.ParkourEnv, networks: networks_lib.Networks, cfg: TrainConfig,
-               carry: Carry) -> tuple[Carry, dict[str, jax.Array]]:
+def train_step(
+    env: parkour_env.ParkourEnv, networks: networks_lib.Networks, cfg: TrainConfig, carry: Carry
+) -> tuple[Carry, dict[str, jax.Array]]:
     """One iteration: DR switch, rollout, PPO update. Pure; jit it with the first three static."""
     key, key_unroll, key_update = jax.random.split(carry.key, 3)
     dr_on = carry.iteration >= cfg.dr_start_iteration
@@ -129,8 +131,12 @@ def _mesh() -> jax.sharding.Mesh | None:
     return None if n == 1 else jax.make_mesh((n,), ("envs",), axis_types=auto)
 
 
-def train(cfg: TrainConfig, run_dir: str | Path, resume: bool = False,
-          sinks: metrics.MetricsSink | None = None) -> Carry:
+def train(
+    cfg: TrainConfig,
+    run_dir: str | Path,
+    resume: bool = False,
+    sinks: metrics.MetricsSink | None = None,
+) -> Carry:
     """Trains (or continues) the run in run_dir; returns the final carry."""
     run_dir = Path(run_dir)
     mesh = _mesh()
@@ -165,11 +171,13 @@ def train(cfg: TrainConfig, run_dir: str | Path, resume: bool = False,
             summary = summarize(chunk_metrics)
             iteration = int(carry.iteration)
             seconds = time.perf_counter() - t0
-            summary.update({
-                metrics.ITERATION_KEY: iteration,
-                "perf/env_steps_per_s": cfg.iterations_per_chunk * cfg.batch_size / seconds,
-                "perf/chunk_s": seconds,
-            })
+            summary.update(
+                {
+                    metrics.ITERATION_KEY: iteration,
+                    "perf/env_steps_per_s": cfg.iterations_per_chunk * cfg.batch_size / seconds,
+                    "perf/chunk_s": seconds,
+                }
+            )
             sinks.write(iteration * cfg.batch_size, summary)
             if iteration % cfg.checkpoint_every == 0 or iteration >= cfg.num_iterations:
                 ckpt.save(iteration, carry, config_dict)

@@ -18,9 +18,17 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def tiny_config() -> config.TrainConfig:
-    cfg, _ = config.load(["config=smoke", "env.num_envs=8", "unroll_length=8",
-                          "iterations_per_chunk=2", "num_iterations=4", "checkpoint_every=2",
-                          "dr_start_iteration=3"])
+    cfg, _ = config.load(
+        [
+            "config=smoke",
+            "env.num_envs=8",
+            "unroll_length=8",
+            "iterations_per_chunk=2",
+            "num_iterations=4",
+            "checkpoint_every=2",
+            "dr_start_iteration=3",
+        ]
+    )
     return cfg
 
 
@@ -33,7 +41,8 @@ def trainer():
     networks = train.make_networks(cfg)
     chunk = train.make_train_chunk(env, networks, cfg)
     fresh = lambda seed=cfg.seed: jax.device_put(  # noqa: E731
-        train.init_carry(env, networks, dataclasses.replace(cfg, seed=seed)), jax.devices()[0])
+        train.init_carry(env, networks, dataclasses.replace(cfg, seed=seed)), jax.devices()[0]
+    )
     return cfg, chunk, fresh
 
 
@@ -96,8 +105,14 @@ def test_cli_rejects_bad_input(tmp_path):
 
 
 def test_all_configs_load_and_validate():
-    names = ["baseline", "baseline_modified", "moe_dense", "moe_sparse",
-             "moe_sparse_nodiversity", "smoke"]
+    names = [
+        "baseline",
+        "baseline_modified",
+        "moe_dense",
+        "moe_sparse",
+        "moe_sparse_nodiversity",
+        "smoke",
+    ]
     cfgs = {n: config.load([f"config={n}"])[0] for n in names}
     assert cfgs["baseline"].env.num_envs == 6144 and cfgs["baseline"].ppo.schedule == "adaptive"
     assert cfgs["baseline"].ppo.clip_value_loss and cfgs["baseline"].ppo.num_epochs == 5
@@ -131,10 +146,12 @@ print(json.dumps({{"devices": len(leaf.sharding.device_set), "shape": list(leaf.
                   "shard": list(leaf.addressable_shards[0].data.shape),
                   "value_loss": rows[-1]["loss/value_loss"]}}))
 """
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
-               JAX_PLATFORMS="cpu")
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                         timeout=900)
+    env = dict(
+        os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=900
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert result["devices"] == 2 and result["shape"][0] == 8 and result["shard"][0] == 4

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs import a1, observation, parkour_env, terrain, wrappers
+from envs import a1, domain_rand, observation, parkour_env, terrain, wrappers
 from tests.conftest import NUM_ENVS, tiny_env_config
 
 pytestmark = pytest.mark.slow
@@ -30,7 +30,9 @@ def test_observation_layout(compiled_env):
     assert [s[k].stop - s[k].start for k in s] == [53, 132, 9, 29, 530]
     assert s["history"].stop == 753
     proprio = state.obs[:, s["proprio"]]
-    np.testing.assert_allclose(proprio[:, 13:25], state.data.qpos[:, 7:] - a1.DEFAULT_POSE, atol=1e-6)
+    np.testing.assert_allclose(
+        proprio[:, 13:25], state.data.qpos[:, 7:] - a1.DEFAULT_POSE, atol=1e-6
+    )
     np.testing.assert_allclose(proprio[:, 10], state.v_cmd)
     # History holds copies of the reset frame with the heading slots zeroed.
     hist = state.obs[:, s["history"]].reshape(NUM_ENVS, 10, 53)
@@ -75,7 +77,9 @@ def test_robot_stands_for_two_seconds(compiled_env):
     for _ in range(100):  # 2 s at 50 Hz, zero action = default pose targets
         state, info = compiled_env.step(state, _zeros())
         assert not bool(info.done.any())
-    z = state.data.qpos[:, 2] - terrain.height_at(compiled_env.env.heightmap, state.data.qpos[:, :2])
+    z = state.data.qpos[:, 2] - terrain.height_at(
+        compiled_env.env.heightmap, state.data.qpos[:, :2]
+    )
     assert np.all((z > 0.22) & (z < 0.36)), z
     assert np.all(np.asarray(state.obs[:, 49:53]) == 0.5), "all four feet should be in contact"
     assert np.all(np.asarray(state.reward) >= 0.0)
@@ -125,8 +129,12 @@ def test_curriculum_rules(compiled_env):
     def level_after(level, dist, goal_idx=0):
         origin = env.origins[level, base.col, :2]
         qpos = base.data.qpos.at[:2].set(origin + jnp.array([dist, 0.0]))
-        s = base.replace(level=jnp.int32(level), v_cmd=jnp.float32(v), goal_idx=jnp.int32(goal_idx),
-                         data=base.data.replace(qpos=qpos))
+        s = base.replace(
+            level=jnp.int32(level),
+            v_cmd=jnp.float32(v),
+            goal_idx=jnp.int32(goal_idx),
+            data=base.data.replace(qpos=qpos),
+        )
         return int(wrappers.next_level(env, s, jax.random.key(0)))
 
     assert level_after(0, 9.0) == 1
@@ -140,13 +148,15 @@ def test_curriculum_rules(compiled_env):
 def test_domain_randomization_ranges_and_switch(compiled_env):
     env = compiled_env.env
     dr_cfg = env.cfg.dr
-    samples = jax.vmap(lambda k: parkour_env._sample_dr(k, dr_cfg))(jax.random.split(jax.random.key(9), 512))
+    samples = jax.vmap(lambda k: domain_rand.sample(k, dr_cfg))(
+        jax.random.split(jax.random.key(9), 512)
+    )
     mu = 2 * samples["friction"] - 1
     assert float(mu.min()) >= 0.6 and float(mu.max()) <= 2.0
-    assert 0.0 <= float(samples["added_mass"].min()) and float(samples["added_mass"].max()) <= 3.0
+    assert float(samples["added_mass"].min()) >= 0.0 and float(samples["added_mass"].max()) <= 3.0
     assert float(jnp.abs(samples["com_shift"]).max()) <= 0.2
     for k in ("kp_factor", "kd_factor"):
-        assert 0.8 <= float(samples[k].min()) and float(samples[k].max()) <= 1.2
+        assert float(samples[k].min()) >= 0.8 and float(samples[k].max()) <= 1.2
     state = compiled_env.reset(jax.random.key(10))
     off = jax.vmap(env.effective_dr)(state)
     np.testing.assert_array_equal(off["added_mass"], 0.0)
@@ -170,7 +180,7 @@ def test_bad_config_values_raise_clear_errors():
     with pytest.raises(ValueError, match="trunk_shape"):
         tiny_env_config(robot=a1.RobotConfig(trunk_shape="mesh")).validate()
     with pytest.raises(ValueError, match="friction_range"):
-        tiny_env_config(dr=parkour_env.DomainRandConfig(friction_range=(2.0, 1.0))).validate()
+        tiny_env_config(dr=domain_rand.DomainRandConfig(friction_range=(2.0, 1.0))).validate()
     bad_terrain = dataclasses.replace(tiny_env_config().terrain, num_rows=0)
     with pytest.raises(ValueError, match="num_rows"):
         parkour_env.ParkourEnv(tiny_env_config(terrain=bad_terrain))

@@ -119,7 +119,7 @@ def test_tilt_geometry(d):
         expected = (np.linspace(-a, a, 20) * side).astype(int)
         np.testing.assert_array_equal(profile, expected)  # outer edge +a, inner edge -a
         sides.append(side)
-    assert all(s1 == -s2 for s1, s2 in zip(sides, sides[1:]))  # stones alternate sides
+    assert all(s1 == -s2 for s1, s2 in zip(sides, sides[1:], strict=False))  # stones alternate sides
     assert (units[goals[6, 0] + 17 : -2, 2:-2] == 0).all()  # final platform after the last stone
 
 
@@ -135,7 +135,7 @@ def test_common_tile_elements(name, d):
     platform = 40 if name == "tilt" else 50  # the first tilt stone may overlap by < 0.45 m
     assert (units[:platform] == 0).all()
     x, y = tile.goals_xy.T
-    assert ((0 < x) & (x < 18.0) & (0 < y) & (y < 4.0)).all()
+    assert ((x > 0) & (x < 18.0) & (y > 0) & (y < 4.0)).all()
     assert np.all(np.diff(x) > 0) and y[-1] == 2.0
     if name != "tilt":
         assert x[-1] <= 17.55 + 1e-6  # final goal clamp
@@ -182,7 +182,7 @@ def test_build_grid_layout_and_determinism():
     other = terrain.build_grid(dataclasses.replace(TINY, seed=2))
     assert not np.array_equal(other.heights_m, grid.heights_m)
     random_d = terrain.build_grid(dataclasses.replace(TINY, curriculum=False)).difficulty
-    assert ((0 <= random_d) & (random_d <= 1)).all() and len(np.unique(random_d)) == 10
+    assert ((random_d >= 0) & (random_d <= 1)).all() and len(np.unique(random_d)) == 10
 
 
 def test_lookups_match_numpy_reference():
@@ -252,7 +252,7 @@ def test_hfield_round_trip_with_mujoco():
       size="{size}"/></asset><worldbody><geom type="hfield" hfield="ground" pos="{pos}"/>
       </worldbody></mujoco>"""
     model = mujoco.MjModel.from_xml_string(xml)
-    assert 0.0 <= p["data"].min() and p["data"].max() <= 1.0
+    assert p["data"].min() >= 0.0 and p["data"].max() <= 1.0
     model.hfield_data[:] = p["data"]
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
@@ -294,7 +294,7 @@ def test_rocky_field_deterministic_and_unlike_training():
     units = np.rint(smooth / VS).astype(int)
     start, field = units[: round(x0 / H)], units[round(x0 / H) : round(x1 / H)]
     assert (start == 0).all() and (units[round(x1 / H) :] == 0).all()
-    assert 0 <= field.min() and 0.08 <= field.max() * VS <= 0.30 + 1e-9
+    assert field.min() >= 0 and 0.08 <= field.max() * VS <= 0.30 + 1e-9
     assert len(np.unique(field)) > 30 and _both_gradients(field) > 0.15
     for name in terrain.TERRAIN_TYPES:  # training tiles are plateaus, ramps and pits
         for d in LEVELS:
