@@ -119,7 +119,8 @@ def test_tilt_geometry(d):
         expected = (np.linspace(-a, a, 20) * side).astype(int)
         np.testing.assert_array_equal(profile, expected)  # outer edge +a, inner edge -a
         sides.append(side)
-    assert all(s1 == -s2 for s1, s2 in zip(sides, sides[1:], strict=False))  # stones alternate sides
+    # stones alternate sides
+    assert all(s1 == -s2 for s1, s2 in zip(sides, sides[1:], strict=False))
     assert (units[goals[6, 0] + 17 : -2, 2:-2] == 0).all()  # final platform after the last stone
 
 
