@@ -15,7 +15,7 @@ wait
 for c in baseline_modified moe_dense; do
   cp /tmp/runs/$c/metrics.jsonl $OUT/${c}_metrics.jsonl; tail -2 /tmp/train_$c.log
   for p in report statistical; do
-    python3 -m mjx_parkour.evaluate checkpoint=/tmp/runs/$c protocol=$p out=$OUT/rocky_field.jsonl \
+    XLA_PYTHON_CLIENT_MEM_FRACTION=0.2 python3 -m mjx_parkour.evaluate checkpoint=/tmp/runs/$c protocol=$p out=$OUT/rocky_field.jsonl \
         > /tmp/eval_${c}_$p.log 2>&1 &
   done
 done
