@@ -9,13 +9,13 @@ python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upg
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee $OUT/gpu.txt
 quiet() { grep -v -i "import warp\|mujoco_warp"; }
-XLA_PYTHON_CLIENT_PREALLOCATE=false timeout 170 python3 benchmarks/env_throughput.py --envs ${ENV_SIZES:-8192} --peer \
+XLA_PYTHON_CLIENT_PREALLOCATE=false timeout 160 python3 benchmarks/env_throughput.py --envs ${ENV_SIZES:-8192} --peer \
     --out $OUT/env_throughput.jsonl 2>&1 | quiet > /tmp/env.log
-XLA_PYTHON_CLIENT_PREALLOCATE=false timeout 150 python3 benchmarks/train_throughput.py --configs baseline_modified moe_dense \
+XLA_PYTHON_CLIENT_PREALLOCATE=false timeout 140 python3 benchmarks/train_throughput.py --configs baseline_modified moe_dense \
     --envs 8192 --iterations 2 --out $OUT/train_throughput.jsonl 2>&1 | quiet > /tmp/tt.log
 export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45
 for c in baseline_modified moe_dense; do
-  timeout -s INT ${TRAIN_S:-170} python3 -m mjx_parkour.train config=$c run_dir=/tmp/runs/$c \
+  timeout -s INT ${TRAIN_S:-160} python3 -m mjx_parkour.train config=$c run_dir=/tmp/runs/$c \
       checkpoint_every=20 num_iterations=100000 > /tmp/train_$c.log 2>&1 &
 done
 wait
