@@ -9,9 +9,9 @@ python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upg
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee $OUT/gpu.txt
 quiet() { grep -v -i "import warp\|mujoco_warp"; }
-XLA_PYTHON_CLIENT_PREALLOCATE=false timeout 160 python3 benchmarks/env_throughput.py --envs ${ENV_SIZES:-8192} --peer \
+XLA_PYTHON_CLIENT_PREALLOCATE=false timeout ${ENV_S:-160} python3 benchmarks/env_throughput.py --envs ${ENV_SIZES:-8192} --peer \
     --out $OUT/env_throughput.jsonl 2>&1 | quiet > /tmp/env.log
-XLA_PYTHON_CLIENT_PREALLOCATE=false timeout 140 python3 benchmarks/train_throughput.py --configs baseline_modified moe_dense \
+XLA_PYTHON_CLIENT_PREALLOCATE=false timeout ${TT_S:-140} python3 benchmarks/train_throughput.py --configs baseline_modified moe_dense \
     --envs 8192 --iterations 2 --out $OUT/train_throughput.jsonl 2>&1 | quiet > /tmp/tt.log
 export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45
 for c in baseline_modified moe_dense; do
@@ -22,10 +22,10 @@ wait
 export XLA_PYTHON_CLIENT_MEM_FRACTION=0.3
 for c in baseline_modified moe_dense; do
   cp /tmp/runs/$c/metrics.jsonl $OUT/${c}_metrics.jsonl
-  timeout 100 python3 -m mjx_parkour.evaluate checkpoint=/tmp/runs/$c protocol=report \
+  timeout ${EVAL_S:-100} python3 -m mjx_parkour.evaluate checkpoint=/tmp/runs/$c protocol=report \
       out=$OUT/rocky_field.jsonl > /tmp/eval_${c}.log 2>&1 &
 done
-timeout 100 python3 -m mjx_parkour.evaluate checkpoint=/tmp/runs/moe_dense protocol=statistical \
+timeout ${EVAL_S:-100} python3 -m mjx_parkour.evaluate checkpoint=/tmp/runs/moe_dense protocol=statistical \
     out=$OUT/rocky_field.jsonl > /tmp/eval_moe_stat.log 2>&1 &
 wait
 for f in /tmp/env.log /tmp/tt.log /tmp/train_*.log /tmp/eval_*.log; do echo "== $f"; quiet < $f | tail -n 25; done > $OUT/logs.txt
