@@ -125,15 +125,16 @@ def test_all_configs_load_and_validate():
         assert cfgs[n].unroll_length == 24
 
 
-def test_two_forced_host_devices_shard_the_env_axis(tmp_path):
-    """The same trainer on 2 CPU devices: env state split over both, finite losses."""
+@pytest.mark.parametrize("num_devices", [2, 4])
+def test_forced_host_devices_shard_the_env_axis(tmp_path, num_devices):
+    """The same trainer on 2 or 4 CPU devices: env state split over all, finite losses."""
     code = f"""
 import json, sys
 sys.path.insert(0, {str(REPO)!r})
 import jax
 from mjx_parkour import config, train
 from mjx_parkour import metrics as m
-assert jax.device_count() == 2
+assert jax.device_count() == {num_devices}
 cfg, _ = config.load(["config=smoke", "env.num_envs=8", "unroll_length=8", "iterations_per_chunk=2",
                       "num_iterations=2", "checkpoint_every=2"])
 rows = []
@@ -147,12 +148,13 @@ print(json.dumps({{"devices": len(leaf.sharding.device_set), "shape": list(leaf.
                   "value_loss": rows[-1]["loss/value_loss"]}}))
 """
     env = dict(
-        os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu"
+        os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={num_devices}", JAX_PLATFORMS="cpu"
     )
     out = subprocess.run(
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=900
     )
     assert out.returncode == 0, out.stderr[-3000:]
     result = json.loads(out.stdout.strip().splitlines()[-1])
-    assert result["devices"] == 2 and result["shape"][0] == 8 and result["shard"][0] == 4
+    assert result["devices"] == num_devices and result["shape"][0] == 8
+    assert result["shard"][0] == 8 // num_devices
     assert np.isfinite(result["value_loss"])
