@@ -12,7 +12,6 @@ these functions.
 
 from __future__ import annotations
 
-import ast
 import dataclasses
 import difflib
 import enum
@@ -22,16 +21,14 @@ import json
 import os
 import sys
 import tempfile
-import types
 import typing
 from collections.abc import Collection, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from mjx_parkour.configparse import BadValue, convert, type_name
+
 CONFIG_KEY = "config"
-_NONE_WORDS = ("none", "null")
-_TRUE_WORDS = ("true", "1")
-_FALSE_WORDS = ("false", "0")
 
 
 class ConfigError(ValueError):
@@ -286,154 +283,10 @@ def _set_path(obj: Any, parts: list[str], raw: str, full: str, depth: int = 0) -
         sub = ", ".join(sorted(_init_fields(getattr(obj, name) or tp)))
         raise ConfigError(f"{full!r} is a nested config; set its fields instead: {sub}")
     try:
-        value = _convert(tp, raw, True)
-    except _BadValue:
-        raise ConfigError(f"{full} expects {_type_name(tp)}, got {raw!r}") from None
+        value = convert(tp, raw, True)
+    except BadValue:
+        raise ConfigError(f"{full} expects {type_name(tp)}, got {raw!r}") from None
     return dataclasses.replace(obj, **{name: value})
-
-
-class _BadValue(Exception):
-    pass
-
-
-def _convert(tp: Any, value: Any, text: bool, path: str = "") -> Any:  # noqa: C901
-    """Converts a command-line string (``text``) or a JSON value to the declared type ``tp``."""
-    origin, args = typing.get_origin(tp), typing.get_args(tp)
-    if tp is Any or tp is object:
-        if text:
-            return _parse_untyped(value)
-        return tuple(value) if isinstance(value, list) else value
-    is_none = value.lower() in _NONE_WORDS if text else value is None
-    if tp is type(None):
-        if is_none:
-            return None
-        raise _BadValue
-    if origin is typing.Union or origin is types.UnionType:
-        if type(None) in args and is_none:
-            return None
-        # str last, so "3" for `int | str` is the int 3.
-        for member in sorted((a for a in args if a is not type(None)), key=lambda a: a is str):
-            try:
-                return _convert(member, value, text, path)
-            except _BadValue:
-                continue
-        raise _BadValue
-    if origin is typing.Literal:
-        for choice in args:
-            try:
-                if _convert(type(choice), value, text) == choice:
-                    return choice
-            except _BadValue:
-                continue
-        raise _BadValue
-    if isinstance(tp, type) and dataclasses.is_dataclass(tp) and not text:
-        return _dataclass_from_json(tp, value, path)
-    if origin in (tuple, list, Sequence) or tp in (tuple, list):
-        return _convert_sequence(tp, value, text, path)
-    if tp in (bool, int, float):
-        if text:
-            return _parse_number(tp, value)
-        if isinstance(value, bool) == (tp is bool) and isinstance(value, int | float):
-            if tp is int and not isinstance(value, int):
-                raise _BadValue
-            return tp(value)
-        raise _BadValue
-    if tp is str or (isinstance(tp, type) and issubclass(tp, os.PathLike)):
-        if not isinstance(value, str):
-            raise _BadValue
-        value = _unquote(value) if text else value
-        return value if tp is str else tp(value)
-    if isinstance(tp, type) and issubclass(tp, enum.Enum):
-        for member in tp:
-            if value in (member.name, member.value) or (text and value == str(member.value)):
-                return member
-        raise _BadValue
-    if text:
-        raise _BadValue
-    return value
-
-
-def _convert_sequence(tp: Any, value: Any, text: bool, path: str) -> tuple | list:
-    origin, args = typing.get_origin(tp) or tp, typing.get_args(tp)
-    items, items_text = _sequence_items(value) if text else (value, False)
-    if not isinstance(items, list | tuple):
-        raise _BadValue
-    fixed = origin is tuple and bool(args) and args[-1] is not Ellipsis
-    if fixed and len(args) != len(items):
-        raise _BadValue
-    elem_types = list(args) if fixed else [args[0] if args else Any] * len(items)
-    out = [
-        _convert(et, x, items_text, f"{path}[{i}]")
-        for i, (et, x) in enumerate(zip(elem_types, items, strict=True))
-    ]
-    return out if origin is list else tuple(out)
-
-
-def _sequence_items(text: str) -> tuple[list[Any], bool]:
-    """Items of "(512,256)", "512,256", "[8]", "(8,)", "()" or "8"; True if they are still text."""
-    body = text.strip()
-    try:
-        parsed = ast.literal_eval(body or "()")
-    except (ValueError, SyntaxError):
-        pass
-    else:
-        return (list(parsed), False) if isinstance(parsed, tuple | list) else ([parsed], False)
-    # Bare words such as (relu,elu) or (true,false): split on commas, items parsed as text.
-    if len(body) >= 2 and (body[0], body[-1]) in (("(", ")"), ("[", "]")):
-        body = body[1:-1]
-    items = [item.strip() for item in body.split(",")]
-    if items[-1] == "":
-        items.pop()
-    if "" in items:
-        raise _BadValue
-    return items, True
-
-
-def _parse_number(tp: type, text: str) -> bool | int | float:
-    lowered = text.lower()
-    if tp is bool:
-        if lowered in _TRUE_WORDS + _FALSE_WORDS:
-            return lowered in _TRUE_WORDS
-        raise _BadValue
-    try:
-        return tp(text)
-    except ValueError:
-        pass
-    # Integral values in scientific notation are ints, e.g. total_env_steps=3e8.
-    try:
-        value = float(text)
-    except ValueError:
-        raise _BadValue from None
-    if tp is not int or "e" not in lowered or not value.is_integer():
-        raise _BadValue
-    return int(value)
-
-
-def _unquote(text: str) -> str:
-    if len(text) >= 2 and text[0] == text[-1] and text[0] in "'\"":
-        return text[1:-1]
-    return text
-
-
-def _parse_untyped(text: str) -> Any:
-    try:
-        return ast.literal_eval(text)
-    except (ValueError, SyntaxError):
-        return text
-
-
-def _type_name(tp: Any) -> str:
-    origin, args = typing.get_origin(tp), typing.get_args(tp)
-    if tp is type(None):
-        return "None"
-    if origin is typing.Literal:
-        return "one of " + ", ".join(repr(a) for a in args)
-    if origin is typing.Union or origin is types.UnionType:
-        return " | ".join(_type_name(a) for a in args)
-    if origin is not None:
-        inner = ", ".join("..." if a is Ellipsis else _type_name(a) for a in args)
-        return f"{getattr(origin, '__name__', str(origin))}[{inner}]"
-    return getattr(tp, "__name__", str(tp))
 
 
 def _validate(obj: Any, path: str) -> None:
@@ -456,7 +309,7 @@ def _validate(obj: Any, path: str) -> None:
 
 def _dataclass_from_json(cls: type, d: Any, path: str) -> Any:
     if not isinstance(d, Mapping):
-        raise _BadValue
+        raise BadValue
     fields = _init_fields(cls)
     unknown = [k for k in d if k not in fields]
     if unknown:
@@ -467,9 +320,9 @@ def _dataclass_from_json(cls: type, d: Any, path: str) -> Any:
         key_path = f"{path}.{key}" if path else key
         tp = hints.get(key, Any)
         try:
-            kwargs[key] = _convert(tp, value, False, key_path)
-        except _BadValue:
-            raise ConfigError(f"{key_path} expects {_type_name(tp)}, got {value!r}") from None
+            kwargs[key] = convert(tp, value, False, key_path)
+        except BadValue:
+            raise ConfigError(f"{key_path} expects {type_name(tp)}, got {value!r}") from None
     required = [
         name
         for name, f in fields.items()

@@ -37,6 +37,7 @@ import numpy as np
 
 from envs import a1, terrain
 from mjx_parkour import evaluate
+from mjx_parkour.course import Course, Outcome
 
 log = logging.getLogger("mjx_parkour.render")
 
@@ -57,9 +58,9 @@ class RenderError(RuntimeError):
 class Recording:
     """A simulated evaluation: the course, every robot's joint positions and its outcome."""
 
-    course: evaluate.Course
+    course: Course
     qpos: np.ndarray  # [T, R, nq], row t after control step t + 1
-    outcome: evaluate.Outcome  # numpy leaves
+    outcome: Outcome  # numpy leaves
     ctrl_dt: float
     goal_radius_m: float
 
