@@ -13,6 +13,7 @@ XLA_PYTHON_CLIENT_PREALLOCATE=false timeout ${ENV_S:-160} python3 benchmarks/env
     --out $OUT/env_throughput.jsonl 2>&1 | quiet > /tmp/env.log
 XLA_PYTHON_CLIENT_PREALLOCATE=false timeout ${TT_S:-140} python3 benchmarks/train_throughput.py --configs baseline_modified moe_dense \
     --envs 8192 --iterations 2 --out $OUT/train_throughput.jsonl 2>&1 | quiet > /tmp/tt.log
+if [ "${TRAIN_S:-160}" -gt 0 ]; then
 export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45
 for c in baseline_modified moe_dense; do
   timeout -s INT ${TRAIN_S:-160} python3 -m mjx_parkour.train config=$c run_dir=/tmp/runs/$c \
@@ -28,5 +29,6 @@ done
 timeout ${EVAL_S:-100} python3 -m mjx_parkour.evaluate checkpoint=/tmp/runs/moe_dense protocol=statistical \
     out=$OUT/rocky_field.jsonl > /tmp/eval_moe_stat.log 2>&1 &
 wait
-for f in /tmp/env.log /tmp/tt.log /tmp/train_*.log /tmp/eval_*.log; do echo "== $f"; quiet < $f | tail -n 25; done > $OUT/logs.txt
-tail -n 3 /tmp/train_*.log; cut -c1-300 $OUT/*.jsonl | grep -v '"iteration"' | head -20
+fi
+for f in /tmp/env.log /tmp/tt.log /tmp/train_*.log /tmp/eval_*.log; do [ -f "$f" ] || continue; echo "== $f"; quiet < $f | tail -n 25; done > $OUT/logs.txt
+tail -n 3 /tmp/train_*.log 2>/dev/null; cut -c1-300 $OUT/*.jsonl | grep -v '"iteration"' | head -20
