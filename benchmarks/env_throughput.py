@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import struct
 import sys
 from pathlib import Path
 
@@ -110,23 +111,16 @@ def _placeholder_menagerie_meshes() -> None:
 
     assets = Path(mjx_env.MENAGERIE_PATH) / "unitree_go1" / "assets"
     assets.mkdir(parents=True, exist_ok=True)
-    tetra = (
-        "solid t\n"
-        + "".join(
-            f"facet normal 0 0 0\nouter loop\n{a}\n{b}\n{c}\nendloop\nendfacet\n"
-            for a, b, c in [
-                ("vertex 0 0 0", "vertex 0.01 0 0", "vertex 0 0.01 0"),
-                ("vertex 0 0 0", "vertex 0 0 0.01", "vertex 0.01 0 0"),
-                ("vertex 0 0 0", "vertex 0 0.01 0", "vertex 0 0 0.01"),
-                ("vertex 0.01 0 0", "vertex 0 0 0.01", "vertex 0 0.01 0"),
-            ]
-        )
-        + "endsolid t\n"
+    # One binary-STL tetrahedron (MuJoCo reads binary STL only).
+    v = [(0, 0, 0), (0.01, 0, 0), (0, 0.01, 0), (0, 0, 0.01)]
+    faces = [(0, 1, 2), (0, 3, 1), (0, 2, 3), (1, 3, 2)]
+    tetra = b"\0" * 80 + struct.pack("<I", len(faces)) + b"".join(
+        struct.pack("<12fH", 0, 0, 0, *v[a], *v[b], *v[c], 0) for a, b, c in faces
     )
     for name in ("trunk", "hip", "thigh_mirror", "calf", "thigh"):
         path = assets / f"{name}.stl"
         if not path.exists():
-            path.write_text(tetra)
+            path.write_bytes(tetra)
 
 
 def playground_go1(num_envs: int, unroll: int) -> dict:
@@ -154,7 +148,7 @@ def playground_go1(num_envs: int, unroll: int) -> dict:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--envs", type=int, nargs="+", default=[1024, 4096, 8192])
-    p.add_argument("--variants", nargs="+", default=["default"], choices=list(VARIANTS))
+    p.add_argument("--variants", nargs="+", default=["default"], choices=[*VARIANTS, "none"])
     p.add_argument(
         "--variant-envs", type=int, default=8192, help="num_envs for non-default variants"
     )
