@@ -8,6 +8,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import jax
 
@@ -18,6 +19,11 @@ def device_name() -> str:
 
 
 def commit() -> str:
+    """Short HEAD hash (+ '-dirty'); on a copy without .git, the hash in ./.device_commit
+    (write it before a device call: `git rev-parse --short HEAD > .device_commit`)."""
+    marker = Path(__file__).resolve().parents[1] / ".device_commit"
+    if not (Path(__file__).resolve().parents[1] / ".git").exists() and marker.exists():
+        return marker.read_text().strip()
     try:
         out = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
