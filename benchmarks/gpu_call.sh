@@ -2,7 +2,7 @@
 # One device call, in priority order, each step under its own time limit so that a cut loses the
 # least: env throughput vs Playground Go1 rough at 8192 envs; end-to-end train throughput of the
 # MLP and dense-MoE configs; a learning check of baseline_modified and moe_dense side by side
-# (stopped by SIGINT after TRAIN_S, checkpoints every 25 iterations); the rocky-field benchmark
+# (stopped by SIGINT after TRAIN_S, checkpoints every 20 iterations); the rocky-field benchmark
 # of each final checkpoint. Rows land in $OUT/*.jsonl.
 # Before the call, here: git rev-parse --short HEAD > .device_commit, and carry [".whl",
 # ".device_commit"] (the copy there has no .git; see benchmarks/common.py commit()).
