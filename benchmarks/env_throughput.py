@@ -64,6 +64,7 @@ def measure(
     **extra,
 ) -> dict:
     fn = rollout_fn(step_fn, num_envs, action_size, unroll)
+    state = jax.device_put(state, jax.devices()[0])  # committed, like the rollout's outputs
     compile_s, per_call, retraced, _ = common.time_jitted(fn, state, jax.random.key(1))
     sps = num_envs * unroll / per_call
     return common.row(
@@ -129,7 +130,8 @@ def playground_go1(num_envs: int, unroll: int) -> dict:
 
     env = registry.load("Go1JoystickRoughTerrain", config_overrides={"impl": "jax"})
     env = wrapper.wrap_for_brax_training(env, episode_length=1000, action_repeat=1)
-    keys = jax.random.split(jax.random.key(0), num_envs)
+    # Brax's wrappers read the batch shape from raw uint32 keys ([B, 2]), not typed keys.
+    keys = jax.random.split(jax.random.PRNGKey(0), num_envs)
     state = jax.jit(env.reset)(keys)
     substeps = int(round(env.unwrapped._config.ctrl_dt / env.unwrapped._config.sim_dt))
     return measure(
