@@ -377,10 +377,7 @@ def parse_args(argv: Sequence[str]) -> dict[str, Any]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI entry point; returns the exit code (2 for bad arguments, checkpoints or no GL)."""
-    logging.basicConfig(level=logging.WARNING, format="%(message)s")
-    # Our progress lines only: the root may already have a handler (importing orbax adds one),
-    # and INFO there would let orbax's own chatter through.
-    logging.getLogger("mjx_parkour").setLevel(logging.INFO)
+    evaluate.setup_cli_logging()
     argv = sys.argv[1:] if argv is None else list(argv)
     if any(a in ("-h", "--help") for a in argv):
         print(__doc__)
