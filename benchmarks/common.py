@@ -21,8 +21,9 @@ def device_name() -> str:
 def commit() -> str:
     """Short HEAD hash (+ '-dirty'); on a copy without .git, the hash in ./.device_commit
     (write it before a device call: `git rev-parse --short HEAD > .device_commit`)."""
-    marker = Path(__file__).resolve().parents[1] / ".device_commit"
-    if not (Path(__file__).resolve().parents[1] / ".git").exists() and marker.exists():
+    repo = Path(__file__).resolve().parents[1]
+    marker = repo / ".device_commit"
+    if not (repo / ".git").exists() and marker.exists():
         return marker.read_text().strip()
     try:
         out = subprocess.run(

@@ -115,8 +115,10 @@ def _placeholder_menagerie_meshes() -> None:
     # One binary-STL tetrahedron (MuJoCo reads binary STL only).
     v = [(0, 0, 0), (0.01, 0, 0), (0, 0.01, 0), (0, 0, 0.01)]
     faces = [(0, 1, 2), (0, 3, 1), (0, 2, 3), (1, 3, 2)]
-    tetra = b"\0" * 80 + struct.pack("<I", len(faces)) + b"".join(
-        struct.pack("<12fH", 0, 0, 0, *v[a], *v[b], *v[c], 0) for a, b, c in faces
+    tetra = (
+        b"\0" * 80
+        + struct.pack("<I", len(faces))
+        + b"".join(struct.pack("<12fH", 0, 0, 0, *v[a], *v[b], *v[c], 0) for a, b, c in faces)
     )
     for name in ("trunk", "hip", "thigh_mirror", "calf", "thigh"):
         path = assets / f"{name}.stl"

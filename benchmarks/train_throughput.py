@@ -92,6 +92,8 @@ def brax_ppo_go1(num_envs: int) -> dict:
     net = dict(params.pop("network_factory"))
     params.pop("num_timesteps", None)
     params.pop("num_evals", None)
+    # Keep Playground's sequences per update (batch_size x num_minibatches = num_envs).
+    params["batch_size"] = num_envs // params["num_minibatches"]
     params["num_envs"] = num_envs
     per_step = params["batch_size"] * params["num_minibatches"] * params["unroll_length"]
     sps = []
@@ -132,6 +134,7 @@ def main() -> None:
     p.add_argument("--cols", type=int, default=40)
     p.add_argument("--raw", action="store_true", help="also time the raw env at the same sizes")
     p.add_argument("--brax", action="store_true", help="also run Brax PPO on Playground Go1 rough")
+    p.add_argument("--brax-envs", type=int, default=8192)
     p.add_argument("--out", default=None)
     args = p.parse_args()
     for n in args.envs:
@@ -140,7 +143,7 @@ def main() -> None:
         for name in args.configs:
             common.emit(parkour_train(name, n, args.iterations, args.rows, args.cols), args.out)
     if args.brax:
-        common.emit(brax_ppo_go1(8192), args.out)
+        common.emit(brax_ppo_go1(args.brax_envs), args.out)
 
 
 if __name__ == "__main__":
