@@ -27,10 +27,13 @@ def commit() -> str:
         return marker.read_text().strip()
     try:
         out = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=repo
         )
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            cwd=repo,
         ).stdout.strip()
         return out.stdout.strip() + ("-dirty" if dirty else "")
     except OSError:
