@@ -8,7 +8,9 @@ after warm-up (first call compiles, two more warm up, the next is timed). Prints
       --out benchmarks/results/env_throughput.jsonl
 
 Variants (--variants) change the physics to profile the cost: default, box (URDF trunk box
-instead of four spheres), legs (thigh/calf capsules collide), iter1 (1 Newton iteration).
+instead of four spheres), legs (thigh/calf capsules collide), iter1 (1 Newton iteration, 5 line
+search steps: Playground Go1's solver budget), feet (trunk does not collide: Go1 rough's
+collision set), feet_iter1 (both). Only `default` is the env that trains; the others profile it.
 """
 
 from __future__ import annotations
@@ -32,7 +34,9 @@ VARIANTS = {
     "default": {},
     "box": {"trunk_shape": "box"},
     "legs": {"leg_collisions": True},
-    "iter1": {"solver_iterations": 1, "ls_iterations": 4},
+    "iter1": {"solver_iterations": 1, "ls_iterations": 5},
+    "feet": {"trunk_collisions": False},
+    "feet_iter1": {"trunk_collisions": False, "solver_iterations": 1, "ls_iterations": 5},
 }
 
 

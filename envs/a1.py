@@ -55,7 +55,9 @@ class RobotConfig:
         trunk_shape: "spheres" (four spheres spanning the URDF box, the fast default) or
             "box" (the URDF's 0.38 x 0.194 x 0.114 m box).
         leg_collisions: add thigh and calf capsules that collide with the terrain (they cost
-            50 prisms per capsule-hfield pair in MJX; the feet and trunk always collide).
+            50 prisms per capsule-hfield pair in MJX; the feet always collide).
+        trunk_collisions: the trunk collides with the terrain (off only to profile the cost:
+            Playground's Go1 rough collides with its feet alone).
         solver_iterations, ls_iterations: Newton solver budget per physics step.
         armature: rotor inertia added to each leg joint (0 in the URDF).
         foot_friction: tangential friction of the feet (the terrain has 1.0).
@@ -64,6 +66,7 @@ class RobotConfig:
     sim_dt: float = 0.005
     trunk_shape: str = "spheres"
     leg_collisions: bool = False
+    trunk_collisions: bool = True
     solver_iterations: int = 2
     ls_iterations: int = 6
     armature: float = 0.0
@@ -173,14 +176,15 @@ def trunk_geom_names(cfg: RobotConfig) -> tuple[str, ...]:
 
 
 def _trunk_geoms(cfg: RobotConfig) -> str:
+    aff = int(cfg.trunk_collisions)
     if cfg.trunk_shape == "box":
         return (
             f'<geom name="{TRUNK_GEOM}" type="box" size="0.19 0.097 0.057" pos="0.1 0 0" '
-            'conaffinity="1"/>'
+            f'conaffinity="{aff}"/>'
         )
     return "".join(
         f'<geom name="{n}" type="sphere" size="{TRUNK_SPHERE_RADIUS}" pos="{_vec(p)}" '
-        'conaffinity="1"/>'
+        f'conaffinity="{aff}"/>'
         for n, p in TRUNK_SPHERES
     )
 

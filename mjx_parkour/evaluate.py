@@ -381,10 +381,13 @@ def run_benchmark(
     log.info("building %s course for %d robots", benchmark, num_robots)
     evaluator = make_evaluator(cfg, course, num_robots, time_limit_s)
     params = restore_params(run_dir, cfg, step, evaluator.course.env)
+    # Ahead-of-time compile, so the row tells compile time from run time.
+    args = jax.device_put((params, jax.random.key(seed), evaluator.course.lanes), jax.devices()[0])
     t0 = time.perf_counter()
-    outcome = jax.block_until_ready(
-        evaluate(params, cfg, jax.random.key(seed), num_robots, time_limit_s, course=course)
-    )
+    compiled = evaluator.run.lower(*args).compile()
+    t1 = time.perf_counter()
+    outcome = jax.block_until_ready(compiled(*args)[0])
+    t2 = time.perf_counter()
     row = {
         "benchmark": benchmark,
         "protocol": protocol,
@@ -397,7 +400,11 @@ def run_benchmark(
         "goal_radius_m": course.goal_radius_m,
         "seed": seed,
         **summarize(outcome, evaluator.course),
-        "wall_s": time.perf_counter() - t0,  # compile + run
+        "compile_s": t1 - t0,
+        "run_s": t2 - t1,  # all robots, the whole time limit, after compile
+        "wall_s": t2 - t0,
+        "policy_steps": evaluator.scoring.limit_steps,
+        "robot_steps_per_s": num_robots * evaluator.scoring.limit_steps / (t2 - t1),
         "device": str(jax.devices()[0].device_kind),
     }
     return _json_safe(row)
