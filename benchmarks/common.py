@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime
 import json
+import os
 import subprocess
 import sys
 import time
@@ -22,6 +23,8 @@ def commit() -> str:
     """Short HEAD hash (+ '-dirty'); on a copy without .git, the hash in ./.device_commit
     (write it before a device call: `git rev-parse --short HEAD > .device_commit`)."""
     repo = Path(__file__).resolve().parents[1]
+    if os.environ.get("MJX_PARKOUR_COMMIT"):  # set by benchmarks/gpu_call.sh from the marker
+        return os.environ["MJX_PARKOUR_COMMIT"]
     marker = repo / ".device_commit"
     if not (repo / ".git").exists() and marker.exists():
         return marker.read_text().strip()
@@ -75,6 +78,9 @@ def time_jitted(fn: Callable, *args, repeats: int = 1):
     compile_s being the first call's time less one timed call.
     """
     n = len(args)
+    # Commit every input to the device the outputs live on: jit caches committed and
+    # uncommitted arguments apart, so feeding outputs back would otherwise compile twice.
+    args = jax.device_put(args, jax.devices()[0])
     t0 = time.perf_counter()
     out = jax.block_until_ready(fn(*args))
     first_s = time.perf_counter() - t0

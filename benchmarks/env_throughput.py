@@ -10,13 +10,16 @@ after warm-up (first call compiles, two more warm up, the next is timed). Prints
 Variants (--variants) change the physics to profile the cost: default, box (URDF trunk box
 instead of four spheres), legs (thigh/calf capsules collide), iter1 (1 Newton iteration, 5 line
 search steps: Playground Go1's solver budget), feet (trunk does not collide: Go1 rough's
-collision set), feet_iter1 (both). Only `default` is the env that trains; the others profile it.
+collision set), feet_iter1 (both), physics (the default env's physics substeps alone, so the
+rest of the step's cost shows as the difference). Only `default` is the env that trains; the
+others profile it.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import os
 import struct
 import sys
@@ -26,6 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
+from mujoco import mjx  # noqa: E402
 
 from benchmarks import common  # noqa: E402
 from envs import a1, parkour_env, terrain, wrappers  # noqa: E402
@@ -37,6 +41,7 @@ VARIANTS = {
     "iter1": {"solver_iterations": 1, "ls_iterations": 5},
     "feet": {"trunk_collisions": False},
     "feet_iter1": {"trunk_collisions": False, "solver_iterations": 1, "ls_iterations": 5},
+    "physics": {},  # the default model's PD + mjx.step substeps alone: no obs, reward, reset
 }
 
 
@@ -94,6 +99,9 @@ def parkour(num_envs: int, variant: str, unroll: int, rows: int, cols: int) -> d
     env = parkour_env.ParkourEnv(cfg)
     state = jax.jit(lambda k: wrappers.reset(env, k, num_envs))(jax.random.key(0))
     step = lambda s, a: wrappers.step(env, s, a)[0]  # noqa: E731
+    obs_size = int(state.obs.shape[-1])
+    if variant == "physics":
+        state, step = state.data, jax.vmap(functools.partial(_physics_step, env))
     return measure(
         "a1_parkour",
         variant,
@@ -103,10 +111,23 @@ def parkour(num_envs: int, variant: str, unroll: int, rows: int, cols: int) -> d
         12,
         unroll,
         cfg.decimation,
-        obs_size=int(state.obs.shape[-1]),
+        obs_size=obs_size,
         hfield=list(env.grid.heights_m.shape),
         num_contacts=env.num_contacts,
     )
+
+
+def _physics_step(env: parkour_env.ParkourEnv, data, action):
+    """The env step's PD torques and decimation mjx.step substeps, nothing else."""
+    target = env.default_pose + env.cfg.action_scale * action
+    cfg = env.cfg
+
+    def substep(d, _):
+        tau = cfg.kp * (target - d.qpos[7:]) - cfg.kd * d.qvel[6:]
+        tau = jnp.clip(tau, -env.torque_limits, env.torque_limits)
+        return mjx.step(env.model, d.replace(ctrl=tau)), None
+
+    return jax.lax.scan(substep, data, None, length=cfg.decimation)[0]
 
 
 def _placeholder_menagerie_meshes() -> None:

@@ -137,13 +137,14 @@ def main() -> None:
     p.add_argument("--brax-envs", type=int, default=8192)
     p.add_argument("--out", default=None)
     args = p.parse_args()
-    for n in args.envs:
+    # Brax PPO comes after the first size, so that a time limit cuts the least useful rows.
+    for i, n in enumerate(args.envs):
         if args.raw:
             common.emit(env_throughput.parkour(n, "default", 24, args.rows, args.cols), args.out)
         for name in args.configs:
             common.emit(parkour_train(name, n, args.iterations, args.rows, args.cols), args.out)
-    if args.brax:
-        common.emit(brax_ppo_go1(args.brax_envs), args.out)
+        if args.brax and i == 0:
+            common.emit(brax_ppo_go1(args.brax_envs), args.out)
 
 
 if __name__ == "__main__":
