@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # One device call running the phases named in $PHASES (default "env tt"), in the order below, each
 # under its own time limit so that a cut loses the least. Rows land in $OUT/*.jsonl.
-#   tt:    end-to-end train throughput (MLP, dense MoE) at 8192 and 2048 envs, the raw env at
-#          the same sizes, and Brax PPO on Go1 rough.
 #   env:   env throughput at 8192 envs, ours then Playground Go1 rough (PEER= skips it), then the
 #          profile variants ($VARIANTS).
+#   tt:    end-to-end train throughput (MLP, dense MoE) at 8192 and 2048 envs, the raw env at
+#          the same sizes, and Brax PPO on Go1 rough.
 #   learn: baseline_modified and moe_dense side by side for TRAIN_S seconds (stopped by SIGINT,
 #          checkpoint every 20 iterations).
 #   eval:  rocky field of each final checkpoint, report protocol for both, statistical
@@ -18,14 +18,14 @@ export MJX_PARKOUR_COMMIT=$(cat .device_commit 2>/dev/null)
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee $OUT/gpu.txt
 quiet() { grep -v -i "import warp\|mujoco_warp"; }
 has() { [[ " ${PHASES:-env tt} " == *" $1 "* ]]; }
-if has tt; then
-  timeout ${TT_S:-300} python3 benchmarks/train_throughput.py --configs baseline_modified moe_dense \
-      --envs 8192 2048 --iterations 2 --raw --brax --out $OUT/train_throughput.jsonl 2>&1 | quiet > /tmp/tt.log
-fi
 if has env; then
   timeout ${ENV_S:-240} python3 benchmarks/env_throughput.py --envs ${ENV_SIZES:-8192} ${PEER---peer} \
       --variants default ${VARIANTS-physics feet iter1 feet_iter1 box legs} \
       --out $OUT/env_throughput.jsonl 2>&1 | quiet > /tmp/env.log
+fi
+if has tt; then
+  timeout ${TT_S:-300} python3 benchmarks/train_throughput.py --configs baseline_modified moe_dense \
+      --envs 8192 2048 --iterations 2 --raw --brax --out $OUT/train_throughput.jsonl 2>&1 | quiet > /tmp/tt.log
 fi
 if has learn; then
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45
