@@ -269,6 +269,10 @@ class ParkourEnv:
             The next state with reward, terminated and truncated of this step. A non-finite
             simulator state sets terminated, zero reward and a zero observation, and counts
             in metrics['env/nan_resets']; the wrapper then resets it.
+
+        Waypoints follow Extreme Parkour's rule (timer > 5 steps advances the goal; in-radius
+        steps count on the goal held before this step), but the reward and observation of a step
+        already use the advanced goal, where the original shows the previous one for one more step.
         """
         cfg = self.cfg
         key, key_push, key_cmd = jax.random.split(state.key, 3)
