@@ -25,7 +25,7 @@ if has env; then
 fi
 if has tt; then
   timeout ${TT_S:-300} python3 benchmarks/train_throughput.py --configs baseline_modified moe_dense \
-      --envs 8192 2048 --iterations 2 --raw --brax --out $OUT/train_throughput.jsonl 2>&1 | quiet > /tmp/tt.log
+      --envs ${TT_ENVS:-8192 2048} --iterations 2 --raw --brax --out $OUT/train_throughput.jsonl 2>&1 | quiet > /tmp/tt.log
 fi
 if has learn; then
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45
@@ -38,11 +38,12 @@ if has learn; then
 fi
 if has eval; then
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.3
-  for c in baseline_modified moe_dense; do
+  for c in baseline_modified moe_dense; do  # side by side: these rows are not timings
     timeout ${EVAL_S:-150} python3 -m mjx_parkour.evaluate checkpoint=/tmp/runs/$c protocol=report \
-        out=$OUT/rocky_field.jsonl > /tmp/eval_${c}.log 2>&1
+        out=$OUT/rocky_field.jsonl > /tmp/eval_${c}.log 2>&1 &
   done
-  for c in moe_dense baseline_modified; do
+  wait
+  for c in moe_dense baseline_modified; do  # one at a time: run_s is the 1024 x 75 s timing
     timeout ${EVAL_S:-150} python3 -m mjx_parkour.evaluate checkpoint=/tmp/runs/$c protocol=statistical \
         out=$OUT/rocky_field.jsonl > /tmp/eval_${c}_stat.log 2>&1
   done
