@@ -161,6 +161,7 @@ def train(
     )
     ckpt = checkpoint.Checkpointer(run_dir, keep=cfg.keep_checkpoints)
     config_dict = configlib.to_dict(cfg)
+    saved = -1
     try:
         iteration = int(carry.iteration)
         if iteration == 0:
@@ -181,6 +182,17 @@ def train(
             sinks.write(iteration * cfg.batch_size, summary)
             if iteration % cfg.checkpoint_every == 0 or iteration >= cfg.num_iterations:
                 ckpt.save(iteration, carry, config_dict)
+                saved = iteration
+    except KeyboardInterrupt:
+        # Ctrl-C (or SIGINT from a scheduler) keeps the last finished chunk.
+        try:
+            iteration = int(carry.iteration)
+        except RuntimeError:  # interrupted inside the call that donated the carry
+            iteration = saved
+        if iteration > max(saved, 0):
+            log.info("interrupted: saving iteration %d", iteration)
+            ckpt.save(iteration, carry, config_dict)
+        raise
     finally:
         ckpt.close()
         sinks.close()
@@ -214,6 +226,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"interrupted; continue with resume={run_dir}", file=sys.stderr)
+        return 130
     return 0
 
 
