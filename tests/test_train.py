@@ -158,3 +158,20 @@ print(json.dumps({{"devices": len(leaf.sharding.device_set), "shape": list(leaf.
     assert result["devices"] == num_devices and result["shape"][0] == 8
     assert result["shard"][0] == 8 // num_devices
     assert np.isfinite(result["value_loss"])
+
+
+def test_interrupt_saves_the_last_finished_chunk(tmp_path):
+    """Ctrl-C between chunks keeps the finished iterations, off the checkpoint schedule too."""
+    cfg = dataclasses.replace(tiny_config(), num_iterations=6, checkpoint_every=4)
+
+    class InterruptingSink:
+        def write(self, step, metrics):
+            raise KeyboardInterrupt  # arrives after the first chunk (iteration 2)
+
+        def close(self):
+            pass
+
+    with pytest.raises(KeyboardInterrupt):
+        train.train(cfg, tmp_path, sinks=InterruptingSink())
+    assert checkpoint.all_steps(tmp_path) == [2]
+    assert checkpoint.read_config(tmp_path)["num_iterations"] == 6
