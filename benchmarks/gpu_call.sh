@@ -25,7 +25,7 @@ if has env; then
 fi
 if has tt; then
   timeout ${TT_S:-300} python3 benchmarks/train_throughput.py --configs baseline_modified moe_dense \
-      --envs ${TT_ENVS:-8192 2048} --iterations 2 --raw --brax --out $OUT/train_throughput.jsonl 2>&1 | quiet > /tmp/tt.log
+      --envs ${TT_ENVS:-8192 2048} --iterations 2 --raw ${BRAX---brax} --out $OUT/train_throughput.jsonl 2>&1 | quiet > /tmp/tt.log
 fi
 if has learn; then
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45
@@ -43,7 +43,7 @@ if has eval; then
         out=$OUT/rocky_field.jsonl > /tmp/eval_${c}.log 2>&1 &
   done
   wait
-  for c in moe_dense baseline_modified; do  # one at a time: run_s is the 1024 x 75 s timing
+  for c in ${STAT_CONFIGS:-moe_dense baseline_modified}; do  # one at a time: run_s is the 1024 x 75 s timing
     timeout ${EVAL_S:-150} python3 -m mjx_parkour.evaluate checkpoint=/tmp/runs/$c protocol=statistical \
         out=$OUT/rocky_field.jsonl > /tmp/eval_${c}_stat.log 2>&1
   done
