@@ -35,6 +35,8 @@ if has learn; then
   done
   wait
   for c in baseline_modified moe_dense; do cp /tmp/runs/$c/metrics.jsonl $OUT/${c}_metrics.jsonl; done
+  python3 benchmarks/learning_summary.py /tmp/runs/baseline_modified /tmp/runs/moe_dense \
+      --note "TRAIN_S=${TRAIN_S:-300}, both runs side by side on one GPU" --out $OUT/learning.jsonl > /dev/null 2>&1
 fi
 if has eval; then
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.3
