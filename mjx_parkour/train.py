@@ -161,9 +161,9 @@ def train(
     )
     ckpt = checkpoint.Checkpointer(run_dir, keep=cfg.keep_checkpoints)
     config_dict = configlib.to_dict(cfg)
-    saved = -1
+    saved = int(carry.iteration)  # the restored checkpoint, if any, is already on disk
     try:
-        iteration = int(carry.iteration)
+        iteration = saved
         if iteration == 0:
             configlib.save_json(cfg, run_dir / "config.json")
         while iteration < cfg.num_iterations:
@@ -189,7 +189,7 @@ def train(
             iteration = int(carry.iteration)
         except RuntimeError:  # interrupted inside the call that donated the carry
             iteration = saved
-        if iteration > max(saved, 0):
+        if iteration > saved:
             log.info("interrupted: saving iteration %d", iteration)
             ckpt.save(iteration, carry, config_dict)
         raise
