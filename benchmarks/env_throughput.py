@@ -29,7 +29,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
-from mujoco import mjx  # noqa: E402
 
 from benchmarks import common  # noqa: E402
 from envs import a1, parkour_env, terrain, wrappers  # noqa: E402
@@ -73,7 +72,6 @@ def measure(
     **extra,
 ) -> dict:
     fn = rollout_fn(step_fn, num_envs, action_size, unroll)
-    state = jax.device_put(state, jax.devices()[0])  # committed, like the rollout's outputs
     compile_s, per_call, retraced, _ = common.time_jitted(fn, state, jax.random.key(1))
     sps = num_envs * unroll / per_call
     return common.row(
@@ -120,14 +118,7 @@ def parkour(num_envs: int, variant: str, unroll: int, rows: int, cols: int) -> d
 def _physics_step(env: parkour_env.ParkourEnv, data, action):
     """The env step's PD torques and decimation mjx.step substeps, nothing else."""
     target = env.default_pose + env.cfg.action_scale * action
-    cfg = env.cfg
-
-    def substep(d, _):
-        tau = cfg.kp * (target - d.qpos[7:]) - cfg.kd * d.qvel[6:]
-        tau = jnp.clip(tau, -env.torque_limits, env.torque_limits)
-        return mjx.step(env.model, d.replace(ctrl=tau)), None
-
-    return jax.lax.scan(substep, data, None, length=cfg.decimation)[0]
+    return env.physics(env.model, data, target, env.cfg.kp, env.cfg.kd)[0]
 
 
 def _placeholder_menagerie_meshes() -> None:

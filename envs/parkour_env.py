@@ -284,13 +284,7 @@ class ParkourEnv:
         target = self.default_pose + cfg.action_scale * applied
         model = self._model_for(dr)
         kp, kd = cfg.kp * dr["kp_factor"], cfg.kd * dr["kd_factor"]
-
-        def substep(data, _):
-            q, qd = data.qpos[7:], data.qvel[6:]
-            tau = jnp.clip(kp * (target - q) - kd * qd, -self.torque_limits, self.torque_limits)
-            return mjx.step(model, data.replace(ctrl=tau)), tau
-
-        data, taus = jax.lax.scan(substep, state.data, None, length=cfg.decimation)
+        data, taus = self.physics(model, state.data, target, kp, kd)
         finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
         data = jax.tree.map(lambda new, old: jnp.where(finite, new, old), data, state.data)
         step_count = state.step_count + 1
@@ -352,6 +346,19 @@ class ParkourEnv:
             episode_return=state.episode_return + reward,
             metrics=metrics,
         )
+
+    def physics(self, model: mjx.Model, data: mjx.Data, target, kp, kd):
+        """The decimation physics substeps under explicit PD control towards `target` [12].
+
+        Returns the advanced data and each substep's clipped torques [decimation, 12].
+        """
+
+        def substep(data, _):
+            q, qd = data.qpos[7:], data.qvel[6:]
+            tau = jnp.clip(kp * (target - q) - kd * qd, -self.torque_limits, self.torque_limits)
+            return mjx.step(model, data.replace(ctrl=tau)), tau
+
+        return jax.lax.scan(substep, data, None, length=self.cfg.decimation)
 
     def _contacts(self, model: mjx.Model, data: mjx.Data) -> dict[str, jax.Array]:
         # Every robot-floor contact has condim 3, so this returns all slots in order.

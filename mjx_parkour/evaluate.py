@@ -111,9 +111,12 @@ class Evaluator:
 
     def __call__(self, params: networks_lib.Params, key: jax.Array) -> tuple[Outcome, Any]:
         """Runs the course's own lanes; inputs are committed to the first device first."""
-        # jit caches committed and uncommitted arguments separately; commit all of them.
-        args = jax.device_put((params, key, self.course.lanes), jax.devices()[0])
-        return self.run(*args)
+        return self.run(*self.args(params, key))
+
+    def args(self, params: networks_lib.Params, key: jax.Array) -> tuple:
+        """run's arguments for the course's own lanes, committed to the first device (jit
+        caches committed and uncommitted arguments apart)."""
+        return jax.device_put((params, key, self.course.lanes), jax.devices()[0])
 
 
 @functools.lru_cache(maxsize=4)
@@ -382,7 +385,7 @@ def run_benchmark(
     evaluator = make_evaluator(cfg, course, num_robots, time_limit_s)
     params = restore_params(run_dir, cfg, step, evaluator.course.env)
     # Ahead-of-time compile, so the row tells compile time from run time.
-    args = jax.device_put((params, jax.random.key(seed), evaluator.course.lanes), jax.devices()[0])
+    args = evaluator.args(params, jax.random.key(seed))
     t0 = time.perf_counter()
     compiled = evaluator.run.lower(*args).compile()
     t1 = time.perf_counter()

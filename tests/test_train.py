@@ -148,7 +148,9 @@ print(json.dumps({{"devices": len(leaf.sharding.device_set), "shape": list(leaf.
                   "value_loss": rows[-1]["loss/value_loss"]}}))
 """
     env = dict(
-        os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={num_devices}", JAX_PLATFORMS="cpu"
+        os.environ,
+        XLA_FLAGS=f"--xla_force_host_platform_device_count={num_devices}",
+        JAX_PLATFORMS="cpu",
     )
     out = subprocess.run(
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=900
