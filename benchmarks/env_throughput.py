@@ -10,7 +10,8 @@ after warm-up (first call compiles, two more warm up, the next is timed). Prints
 Variants (--variants) change the physics to profile the cost: default, box (URDF trunk box
 instead of four spheres), legs (thigh/calf capsules collide), iter1 (1 Newton iteration, 5 line
 search steps: Playground Go1's solver budget), feet (trunk does not collide: Go1 rough's
-collision set), feet_iter1 (both), physics (the default env's physics substeps alone, so the
+collision set), feet_iter1 (both), trunk_r05 (trunk spheres of 0.05 m: 3 x 3 terrain cells
+each instead of 4 x 4), physics (the default env's physics substeps alone, so the
 rest of the step's cost shows as the difference). Only `default` is the env that trains; the
 others profile it.
 """
@@ -39,6 +40,7 @@ VARIANTS = {
     "legs": {"leg_collisions": True},
     "iter1": {"solver_iterations": 1, "ls_iterations": 5},
     "feet": {"trunk_collisions": False},
+    "trunk_r05": {"trunk_sphere_radius": 0.05},  # 3 x 3 terrain cells per trunk sphere, not 4 x 4
     "feet_iter1": {"trunk_collisions": False, "solver_iterations": 1, "ls_iterations": 5},
     "physics": {},  # the default model's PD + mjx.step substeps alone: no obs, reward, reset
 }

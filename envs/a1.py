@@ -58,6 +58,9 @@ class RobotConfig:
             50 prisms per capsule-hfield pair in MJX; the feet always collide).
         trunk_collisions: the trunk collides with the terrain (off only to profile the cost:
             Playground's Go1 rough collides with its feet alone).
+        trunk_sphere_radius: radius of the four trunk spheres (the box's half-height). MJX
+            collides a sphere with a (ceil(2 r / 0.05) + 1)^2 cell subgrid of the terrain:
+            4 x 4 cells (32 prisms) at 0.057 m, 3 x 3 (18 prisms) at <= 0.05 m.
         solver_iterations, ls_iterations: Newton solver budget per physics step.
         armature: rotor inertia added to each leg joint (0 in the URDF).
         foot_friction: tangential friction of the feet (the terrain has 1.0).
@@ -67,6 +70,7 @@ class RobotConfig:
     trunk_shape: str = "spheres"
     leg_collisions: bool = False
     trunk_collisions: bool = True
+    trunk_sphere_radius: float = TRUNK_SPHERE_RADIUS
     solver_iterations: int = 2
     ls_iterations: int = 6
     armature: float = 0.0
@@ -78,6 +82,10 @@ class RobotConfig:
         if self.trunk_shape not in ("spheres", "box"):
             raise ValueError(
                 f"robot.trunk_shape must be 'spheres' or 'box', got {self.trunk_shape!r}"
+            )
+        if not 0.0 < self.trunk_sphere_radius <= 0.1:
+            raise ValueError(
+                f"robot.trunk_sphere_radius must be in (0, 0.1] m, got {self.trunk_sphere_radius}"
             )
         if self.solver_iterations < 1 or self.ls_iterations < 1:
             raise ValueError("robot.solver_iterations and robot.ls_iterations must be >= 1")
@@ -183,7 +191,7 @@ def _trunk_geoms(cfg: RobotConfig) -> str:
             f'conaffinity="{aff}"/>'
         )
     return "".join(
-        f'<geom name="{n}" type="sphere" size="{TRUNK_SPHERE_RADIUS}" pos="{_vec(p)}" '
+        f'<geom name="{n}" type="sphere" size="{cfg.trunk_sphere_radius}" pos="{_vec(p)}" '
         f'conaffinity="{aff}"/>'
         for n, p in TRUNK_SPHERES
     )
