@@ -59,7 +59,7 @@ def test_hurdle_geometry(d):
         for k, (a, b) in enumerate(runs):
             values = np.unique(units[a:b][raised[a:b]])
             assert len(values) == 1 and lo <= values[0] < hi
-            (y0, y1), = _runs(raised[a])
+            ((y0, y1),) = _runs(raised[a])
             widths.add(y1 - y0)
             assert (y0 + y1) // 2 == goals[k + 1, 1]  # the lane the goal in front of it uses
             assert -8 <= goals[k + 1, 1] - 40 < 8
@@ -80,7 +80,7 @@ def test_gap_geometry(d):
     assert all(b - a == carved for a, b in pit_rows)
     for k in range(1, 7):  # goal k sits mid-platform before gap k, centred on its landing strip
         gx, gy = goals[k]
-        (y0, y1), = _runs(units[gx] == 0)
+        ((y0, y1),) = _runs(units[gx] == 0)
         assert (y0 + y1) // 2 == gy and 24 <= y1 - y0 <= 48
     assert (units[pit_rows[-1][1] + 1 :] == 0).all()  # full-width ground after the last gap
 
@@ -249,7 +249,7 @@ def test_hfield_round_trip_with_mujoco():
     grid = terrain.assemble([[tile]], cfg, [0])
     p = terrain.hfield_params(grid)
     size, pos = " ".join(map(str, p["size"])), " ".join(map(str, p["pos"]))
-    xml = f"""<mujoco><asset><hfield name="ground" nrow="{p['nrow']}" ncol="{p['ncol']}"
+    xml = f"""<mujoco><asset><hfield name="ground" nrow="{p["nrow"]}" ncol="{p["ncol"]}"
       size="{size}"/></asset><worldbody><geom type="hfield" hfield="ground" pos="{pos}"/>
       </worldbody></mujoco>"""
     model = mujoco.MjModel.from_xml_string(xml)
