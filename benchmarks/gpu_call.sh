@@ -7,8 +7,8 @@
 #          the same sizes, and Brax PPO on Go1 rough.
 #   learn: baseline_modified and moe_dense side by side for TRAIN_S seconds (stopped by SIGINT,
 #          checkpoint every 20 iterations).
-#   eval:  rocky field of each final checkpoint, report protocol for both, statistical
-#          (1024 robots x 75 s, timed) for both.
+#   eval:  rocky field of each final checkpoint: statistical (1024 robots x 75 s, timed, one at
+#          a time, EVAL_S each), then the report protocol for both side by side (REPORT_S).
 # Before the call, here: git rev-parse --short HEAD > .device_commit, and carry [".whl",
 # ".device_commit"] (the copy there has no .git; see benchmarks/common.py commit()). .whl holds
 # ../shared/tools/device-wheels.sh --peers plus decorator (tfp-nightly imports it and the device
@@ -43,15 +43,17 @@ if has learn; then
 fi
 if has eval; then
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.3
-  for c in baseline_modified moe_dense; do  # side by side: these rows are not timings
-    timeout ${EVAL_S:-150} python3 -m mjx_parkour.evaluate checkpoint=/tmp/runs/$c protocol=report \
-        out=$OUT/rocky_field.jsonl > /tmp/eval_${c}.log 2>&1 &
-  done
-  wait
   for c in ${STAT_CONFIGS:-moe_dense baseline_modified}; do  # one at a time: run_s is the 1024 x 75 s timing
     timeout ${EVAL_S:-150} python3 -m mjx_parkour.evaluate checkpoint=/tmp/runs/$c protocol=statistical \
         out=$OUT/rocky_field.jsonl > /tmp/eval_${c}_stat.log 2>&1
   done
+  # 10 robots x 3750 sequential policy steps are latency-bound: on an H100, two of them side by
+  # side did not finish within 80 s (statistical: ~50 s each, compile included).
+  for c in baseline_modified moe_dense; do  # side by side: these rows are not timings
+    timeout ${REPORT_S:-200} python3 -m mjx_parkour.evaluate checkpoint=/tmp/runs/$c protocol=report \
+        out=$OUT/rocky_field.jsonl > /tmp/eval_${c}.log 2>&1 &
+  done
+  wait
 fi
 for f in /tmp/env.log /tmp/tt.log /tmp/train_*.log /tmp/eval_*.log; do [ -f "$f" ] || continue; echo "== $f"; quiet < $f | tail -n 25; done > $OUT/logs.txt
 tail -n 3 /tmp/train_*.log 2>/dev/null; cut -c1-400 $OUT/*.jsonl | grep -v '"iteration"' | head -30

@@ -12,9 +12,12 @@ With several local devices the env axis is sharded over them (the same code runs
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import logging
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -31,6 +34,33 @@ from mjx_parkour import checkpoint, configlib, metrics, rollout
 from mjx_parkour.config import TrainConfig, load
 
 log = logging.getLogger("mjx_parkour.train")
+
+
+@contextlib.contextmanager
+def _graceful_sigint():
+    """Turns the first SIGINT into a request to stop after the running chunk.
+
+    A chunk donates its carry: an interrupt inside it would lose the last finished iteration.
+    So the first Ctrl-C (or a scheduler's SIGINT) only sets the flag this yields; the loop
+    saves and stops once the chunk is back. A second one interrupts at once.
+    """
+    stop = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+
+    def handler(signum, frame):
+        if stop.is_set():
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+            raise KeyboardInterrupt
+        stop.set()
+        print("stopping after this chunk (Ctrl-C again to stop now)", file=sys.stderr)
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield stop
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 @struct.dataclass
@@ -163,31 +193,34 @@ def train(
     config_dict = configlib.to_dict(cfg)
     saved = int(carry.iteration)  # the restored checkpoint, if any, is already on disk
     try:
-        iteration = saved
-        if iteration == 0:
-            configlib.save_json(cfg, run_dir / "config.json")
-        while iteration < cfg.num_iterations:
-            t0 = time.perf_counter()
-            carry, chunk_metrics = chunk_fn(carry)
-            summary = summarize(chunk_metrics)
-            iteration = int(carry.iteration)
-            seconds = time.perf_counter() - t0
-            summary.update(
-                {
-                    metrics.ITERATION_KEY: iteration,
-                    "perf/env_steps_per_s": cfg.iterations_per_chunk * cfg.batch_size / seconds,
-                    "perf/chunk_s": seconds,
-                }
-            )
-            sinks.write(iteration * cfg.batch_size, summary)
-            if iteration % cfg.checkpoint_every == 0 or iteration >= cfg.num_iterations:
-                ckpt.save(iteration, carry, config_dict)
-                saved = iteration
+        with _graceful_sigint() as stop:
+            iteration = saved
+            if iteration == 0:
+                configlib.save_json(cfg, run_dir / "config.json")
+            while iteration < cfg.num_iterations:
+                t0 = time.perf_counter()
+                carry, chunk_metrics = chunk_fn(carry)
+                summary = summarize(chunk_metrics)
+                iteration = int(carry.iteration)
+                seconds = time.perf_counter() - t0
+                summary.update(
+                    {
+                        metrics.ITERATION_KEY: iteration,
+                        "perf/env_steps_per_s": cfg.iterations_per_chunk * cfg.batch_size / seconds,
+                        "perf/chunk_s": seconds,
+                    }
+                )
+                sinks.write(iteration * cfg.batch_size, summary)
+                if iteration % cfg.checkpoint_every == 0 or iteration >= cfg.num_iterations:
+                    ckpt.save(iteration, carry, config_dict)
+                    saved = iteration
+                if stop.is_set() and iteration < cfg.num_iterations:
+                    raise KeyboardInterrupt
     except KeyboardInterrupt:
-        # Ctrl-C (or SIGINT from a scheduler) keeps the last finished chunk.
+        # Keep the last finished chunk, off the checkpoint schedule too.
         try:
             iteration = int(carry.iteration)
-        except RuntimeError:  # interrupted inside the call that donated the carry
+        except RuntimeError:  # a second Ctrl-C inside the call that donated the carry
             iteration = saved
         if iteration > saved:
             log.info("interrupted: saving iteration %d", iteration)

@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -177,3 +178,24 @@ def test_interrupt_saves_the_last_finished_chunk(tmp_path):
         train.train(cfg, tmp_path, sinks=InterruptingSink())
     assert checkpoint.all_steps(tmp_path) == [2]
     assert checkpoint.read_config(tmp_path)["num_iterations"] == 6
+
+
+def test_sigint_stops_after_the_running_chunk_and_saves_it(tmp_path):
+    """A real SIGINT only asks to stop: the chunk finishes, is saved, and no other one starts."""
+    cfg = dataclasses.replace(tiny_config(), num_iterations=6, checkpoint_every=4)
+    writes = []
+
+    class SignallingSink:
+        def write(self, step, metrics):
+            writes.append(step)
+            signal.raise_signal(signal.SIGINT)  # as if Ctrl-C came during the first chunk
+
+        def close(self):
+            pass
+
+    before = signal.getsignal(signal.SIGINT)
+    with pytest.raises(KeyboardInterrupt):
+        train.train(cfg, tmp_path, sinks=SignallingSink())
+    assert len(writes) == 1
+    assert checkpoint.all_steps(tmp_path) == [2]
+    assert signal.getsignal(signal.SIGINT) is before
