@@ -279,22 +279,26 @@ def _minibatch_step(networks, cfg, priv_reg, do_dagger, state, xs):
         tx, est_grads, state.estimator_opt_state, params["estimator"], cfg.estimator_learning_rate
     )
 
-    hist_loss, hist_grads = jax.value_and_grad(losses.history_loss)(
-        params["history_encoder"], networks, params, batch.obs
-    )
-    new_history = _apply(
-        tx,
-        hist_grads,
-        state.history_opt_state,
-        params["history_encoder"],
-        cfg.history_learning_rate,
-    )
-    # Only DAgger iterations move the history encoder; Adam's state stays put otherwise too.
-    history, hist_opt = jax.tree.map(
-        lambda new, old: jnp.where(do_dagger, new, old),
-        new_history,
-        (params["history_encoder"], state.history_opt_state),
-    )
+    # Only DAgger iterations move the history encoder (and its Adam state); the others skip
+    # its backward pass and only report the loss.
+    def dagger(_):
+        loss, grads = jax.value_and_grad(losses.history_loss)(
+            params["history_encoder"], networks, params, batch.obs
+        )
+        new, opt = _apply(
+            tx,
+            grads,
+            state.history_opt_state,
+            params["history_encoder"],
+            cfg.history_learning_rate,
+        )
+        return loss, new, opt
+
+    def skip(_):
+        loss = losses.history_loss(params["history_encoder"], networks, params, batch.obs)
+        return loss, params["history_encoder"], state.history_opt_state
+
+    hist_loss, history, hist_opt = jax.lax.cond(do_dagger, dagger, skip, None)
 
     state = state.replace(
         params={

@@ -3,7 +3,8 @@
 For each (config, num_envs): the jitted training chunk of `--iterations` scanned iterations is
 compiled (first call), warmed up twice, and the next call is timed. In the same process, the raw
 env throughput (`env_throughput.parkour`) and optionally Brax PPO on Playground's
-Go1JoystickRoughTerrain (impl="jax") give the ratios.
+Go1JoystickRoughTerrain (impl="jax") give the ratios. --split adds, per row, the rollout and the
+PPO update timed apart (where an iteration's time goes).
 
   python benchmarks/train_throughput.py --configs baseline_modified moe_dense --envs 2048 8192 \
       --raw --brax --out benchmarks/results/train_throughput.jsonl
@@ -22,14 +23,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
+from agents import ppo  # noqa: E402
 from benchmarks import common, env_throughput  # noqa: E402
 from envs import parkour_env  # noqa: E402
-from mjx_parkour import config, train  # noqa: E402
+from mjx_parkour import config, rollout, train  # noqa: E402
 
 
-def parkour_train(name: str, num_envs: int, iterations: int, rows: int, cols: int) -> dict:
+def _config(name: str, num_envs: int, iterations: int, rows: int, cols: int):
     cfg, _ = config.load([f"config={name}"])
-    cfg = dataclasses.replace(
+    return dataclasses.replace(
         cfg,
         env=dataclasses.replace(
             cfg.env,
@@ -40,6 +42,10 @@ def parkour_train(name: str, num_envs: int, iterations: int, rows: int, cols: in
         num_iterations=iterations,
         checkpoint_every=iterations,
     )
+
+
+def parkour_train(name: str, num_envs: int, iterations: int, rows: int, cols: int) -> dict:
+    cfg = _config(name, num_envs, iterations, rows, cols)
     env = parkour_env.ParkourEnv(cfg.env)
     networks = train.make_networks(cfg)
     carry = jax.device_put(train.init_carry(env, networks, cfg), jax.devices()[0])
@@ -62,6 +68,47 @@ def parkour_train(name: str, num_envs: int, iterations: int, rows: int, cols: in
         retraced=retraced,
         peak_mem_gb=common.peak_memory_gb(),
         finite_losses=all(v == v for v in losses.values()),
+    )
+
+
+def parkour_train_split(name: str, num_envs: int, rows: int, cols: int) -> dict:
+    """The two halves of one training iteration, each jitted and timed alone: the rollout
+    (policy sampling, values and env steps of `unroll_length` steps) and the PPO update on
+    that rollout's batch. Their sum less iteration_s is what fusing them under one jit saves."""
+    cfg = _config(name, num_envs, 1, rows, cols)
+    env = parkour_env.ParkourEnv(cfg.env)
+    networks = train.make_networks(cfg)
+    carry = train.init_carry(env, networks, cfg)
+
+    def roll(state, key, params):
+        state, batch, _ = rollout.unroll(env, networks, params, state, key, cfg.unroll_length)
+        return state, jax.random.fold_in(key, 1), params, batch
+
+    def upd(agent, key, batch):
+        agent, metrics = ppo.update(networks, agent, batch, key, cfg.ppo)
+        return agent, jax.random.fold_in(key, 1), batch, metrics
+
+    roll_jit = jax.jit(roll, donate_argnums=0)
+    roll_compile, roll_s, roll_retraced, out = common.time_jitted(
+        roll_jit, carry.env_state, carry.key, carry.agent.params
+    )
+    batch = out[3]
+    upd_compile, upd_s, upd_retraced, _ = common.time_jitted(
+        jax.jit(upd), carry.agent, jax.random.key(1), batch
+    )
+    return common.row(
+        "a1_parkour_train_split",
+        config=name,
+        actor=cfg.network.actor,
+        num_envs=num_envs,
+        unroll=cfg.unroll_length,
+        epochs=cfg.ppo.num_epochs,
+        minibatches=cfg.ppo.num_minibatches,
+        rollout_s=round(roll_s, 4),
+        update_s=round(upd_s, 4),
+        rollout_compile_s=round(roll_compile, 2),
+        update_compile_s=round(upd_compile, 2),
+        retraced=roll_retraced or upd_retraced,
     )
 
 
@@ -135,6 +182,9 @@ def main() -> None:
     p.add_argument("--raw", action="store_true", help="also time the raw env at the same sizes")
     p.add_argument("--brax", action="store_true", help="also run Brax PPO on Playground Go1 rough")
     p.add_argument("--brax-envs", type=int, default=8192)
+    p.add_argument(
+        "--split", action="store_true", help="also time rollout and update apart (per config)"
+    )
     p.add_argument("--out", default=None)
     args = p.parse_args()
     # Brax PPO comes after the first size, so that a time limit cuts the least useful rows.
@@ -143,6 +193,8 @@ def main() -> None:
             common.emit(env_throughput.parkour(n, "default", 24, args.rows, args.cols), args.out)
         for name in args.configs:
             common.emit(parkour_train(name, n, args.iterations, args.rows, args.cols), args.out)
+            if args.split:
+                common.emit(parkour_train_split(name, n, args.rows, args.cols), args.out)
         if args.brax and i == 0:
             common.emit(brax_ppo_go1(args.brax_envs), args.out)
 
