@@ -26,6 +26,8 @@ Protocol of one evaluation (the same for every policy; fields fixed by ``field_s
 - A fall (the env's termination: tilt, drop, non-finite state) or leaving the tile sideways (a
   detour around the field) resets that robot to its start; it keeps trying until the limit.
   Falls and exits are counted; progress is the best distance along the lane over all attempts.
+  The row also gives ``first_try_successes``: robots that reached the goal with no fall or
+  exit before it (the score if a fall ended a robot's run).
 
 Two protocols: ``report`` (the report's: 10 robots on one field, 75 s, success %) and
 ``statistical`` (1024 robots on 4 x 8 fields, 75 s, success % with a 95% Wilson interval).
@@ -241,12 +243,16 @@ def summarize(outcome: Outcome, course: Course) -> dict[str, Any]:
     o = jax.tree.map(np.asarray, jax.device_get(outcome))
     n, k = int(o.success.size), int(o.success.sum())
     lo, hi = wilson_interval(k, n)
+    first = int((o.success & (o.falls == 0) & (o.exits == 0)).sum())
     lengths = np.linalg.norm(np.asarray(course.lanes.goal_xy - course.lanes.start_xy), axis=-1)
     row: dict[str, Any] = {
         "num_robots": n,
         "successes": k,
         "success_rate": k / n,
         "ci95": [lo, hi],
+        # Stricter: reached the goal on the first attempt (no fall, no exit before it).
+        "first_try_successes": first,
+        "first_try_ci95": list(wilson_interval(first, n)),
         "mean_time_to_goal_s": float(o.time_to_goal_s[o.success].mean()) if k else None,
         "falls_per_robot": float(o.falls.mean()),
         "robots_fallen": int((o.falls > 0).sum()),
@@ -292,10 +298,12 @@ def format_table(row: dict[str, Any]) -> str:
     t = row["mean_time_to_goal_s"]
     lines = [
         head,
-        f"{'robots':>7} {'success':>8} {'95% CI':>15} {'to goal':>8} {'falls/robot':>11} "
-        f"{'progress':>14}",
+        f"{'robots':>7} {'success':>8} {'95% CI':>15} {'1st try':>8} {'to goal':>8} "
+        f"{'falls/robot':>11} {'progress':>14}",
         f"{row['num_robots']:>7} {100 * row['success_rate']:>7.1f}% "
-        f"{f'[{100 * lo:.1f}, {100 * hi:.1f}]%':>15} {'-' if t is None else f'{t:.1f} s':>8} "
+        f"{f'[{100 * lo:.1f}, {100 * hi:.1f}]%':>15} "
+        f"{100 * row['first_try_successes'] / row['num_robots']:>7.1f}% "
+        f"{'-' if t is None else f'{t:.1f} s':>8} "
         f"{row['falls_per_robot']:>11.2f} "
         f"{row['mean_progress_m']:>6.1f} / {row['course_length_m']:.1f} m",
     ]

@@ -6,6 +6,7 @@ One smoke-config evaluator (2 robots, 1 s) is compiled once for the module and s
 import dataclasses
 import json
 import re
+import types
 from pathlib import Path
 
 import jax
@@ -70,6 +71,25 @@ def test_wilson_interval_known_values(k, n, lo, hi):
     got = evaluate.wilson_interval(k, n)
     np.testing.assert_allclose(got, (lo, hi), atol=1e-4)
     assert (got[0] == 0.0) == (k == 0) and (got[1] == 1.0) == (k == n)
+
+
+def test_summary_counts_first_try_successes_apart():
+    # summarize reads only the lanes' ends and whether the course is a rocky field.
+    lanes = types.SimpleNamespace(
+        start_xy=jnp.zeros((4, 2)), goal_xy=jnp.tile(jnp.array([12.0, 0.0]), (4, 1))
+    )
+    course = types.SimpleNamespace(lanes=lanes, tiles=types.SimpleNamespace(field_extent_m=(3, 11)))
+    out = evaluate.Outcome(
+        success=jnp.array([True, True, True, False]),
+        time_to_goal_s=jnp.array([10.0, 30.0, 50.0, jnp.inf]),
+        falls=jnp.array([0, 2, 0, 5], jnp.int32),
+        exits=jnp.array([0, 0, 1, 0], jnp.int32),
+        progress_m=jnp.array([12.0, 12.0, 12.0, 3.0]),
+    )
+    row = evaluate.summarize(out, course)
+    assert row["successes"] == 3 and row["first_try_successes"] == 1
+    assert row["first_try_ci95"] == list(evaluate.wilson_interval(1, 4))
+    assert row["mean_time_to_goal_s"] == 30.0 and row["robots_fallen"] == 2
 
 
 def test_rocky_course_fixed_by_seed_lanes_cross_the_field():
