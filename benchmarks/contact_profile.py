@@ -1,0 +1,144 @@
+"""Contacts per geom-heightfield pair in the A1 parkour env: what the solver is given.
+
+MJX gives every sphere-heightfield pair 4 contact slots, every step, whether touching or not.
+This script rolls the env out (random actions, or a checkpoint's deterministic policy) and
+counts, after each control step, per pair class (foot, trunk sphere): how often the pair
+touches, how many of its 4 slots are then active (dist < 0), and how many of those are
+distinct points (> 1 mm apart). Counts are physics, not speed: any device gives the same.
+
+  python benchmarks/contact_profile.py --envs 64 --steps 250 [--checkpoint RUN_DIR] \
+      --out benchmarks/results/contact_profile.jsonl
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from agents import ppo  # noqa: E402
+from benchmarks import common  # noqa: E402
+from envs import parkour_env, wrappers  # noqa: E402
+from mjx_parkour import evaluate, train  # noqa: E402
+
+
+def pair_stats(dist: jax.Array, pos: jax.Array, slots: np.ndarray) -> dict[str, jax.Array]:
+    """Per pair of one step: touching, active slots, distinct active points.
+
+    Args:
+        dist: [B, C] contact distances; pos: [B, C, 3] contact points.
+        slots: [P, C] 0/1, the slots of each pair (4 each).
+    Returns:
+        dict of [B, P] arrays: touching (bool), active (int), distinct (int).
+    """
+    idx = np.stack([np.flatnonzero(s) for s in slots])  # [P, 4]
+    d, p = dist[:, idx], pos[:, idx]  # [B, P, 4], [B, P, 4, 3]
+    active = d < 0.0
+    gap = jnp.linalg.norm(p[..., :, None, :] - p[..., None, :, :], axis=-1)  # [B, P, 4, 4]
+    both = active[..., :, None] & active[..., None, :]
+    earlier = jnp.tril(jnp.ones((4, 4), bool), k=-1)  # j < i
+    dup = jnp.any(both & (gap < 1e-3) & earlier, axis=-1)  # slot i repeats an earlier point
+    return {
+        "touching": jnp.any(active, axis=-1),
+        "active": jnp.sum(active, axis=-1),
+        "distinct": jnp.sum(active & ~dup, axis=-1),
+    }
+
+
+def profile(env, num_envs: int, steps: int, policy=None, seed: int = 0) -> dict:
+    robot_geom = _slot_geoms(env)
+    trunk = env.penalised_geoms[: env.num_trunk_geoms]
+    classes = {"foot": list(env.foot_geoms), "trunk": list(trunk)}
+    slots = np.stack([robot_geom == g for c in classes.values() for g in c]).astype(np.float32)
+
+    def body(carry, key):
+        state = carry
+        if policy is None:
+            action = 0.3 * jax.random.normal(key, (num_envs, 12))
+        else:
+            action = policy(state.obs)
+        state, _ = wrappers.step(env, state, action)
+        c = state.data._impl.contact
+        stats = pair_stats(c.dist, c.pos, slots)
+        stats["terminated"] = state.terminated
+        return state, stats
+
+    @jax.jit
+    def run(key):
+        state = wrappers.reset(env, key, num_envs)
+        return jax.lax.scan(body, state, jax.random.split(key, steps))[1]
+
+    out = jax.tree.map(np.asarray, run(jax.random.key(seed)))
+    row = {"slots_per_pair": 4, "num_contacts": int(robot_geom.size), "samples": steps * num_envs}
+    start = 0
+    for name, members in classes.items():
+        sl = slice(start, start + len(members))
+        start += len(members)
+        touch = out["touching"][:, :, sl]
+        act, dist = out["active"][:, :, sl], out["distinct"][:, :, sl]
+        row[name] = {
+            "pairs": len(members),
+            "touching_fraction": float(touch.mean()),
+            "active_slots_when_touching": float(act[touch].mean()) if touch.any() else None,
+            "distinct_points_when_touching": float(dist[touch].mean()) if touch.any() else None,
+            "active_slots_per_env_step": float(act.sum(-1).mean()),
+        }
+    row["active_contacts_per_env_step"] = float(
+        sum(row[n]["active_slots_per_env_step"] for n in classes)
+    )
+    row["terminations_per_env_step"] = float(out["terminated"].mean())
+    return row
+
+
+def _slot_geoms(env) -> np.ndarray:
+    """[C] robot geom of each contact slot (the slot order is static), from the env's maps."""
+    owner = np.concatenate([env.foot_slots > 0, env.penalised_slots])  # [G, C]
+    assert owner.any(axis=0).all(), "every slot belongs to a foot or a penalised geom"
+    return np.concatenate([env.foot_geoms, env.penalised_geoms])[owner.argmax(axis=0)]
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--envs", type=int, default=64)
+    p.add_argument("--steps", type=int, default=250)
+    p.add_argument("--rows", type=int, default=4)
+    p.add_argument("--cols", type=int, default=10)
+    p.add_argument("--checkpoint", default=None, help="run dir: act with its deterministic policy")
+    p.add_argument("--out", default=None)
+    args = p.parse_args()
+    cfg = parkour_env.EnvConfig(num_envs=args.envs)
+    policy, step = None, None
+    if args.checkpoint:
+        tcfg, step = evaluate.load_config(args.checkpoint)
+        cfg = dataclasses.replace(tcfg.env, num_envs=args.envs)
+    cfg = dataclasses.replace(
+        cfg, terrain=dataclasses.replace(cfg.terrain, num_rows=args.rows, num_cols=args.cols)
+    )
+    env = parkour_env.ParkourEnv(cfg)
+    if args.checkpoint:
+        params = evaluate.restore_params(args.checkpoint, tcfg, step, env)
+        networks = train.make_networks(tcfg)
+        policy = lambda obs: ppo.act_deterministic(networks, params, obs)  # noqa: E731
+    row = profile(env, args.envs, args.steps, policy)
+    common.emit(
+        common.row(
+            "contact_profile",
+            actions="random (0.3 std)" if policy is None else f"{args.checkpoint} step {step}",
+            num_envs=args.envs,
+            steps=args.steps,
+            grid=[args.rows, args.cols],
+            **row,
+        ),
+        args.out,
+    )
+
+
+if __name__ == "__main__":
+    main()
