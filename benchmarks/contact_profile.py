@@ -29,16 +29,15 @@ from envs import parkour_env, wrappers  # noqa: E402
 from mjx_parkour import evaluate, train  # noqa: E402
 
 
-def pair_stats(dist: jax.Array, pos: jax.Array, slots: np.ndarray) -> dict[str, jax.Array]:
+def pair_stats(dist: jax.Array, pos: jax.Array, idx: np.ndarray) -> dict[str, jax.Array]:
     """Per pair of one step: touching, active slots, distinct active points.
 
     Args:
         dist: [B, C] contact distances; pos: [B, C, 3] contact points.
-        slots: [P, C] 0/1, the slots of each pair (4 each).
+        idx: [P, 4] the contact slots of each pair.
     Returns:
         dict of [B, P] arrays: touching (bool), active (int), distinct (int).
     """
-    idx = np.stack([np.flatnonzero(s) for s in slots])  # [P, 4]
     d, p = dist[:, idx], pos[:, idx]  # [B, P, 4], [B, P, 4, 3]
     active = d < 0.0
     gap = jnp.linalg.norm(p[..., :, None, :] - p[..., None, :, :], axis=-1)  # [B, P, 4, 4]
@@ -53,10 +52,9 @@ def pair_stats(dist: jax.Array, pos: jax.Array, slots: np.ndarray) -> dict[str, 
 
 
 def profile(env, num_envs: int, steps: int, policy=None, seed: int = 0) -> dict:
-    robot_geom = _slot_geoms(env)
     trunk = env.penalised_geoms[: env.num_trunk_geoms]
     classes = {"foot": list(env.foot_geoms), "trunk": list(trunk)}
-    slots = np.stack([robot_geom == g for c in classes.values() for g in c]).astype(np.float32)
+    idx = np.stack([np.flatnonzero(env.slot_geoms == g) for c in classes.values() for g in c])
 
     def body(carry, key):
         state = carry
@@ -66,7 +64,7 @@ def profile(env, num_envs: int, steps: int, policy=None, seed: int = 0) -> dict:
             action = policy(state.obs)
         state, _ = wrappers.step(env, state, action)
         c = state.data._impl.contact
-        stats = pair_stats(c.dist, c.pos, slots)
+        stats = pair_stats(c.dist, c.pos, idx)
         stats["terminated"] = state.terminated
         return state, stats
 
@@ -76,7 +74,7 @@ def profile(env, num_envs: int, steps: int, policy=None, seed: int = 0) -> dict:
         return jax.lax.scan(body, state, jax.random.split(key, steps))[1]
 
     out = jax.tree.map(np.asarray, run(jax.random.key(seed)))
-    row = {"slots_per_pair": 4, "num_contacts": int(robot_geom.size), "samples": steps * num_envs}
+    row = {"slots_per_pair": 4, "num_contacts": env.num_contacts, "samples": steps * num_envs}
     start = 0
     for name, members in classes.items():
         sl = slice(start, start + len(members))
@@ -95,13 +93,6 @@ def profile(env, num_envs: int, steps: int, policy=None, seed: int = 0) -> dict:
     )
     row["terminations_per_env_step"] = float(out["terminated"].mean())
     return row
-
-
-def _slot_geoms(env) -> np.ndarray:
-    """[C] robot geom of each contact slot (the slot order is static), from the env's maps."""
-    owner = np.concatenate([env.foot_slots > 0, env.penalised_slots])  # [G, C]
-    assert owner.any(axis=0).all(), "every slot belongs to a foot or a penalised geom"
-    return np.concatenate([env.foot_geoms, env.penalised_geoms])[owner.argmax(axis=0)]
 
 
 def main() -> None:

@@ -44,24 +44,37 @@ def _config(name: str, num_envs: int, iterations: int, rows: int, cols: int):
     )
 
 
-def parkour_train(name: str, num_envs: int, iterations: int, rows: int, cols: int) -> dict:
+def _setup(name: str, num_envs: int, iterations: int, rows: int, cols: int, env=None):
+    """(cfg, env, networks, carry) of a config at a size; `env` reuses one already built."""
     cfg = _config(name, num_envs, iterations, rows, cols)
-    env = parkour_env.ParkourEnv(cfg.env)
+    env = env or parkour_env.ParkourEnv(cfg.env)
     networks = train.make_networks(cfg)
     carry = jax.device_put(train.init_carry(env, networks, cfg), jax.devices()[0])
+    return cfg, env, networks, carry
+
+
+def _head(name: str, cfg) -> dict:
+    return dict(
+        config=name,
+        actor=cfg.network.actor,
+        num_envs=cfg.env.num_envs,
+        unroll=cfg.unroll_length,
+        epochs=cfg.ppo.num_epochs,
+        minibatches=cfg.ppo.num_minibatches,
+    )
+
+
+def parkour_train(name: str, num_envs: int, iterations: int, rows: int, cols: int):
+    """(row, env): the fused training chunk's throughput, and the env it built."""
+    cfg, env, networks, carry = _setup(name, num_envs, iterations, rows, cols)
     chunk = train.make_train_chunk(env, networks, cfg)
     compile_s, per_call, retraced, out = common.time_jitted(chunk, carry)
     losses = {k: float(jnp.mean(v)) for k, v in out[1].items() if k.startswith("loss/")}
     sps = iterations * cfg.batch_size / per_call
-    return common.row(
+    row = common.row(
         "a1_parkour_train",
-        config=name,
-        actor=cfg.network.actor,
-        num_envs=num_envs,
-        unroll=cfg.unroll_length,
+        **_head(name, cfg),
         iterations=iterations,
-        epochs=cfg.ppo.num_epochs,
-        minibatches=cfg.ppo.num_minibatches,
         env_steps_per_s=round(sps),
         iteration_s=round(per_call / iterations, 4),
         compile_s=round(compile_s, 2),
@@ -69,16 +82,14 @@ def parkour_train(name: str, num_envs: int, iterations: int, rows: int, cols: in
         peak_mem_gb=common.peak_memory_gb(),
         finite_losses=all(v == v for v in losses.values()),
     )
+    return row, env
 
 
-def parkour_train_split(name: str, num_envs: int, rows: int, cols: int) -> dict:
+def parkour_train_split(name: str, num_envs: int, rows: int, cols: int, env=None) -> dict:
     """The two halves of one training iteration, each jitted and timed alone: the rollout
     (policy sampling, values and env steps of `unroll_length` steps) and the PPO update on
     that rollout's batch. Their sum less iteration_s is what fusing them under one jit saves."""
-    cfg = _config(name, num_envs, 1, rows, cols)
-    env = parkour_env.ParkourEnv(cfg.env)
-    networks = train.make_networks(cfg)
-    carry = train.init_carry(env, networks, cfg)
+    cfg, env, networks, carry = _setup(name, num_envs, 1, rows, cols, env)
 
     def roll(state, key, params):
         state, batch, _ = rollout.unroll(env, networks, params, state, key, cfg.unroll_length)
@@ -98,12 +109,7 @@ def parkour_train_split(name: str, num_envs: int, rows: int, cols: int) -> dict:
     )
     return common.row(
         "a1_parkour_train_split",
-        config=name,
-        actor=cfg.network.actor,
-        num_envs=num_envs,
-        unroll=cfg.unroll_length,
-        epochs=cfg.ppo.num_epochs,
-        minibatches=cfg.ppo.num_minibatches,
+        **_head(name, cfg),
         rollout_s=round(roll_s, 4),
         update_s=round(upd_s, 4),
         rollout_compile_s=round(roll_compile, 2),
@@ -192,9 +198,10 @@ def main() -> None:
         if args.raw:
             common.emit(env_throughput.parkour(n, "default", 24, args.rows, args.cols), args.out)
         for name in args.configs:
-            common.emit(parkour_train(name, n, args.iterations, args.rows, args.cols), args.out)
-            if args.split:
-                common.emit(parkour_train_split(name, n, args.rows, args.cols), args.out)
+            row, env = parkour_train(name, n, args.iterations, args.rows, args.cols)
+            common.emit(row, args.out)
+            if args.split:  # the same env config: its terrain and model are reused
+                common.emit(parkour_train_split(name, n, args.rows, args.cols, env), args.out)
         if args.brax and i == 0:
             common.emit(brax_ppo_go1(args.brax_envs), args.out)
 

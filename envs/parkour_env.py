@@ -171,7 +171,8 @@ class ParkourEnv:
         d = jax.jit(mjx.forward)(self.model, self._template)
         geoms = np.asarray(d._impl.contact.geom)  # [ncon, 2]
         self.num_contacts = geoms.shape[0]
-        robot = geoms.max(axis=1)  # the floor (geom 0) is always the lower id
+        self.slot_geoms = geoms.max(axis=1)  # [ncon] robot geom; the floor is the lower id
+        robot = self.slot_geoms
         self.foot_slots = (robot[None, :] == self.foot_geoms[:, None]).astype(np.float32)
         self.penalised_slots = robot[None, :] == self.penalised_geoms[:, None]
 
