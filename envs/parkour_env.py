@@ -172,9 +172,9 @@ class ParkourEnv:
         geoms = np.asarray(d._impl.contact.geom)  # [ncon, 2]
         self.num_contacts = geoms.shape[0]
         self.slot_geoms = geoms.max(axis=1)  # [ncon] robot geom; the floor is the lower id
-        robot = self.slot_geoms
-        self.foot_slots = (robot[None, :] == self.foot_geoms[:, None]).astype(np.float32)
-        self.penalised_slots = robot[None, :] == self.penalised_geoms[:, None]
+        robot = self.slot_geoms[None, :]
+        self.foot_slots = (robot == self.foot_geoms[:, None]).astype(np.float32)
+        self.penalised_slots = robot == self.penalised_geoms[:, None]
 
     @property
     def observation_size(self) -> int:
