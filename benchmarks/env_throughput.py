@@ -7,7 +7,8 @@ after warm-up (first call compiles, two more warm up, the next is timed). Prints
   python benchmarks/env_throughput.py --envs 1024 4096 8192 --peer \
       --out benchmarks/results/env_throughput.jsonl
 
-Variants (--variants) change the physics to profile the cost: default, box (URDF trunk box
+Variants (--variants) change the physics to profile the cost: default, mjx_spheres (MJX's own
+sphere-heightfield collider instead of envs.hfield_contact's triangles), box (URDF trunk box
 instead of four spheres), legs (thigh/calf capsules collide), iter1 (1 Newton iteration, 5 line
 search steps: Playground Go1's solver budget), feet (trunk does not collide: Go1 rough's
 collision set), feet_iter1 (both), trunk_r05 (trunk spheres of 0.05 m: 3 x 3 terrain cells
@@ -36,6 +37,7 @@ from envs import a1, parkour_env, terrain, wrappers  # noqa: E402
 
 VARIANTS = {
     "default": {},
+    "mjx_spheres": {"sphere_collider": "mjx"},  # MJX's prism-by-prism sphere-hfield test
     "box": {"trunk_shape": "box"},
     "legs": {"leg_collisions": True},
     "iter1": {"solver_iterations": 1, "ls_iterations": 5},

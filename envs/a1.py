@@ -61,6 +61,9 @@ class RobotConfig:
         trunk_sphere_radius: radius of the four trunk spheres (the box's half-height). MJX
             collides a sphere with a (ceil(2 r / 0.05) + 1)^2 cell subgrid of the terrain:
             4 x 4 cells (32 prisms) at 0.057 m, 3 x 3 (18 prisms) at <= 0.05 m.
+        sphere_collider: how spheres (feet, trunk) collide with the terrain: "triangles"
+            (envs.hfield_contact: each sphere against the surface's triangles, the default)
+            or "mjx" (MJX's own prism-by-prism test, kept to compare against).
         solver_iterations, ls_iterations: Newton solver budget per physics step.
         armature: rotor inertia added to each leg joint (0 in the URDF).
         foot_friction: tangential friction of the feet (the terrain has 1.0).
@@ -71,6 +74,7 @@ class RobotConfig:
     leg_collisions: bool = False
     trunk_collisions: bool = True
     trunk_sphere_radius: float = TRUNK_SPHERE_RADIUS
+    sphere_collider: str = "triangles"
     solver_iterations: int = 2
     ls_iterations: int = 6
     armature: float = 0.0
@@ -86,6 +90,10 @@ class RobotConfig:
         if not 0.0 < self.trunk_sphere_radius <= 0.1:
             raise ValueError(
                 f"robot.trunk_sphere_radius must be in (0, 0.1] m, got {self.trunk_sphere_radius}"
+            )
+        if self.sphere_collider not in ("triangles", "mjx"):
+            raise ValueError(
+                f"robot.sphere_collider must be 'triangles' or 'mjx', got {self.sphere_collider!r}"
             )
         if self.solver_iterations < 1 or self.ls_iterations < 1:
             raise ValueError("robot.solver_iterations and robot.ls_iterations must be >= 1")

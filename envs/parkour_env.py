@@ -19,7 +19,7 @@ from flax import struct
 from mujoco import mjx
 from mujoco.mjx._src import support
 
-from envs import a1, domain_rand, observation, rewards, terrain
+from envs import a1, domain_rand, hfield_contact, observation, rewards, terrain
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -354,10 +354,13 @@ class ParkourEnv:
         Returns the advanced data and each substep's clipped torques [decimation, 12].
         """
 
+        triangles = self.cfg.robot.sphere_collider == "triangles"
+
         def substep(data, _):
             q, qd = data.qpos[7:], data.qvel[6:]
             tau = jnp.clip(kp * (target - q) - kd * qd, -self.torque_limits, self.torque_limits)
-            return mjx.step(model, data.replace(ctrl=tau)), tau
+            with hfield_contact.patched(triangles):
+                return mjx.step(model, data.replace(ctrl=tau)), tau
 
         return jax.lax.scan(substep, data, None, length=self.cfg.decimation)
 

@@ -1,0 +1,141 @@
+"""envs.hfield_contact against MJX's own sphere-heightfield collider and against geometry."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+from mujoco.mjx._src import collision_driver, mesh
+
+from envs import hfield_contact
+
+NROW, NCOL, N = 30, 40, 12
+RADII = (0.02, 0.057, 0.05, 0.03)  # the A1's feet and trunk spheres, and two between
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """Spheres over a rough heightfield with a band of 5-cell steps (cells 0.05 m x 0.05 m)."""
+    bodies = "".join(
+        f'<body pos="0 0 1"><freejoint/><geom type="sphere" size="{RADII[i % 4]}" '
+        'contype="1" conaffinity="0"/></body>'
+        for i in range(N)
+    )
+    xml = f"""<mujoco><asset><hfield name="h" nrow="{NROW}" ncol="{NCOL}"
+      size="0.975 0.725 0.5 0.1"/></asset><worldbody>
+      <geom type="hfield" hfield="h" contype="0" conaffinity="1"/>{bodies}</worldbody></mujoco>"""
+    m = mujoco.MjModel.from_xml_string(xml)
+    rng = np.random.default_rng(0)
+    data = rng.uniform(0.0, 0.06, (NROW, NCOL))  # 3 cm roughness
+    data[:, 20:] += np.where(np.arange(20) % 10 < 5, 0.3, 0.0)  # 15 cm steps
+    m.hfield_data[:] = data.ravel()
+    mx = mjx.put_model(m, impl="jax")
+
+    def collide(triangles: bool):
+        def f(qpos):
+            d = mjx.make_data(mx).replace(qpos=qpos)
+            with hfield_contact.patched(triangles):
+                c = collision_driver.collision(mx, mjx.kinematics(mx, d))._impl.contact
+            return c.dist, c.frame[:, 0], c.geom[:, 1]
+
+        return jax.jit(f)
+
+    return m, collide(False), collide(True)
+
+
+def _surface_height(m: mujoco.MjModel, x: float, y: float) -> float:
+    """Height of the heightfield's triangulated surface at (x, y), as MuJoCo splits cells."""
+    sx, sy, sz = m.hfield_size[0, :3]
+    data = m.hfield_data.reshape(NROW, NCOL)
+    u, v = (x + sx) / (2 * sx) * (NCOL - 1), (y + sy) / (2 * sy) * (NROW - 1)
+    c, r = int(u), int(v)
+    fu, fv = u - c, v - r
+    h00, h10, h01, h11 = data[r, c], data[r, c + 1], data[r + 1, c], data[r + 1, c + 1]
+    if fv >= fu:  # triangle (p00, p11, p01)
+        h = h00 + fu * (h11 - h01) + fv * (h01 - h00)
+    else:  # triangle (p00, p10, p11)
+        h = h00 + fu * (h10 - h00) + fv * (h11 - h10)
+    return float(h * sz)
+
+
+def test_deepest_contact_matches_mjx_while_the_centre_is_above_the_surface(scene):
+    m, mjx_collide, tri_collide = scene
+    rng = np.random.default_rng(1)
+    compared, cosines = 0, []
+    for _ in range(20):
+        qpos = np.zeros(m.nq)
+        for i in range(N):
+            x, y = rng.uniform(-0.9, 0.9), rng.uniform(-0.65, 0.65)
+            r = RADII[i % 4]
+            # From 0.9 r deep to 0.5 r clear of the surface under the centre.
+            qpos[7 * i : 7 * i + 4] = (
+                x,
+                y,
+                _surface_height(m, x, y) + rng.uniform(0.1, 1.5) * r,
+                1,
+            )
+        d_ref, n_ref, g = (np.asarray(a) for a in mjx_collide(jnp.asarray(qpos)))
+        d_tri, n_tri, g_tri = (np.asarray(a) for a in tri_collide(jnp.asarray(qpos)))
+        np.testing.assert_array_equal(g, g_tri)  # same slots, same order
+        for geom in np.unique(g):
+            s = np.flatnonzero(g == geom)
+            a, b = s[d_ref[s].argmin()], s[d_tri[s].argmin()]
+            if d_ref[a] < 0 or d_tri[b] < 0:
+                compared += 1
+                assert d_tri[b] == pytest.approx(d_ref[a], abs=1e-5)
+                cosines.append(float(n_tri[b] @ n_ref[a]))
+    assert compared > 100  # most spheres were touching
+    # Normals agree to 1e-5 but where the nearest point is a vertex or edge shared by
+    # triangles (ties that MJX's per-prism faces break differently): there within 2.6 degrees.
+    cosines = np.array(cosines)
+    assert cosines.min() > 0.999
+    assert np.mean(cosines > 1 - 1e-5) > 0.98
+
+
+def test_sphere_on_a_flat_patch_touches_straight_down():
+    m = mujoco.MjModel.from_xml_string(
+        '<mujoco><asset><hfield name="h" nrow="5" ncol="5" size="1 1 1 0.1"/></asset>'
+        '<worldbody><geom type="hfield" hfield="h"/></worldbody></mujoco>'
+    )
+    m.hfield_data[:] = 0.2
+    h = mesh.hfield(m, 0)
+    for z in (0.23, 0.2 + 0.05, 0.19):  # 2 cm in, just touching, centre 1 cm below
+        dist, _, n = hfield_contact.sphere_contacts(h, jnp.array([0.13, -0.21, z]), 0.05, (3, 3))
+        assert float(dist.min()) == pytest.approx(z - 0.2 - 0.05, abs=1e-6)
+        np.testing.assert_allclose(n[int(dist.argmin())], [0.0, 0.0, 1.0], atol=1e-6)
+
+
+def test_closest_point_on_a_triangle_is_the_nearest_of_dense_samples():
+    rng = np.random.default_rng(2)
+    tri = rng.normal(size=(64, 3, 3))
+    p = rng.normal(size=3) * 2
+    q = np.asarray(
+        hfield_contact.closest_on_triangles(
+            jnp.asarray(p), *map(jnp.asarray, tri.transpose(1, 0, 2))
+        )
+    )
+    u, v = np.meshgrid(np.linspace(0, 1, 201), np.linspace(0, 1, 201))
+    keep = u + v <= 1
+    u, v = u[keep], v[keep]
+    for t in range(64):
+        a, b, c = tri[t]
+        pts = a + u[:, None] * (b - a) + v[:, None] * (c - a)
+        best = np.linalg.norm(pts - p, axis=1).min()
+        assert np.linalg.norm(q[t] - p) <= best + 1e-6
+        assert np.linalg.norm(q[t] - p) >= best - 0.02 * np.linalg.norm(tri[t] - a, axis=1).max()
+
+
+def test_patch_is_undone_after_the_trace_even_on_error():
+    table = collision_driver._COLLISION_FUNC
+    key = (mujoco.mjtGeom.mjGEOM_HFIELD, mujoco.mjtGeom.mjGEOM_SPHERE)
+    before = table[key]
+    with hfield_contact.patched():
+        assert table[key] is hfield_contact.hfield_sphere
+    with pytest.raises(RuntimeError), hfield_contact.patched():
+        raise RuntimeError
+    with hfield_contact.patched(False):
+        assert table[key] is before
+    assert table[key] is before
