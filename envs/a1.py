@@ -60,7 +60,7 @@ class RobotConfig:
             Playground's Go1 rough collides with its feet alone).
         trunk_sphere_radius: radius of the four trunk spheres (the box's half-height). MJX
             collides a sphere with a (ceil(2 r / 0.05) + 1)^2 cell subgrid of the terrain:
-            4 x 4 cells (32 prisms) at 0.057 m, 3 x 3 (18 prisms) at <= 0.05 m.
+            4 x 4 cells (32 triangles or prisms) at 0.057 m, 3 x 3 (18) at <= 0.05 m.
         sphere_collider: how spheres (feet, trunk) collide with the terrain: "triangles"
             (envs.hfield_contact: each sphere against the surface's triangles, the default)
             or "mjx" (MJX's own prism-by-prism test, kept to compare against).
