@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -10,7 +12,8 @@ import pytest
 from mujoco import mjx
 from mujoco.mjx._src import collision_driver, mesh
 
-from envs import hfield_contact
+from envs import hfield_contact, parkour_env
+from tests.conftest import NUM_ENVS, tiny_env_config
 
 NROW, NCOL, N = 30, 40, 12
 RADII = (0.02, 0.057, 0.05, 0.03)  # the A1's feet and trunk spheres, and two between
@@ -139,3 +142,30 @@ def test_patch_is_undone_after_the_trace_even_on_error():
     with hfield_contact.patched(False):
         assert table[key] is before
     assert table[key] is before
+
+
+@pytest.mark.slow
+def test_robot_settles_alike_under_both_colliders(compiled_env):
+    """The A1 dropped at its reset pose on the tiny grid's tiles (rough, all five types), held at
+    the default pose for 0.5 s: base and feet end where they end under MJX's collider."""
+    tri_env = compiled_env.env
+    mjx_robot = dataclasses.replace(tri_env.cfg.robot, sphere_collider="mjx")
+    mjx_env = parkour_env.ParkourEnv(tiny_env_config(robot=mjx_robot), grid=tri_env.grid)
+    data = compiled_env.reset(jax.random.key(11)).data
+
+    def settle(env):
+        def run(d):
+            def control(d, _):
+                return env.physics(env.model, d, env.default_pose, env.cfg.kp, env.cfg.kd)[0], None
+
+            return jax.lax.scan(control, d, None, length=25)[0]
+
+        return jax.jit(jax.vmap(run))(data)
+
+    a, b = settle(tri_env), settle(mjx_env)
+    assert np.all(np.isfinite(np.asarray(a.qpos)))
+    # 2.5 mm apart at most when written (secondary contacts differ, see the first test).
+    np.testing.assert_allclose(a.qpos[:, :3], b.qpos[:, :3], atol=5e-3)  # base position
+    feet = tri_env.foot_geoms
+    np.testing.assert_allclose(a.geom_xpos[:, feet], b.geom_xpos[:, feet], atol=5e-3)
+    assert a.qpos.shape[0] == NUM_ENVS
