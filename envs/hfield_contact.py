@@ -10,10 +10,11 @@ test (Ericson, Real-Time Collision Detection, 5.1.5). A centre below the surface
 deeper than the radius) is pushed out along the normal of the triangle under it.
 
 Contacts then follow MJX's own rule: the candidates within 1 mm of the deepest one, reduced to
-4 manifold points, duplicates masked. Same sub-grid, same 4 slots per pair, same contact
-frames, so the solver sees the same problem; tests/test_hfield_contact.py checks it against
-MJX's collider. The parkour env patches it in only while tracing its own physics (`patched`), so
-other MJX models in the process (the Playground peer in benchmarks) keep MJX's collider.
+4 manifold points, duplicates masked; same sub-grid, same 4 slots per pair, same contact
+frames. The deepest contact matches MJX's (tests/envs/test_hfield_contact.py); the secondary
+ones can differ, since MJX tests whole prisms, whose inner side walls are not surface. The
+parkour env patches this collider in only while tracing its own physics (`patched`), so other
+MJX models in the process (the Playground peer in benchmarks) keep MJX's collider.
 """
 
 from __future__ import annotations
