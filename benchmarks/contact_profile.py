@@ -125,6 +125,7 @@ def main() -> None:
             num_envs=args.envs,
             steps=args.steps,
             grid=[args.rows, args.cols],
+            sphere_collider=cfg.robot.sphere_collider,
             **row,
         ),
         args.out,
