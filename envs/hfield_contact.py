@@ -67,8 +67,13 @@ def closest_on_triangles(p: jax.Array, a: jax.Array, b: jax.Array, c: jax.Array)
 
 
 def _triangles(h, center: jax.Array, radius: jax.Array, subgrid_size: tuple[int, int]):
-    """The surface triangles under a sphere, in the heightfield frame: vertices and normals."""
+    """The surface triangles under a sphere, in the heightfield frame: vertices a, b, c [T, 3]."""
     nx, ny = subgrid_size
+    if nx + 1 > h.ncol or ny + 1 > h.nrow:
+        raise ValueError(
+            f"heightfield of {h.nrow} x {h.ncol} samples is smaller than a sphere's "
+            f"{ny + 1} x {nx + 1} block; use robot.sphere_collider='mjx' for it"
+        )
     dx = 2.0 * h.size[0] / (h.ncol - 1)
     dy = 2.0 * h.size[1] / (h.nrow - 1)
     cmin = jnp.floor((center[0] - radius + h.size[0]) / dx).astype(jnp.int32)
