@@ -42,8 +42,8 @@ def run(num_envs: int, steps: int, iterations: int, ls_iterations: int, grid=Non
 
     def control(d, t):
         action = 0.5 * jnp.sin(2 * np.pi * 2.0 * t * env.cfg.ctrl_dt + phase)
-        d = env.physics(env.model, d, env.default_pose + env.cfg.action_scale * action, 40.0, 1.0)
-        d = d[0]
+        target = env.default_pose + env.cfg.action_scale * action
+        d = env.physics(env.model, d, target, env.cfg.kp, env.cfg.kd)[0]
         depth = jnp.min(jnp.where(d._impl.contact.dist < 0, d._impl.contact.dist, 0.0))
         return d, (d.qpos[:3], depth)
 
