@@ -111,6 +111,15 @@ def test_sphere_on_a_flat_patch_touches_straight_down():
         np.testing.assert_allclose(n[int(dist.argmin())], [0.0, 0.0, 1.0], atol=1e-6)
 
 
+def test_a_heightfield_smaller_than_the_sphere_block_is_a_clear_error():
+    m = mujoco.MjModel.from_xml_string(
+        '<mujoco><asset><hfield name="h" nrow="3" ncol="3" size="1 1 1 0.1"/></asset>'
+        '<worldbody><geom type="hfield" hfield="h"/></worldbody></mujoco>'
+    )
+    with pytest.raises(ValueError, match="smaller than a sphere's 4 x 4 block.*'mjx'"):
+        hfield_contact.sphere_contacts(mesh.hfield(m, 0), jnp.zeros(3), 0.05, (3, 3))
+
+
 def test_closest_point_on_a_triangle_is_the_nearest_of_dense_samples():
     rng = np.random.default_rng(2)
     tri = rng.normal(size=(64, 3, 3))
