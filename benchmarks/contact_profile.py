@@ -91,6 +91,13 @@ def profile(env, num_envs: int, steps: int, policy=None, seed: int = 0) -> dict:
     row["active_contacts_per_env_step"] = float(
         sum(row[n]["active_slots_per_env_step"] for n in classes)
     )
+    # The tail decides what a cap on contacts (robot.max_contacts) would drop.
+    total = out["active"].sum(-1)  # [T, B] active slots of all pairs
+    distinct = out["distinct"].sum(-1)
+    row["active_contacts_p99"] = float(np.percentile(total, 99))
+    row["active_contacts_max"] = int(total.max())
+    row["distinct_contacts_max"] = int(distinct.max())
+    row["env_steps_over"] = {str(n): float((total > n).mean()) for n in (4, 6, 8, 12, 16)}
     row["terminations_per_env_step"] = float(out["terminated"].mean())
     return row
 
@@ -109,8 +116,11 @@ def main() -> None:
     if args.checkpoint:
         tcfg, step = evaluate.load_config(args.checkpoint)
         cfg = dataclasses.replace(tcfg.env, num_envs=args.envs)
+    # Every slot is kept (no robot.max_contacts): the profile reads pairs from fixed slots.
     cfg = dataclasses.replace(
-        cfg, terrain=dataclasses.replace(cfg.terrain, num_rows=args.rows, num_cols=args.cols)
+        cfg,
+        robot=dataclasses.replace(cfg.robot, max_contacts=0),
+        terrain=dataclasses.replace(cfg.terrain, num_rows=args.rows, num_cols=args.cols),
     )
     env = parkour_env.ParkourEnv(cfg)
     if args.checkpoint:

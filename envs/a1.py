@@ -64,6 +64,10 @@ class RobotConfig:
         sphere_collider: how spheres (feet, trunk) collide with the terrain: "triangles"
             (envs.hfield_contact: each sphere against the surface's triangles, the default)
             or "mjx" (MJX's own prism-by-prism test, kept to compare against).
+        max_contacts: keep at most this many robot-terrain contacts per physics step, the
+            deepest ones (MJX's max_contact_points; 0 keeps every slot: 4 per sphere-terrain
+            pair, 32 with the trunk spheres). The solver's cost grows with the slots, and most
+            of them are inactive (benchmarks/contact_profile.py counts them).
         solver_iterations, ls_iterations: Newton solver budget per physics step.
         armature: rotor inertia added to each leg joint (0 in the URDF).
         foot_friction: tangential friction of the feet (the terrain has 1.0).
@@ -75,6 +79,7 @@ class RobotConfig:
     trunk_collisions: bool = True
     trunk_sphere_radius: float = TRUNK_SPHERE_RADIUS
     sphere_collider: str = "triangles"
+    max_contacts: int = 0
     solver_iterations: int = 2
     ls_iterations: int = 6
     armature: float = 0.0
@@ -94,6 +99,10 @@ class RobotConfig:
         if self.sphere_collider not in ("triangles", "mjx"):
             raise ValueError(
                 f"robot.sphere_collider must be 'triangles' or 'mjx', got {self.sphere_collider!r}"
+            )
+        if self.max_contacts < 0:
+            raise ValueError(
+                f"robot.max_contacts must be >= 0 (0 keeps every slot), got {self.max_contacts}"
             )
         if self.solver_iterations < 1 or self.ls_iterations < 1:
             raise ValueError("robot.solver_iterations and robot.ls_iterations must be >= 1")
@@ -235,6 +244,9 @@ def make_xml(cfg: RobotConfig, hfield: dict | None = None) -> str:
         for j, t in zip(JOINT_NAMES, TORQUE_LIMITS, strict=True)
     )
     legs = "".join(_leg(leg, cfg) for leg in LEGS)
+    custom = ""
+    if cfg.max_contacts:
+        custom = f'<custom><numeric name="max_contact_points" data="{cfg.max_contacts}"/></custom>'
     return f"""
 <mujoco model="a1_parkour">
   <compiler angle="radian" autolimits="true"/>
@@ -242,6 +254,7 @@ def make_xml(cfg: RobotConfig, hfield: dict | None = None) -> str:
           ls_iterations="{cfg.ls_iterations}" integrator="Euler">
     <flag eulerdamp="disable"/>
   </option>
+  {custom}
   <default>
     <joint damping="0" armature="{cfg.armature}" frictionloss="0"/>
     <geom contype="0" conaffinity="0" condim="3" friction="1 0.005 0.0001" rgba="0.3 0.3 0.35 1"/>

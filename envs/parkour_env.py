@@ -167,14 +167,11 @@ class ParkourEnv:
         self.torque_limits = jnp.asarray(a1.TORQUE_LIMITS)
 
     def _contact_maps(self) -> None:
-        """Static maps from contact slots to feet and penalised geoms (slot geoms are fixed)."""
+        """The contact slots' robot geoms at the template (fixed when every slot is kept)."""
         d = jax.jit(mjx.forward)(self.model, self._template)
         geoms = np.asarray(d._impl.contact.geom)  # [ncon, 2]
         self.num_contacts = geoms.shape[0]
         self.slot_geoms = geoms.max(axis=1)  # [ncon] robot geom; the floor is the lower id
-        robot = self.slot_geoms[None, :]
-        self.foot_slots = (robot == self.foot_geoms[:, None]).astype(np.float32)
-        self.penalised_slots = robot == self.penalised_geoms[:, None]
 
     @property
     def observation_size(self) -> int:
@@ -370,11 +367,16 @@ class ParkourEnv:
         frame = data._impl.contact.frame  # [ncon, 3, 3], rows are the contact axes
         force = jnp.einsum("ci,cij->cj", local[:, :3], frame)  # world frame
         force = jnp.where((data._impl.contact.dist < 0.0)[:, None], force, 0.0)
-        foot_force = jnp.asarray(self.foot_slots) @ force  # [4, 3]
+        # Read each slot's geom from the data: under robot.max_contacts, MJX keeps the deepest
+        # contacts, so a slot's geom changes from step to step.
+        robot = jnp.max(data._impl.contact.geom, axis=1)[None, :]  # the floor is the lower id
+        foot_slots = (robot == jnp.asarray(self.foot_geoms)[:, None]).astype(force.dtype)
+        penalised_slots = robot == jnp.asarray(self.penalised_geoms)[:, None]
+        foot_force = foot_slots @ force  # [4, 3]
         now = jnp.linalg.norm(foot_force, axis=-1) > 2.0
         stumble = jnp.linalg.norm(foot_force[:, :2], axis=-1) > 4.0 * jnp.abs(foot_force[:, 2])
         slot_force = jnp.linalg.norm(force, axis=-1) > 0.1
-        penalised = jnp.any(jnp.asarray(self.penalised_slots) & slot_force[None, :], axis=1)
+        penalised = jnp.any(penalised_slots & slot_force[None, :], axis=1)
         trunk = penalised[: self.num_trunk_geoms]
         # Bodies, not geoms, are counted: the trunk is one body whatever its shape.
         num_collisions = jnp.any(trunk).astype(jnp.int32) + jnp.sum(

@@ -12,7 +12,7 @@ import pytest
 from mujoco import mjx
 from mujoco.mjx._src import collision_driver, mesh
 
-from envs import hfield_contact, parkour_env
+from envs import a1, hfield_contact, parkour_env
 from tests.conftest import NUM_ENVS, tiny_env_config
 
 NROW, NCOL, N = 30, 40, 12
@@ -178,3 +178,39 @@ def test_robot_settles_alike_under_both_colliders(compiled_env):
     feet = tri_env.foot_geoms
     np.testing.assert_allclose(a.geom_xpos[:, feet], b.geom_xpos[:, feet], atol=5e-3)
     assert a.qpos.shape[0] == NUM_ENVS
+
+
+@pytest.mark.slow
+def test_a_contact_cap_above_the_active_count_changes_nothing(compiled_env):
+    """robot.max_contacts keeps the deepest contacts. Standing, no more than 12 slots are active,
+    so a cap of 12 of the 32 settles the robot where every slot does, and the feet in contact,
+    read from slots whose geoms now move, are the same."""
+    env = compiled_env.env
+    capped_robot = dataclasses.replace(env.cfg.robot, max_contacts=12)
+    capped = parkour_env.ParkourEnv(tiny_env_config(robot=capped_robot), grid=env.grid)
+    assert (env.num_contacts, capped.num_contacts) == (32, 12)
+    start = compiled_env.reset(jax.random.key(11)).data
+
+    def settle(e):
+        def run(qpos, qvel):
+            d = e._template.replace(qpos=qpos, qvel=qvel)  # the env's own contact slots
+
+            def control(d, _):
+                return e.physics(e.model, d, e.default_pose, e.cfg.kp, e.cfg.kd)[0], None
+
+            d = jax.lax.scan(control, d, None, length=25)[0]
+            return d, e._contacts(e.model, d)["now"], jnp.sum(d._impl.contact.dist < 0)
+
+        return jax.jit(jax.vmap(run))(start.qpos, start.qvel)
+
+    (a, a_now, a_active), (b, b_now, b_active) = settle(env), settle(capped)
+    assert np.all(np.asarray(a_active) <= 12)  # the cap drops no active contact here
+    np.testing.assert_array_equal(a_active, b_active)
+    np.testing.assert_allclose(a.qpos, b.qpos, atol=1e-4)
+    np.testing.assert_array_equal(a_now, b_now)
+    assert np.asarray(a_now).mean() > 0.5  # most feet touch: the contact flags were exercised
+
+
+def test_a_negative_contact_cap_is_a_clear_error():
+    with pytest.raises(ValueError, match="max_contacts must be >= 0"):
+        a1.RobotConfig(max_contacts=-1).validate()
