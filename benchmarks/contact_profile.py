@@ -124,7 +124,7 @@ def main() -> None:
     )
     env = parkour_env.ParkourEnv(cfg)
     if args.checkpoint:
-        params = evaluate.restore_params(args.checkpoint, tcfg, step, env)
+        params = evaluate.restore_params(args.checkpoint, tcfg, step)
         networks = train.make_networks(tcfg)
         policy = lambda obs: ppo.act_deterministic(networks, params, obs)  # noqa: E731
     row = profile(env, args.envs, args.steps, policy)

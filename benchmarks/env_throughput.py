@@ -12,10 +12,10 @@ sphere-heightfield collider instead of envs.hfield_contact's triangles), box (UR
 instead of four spheres), legs (thigh/calf capsules collide), iter1 (1 Newton iteration, 5 line
 search steps: Playground Go1's solver budget), feet (trunk does not collide: Go1 rough's
 collision set), feet_iter1 (both), trunk_r05 (trunk spheres of 0.05 m: 3 x 3 terrain cells
-each instead of 4 x 4), max8/max12/max16 (robot.max_contacts: only the 8, 12 or 16 deepest of
-the 32 contact slots reach the solver), physics (the default env's physics substeps alone, so the
-rest of the step's cost shows as the difference). Only `default` is the env that trains; the
-others profile it.
+each instead of 4 x 4), all_slots/max12/max8 (robot.max_contacts: all 32 contact slots reach
+the solver, or the 12 or 8 deepest, instead of the default 16), physics (the default env's
+physics substeps alone, so the rest of the step's cost shows as the difference). Only `default`
+is the env that trains; the others profile it.
 """
 
 from __future__ import annotations
@@ -45,9 +45,9 @@ VARIANTS = {
     "feet": {"trunk_collisions": False},
     "trunk_r05": {"trunk_sphere_radius": 0.05},  # 3 x 3 terrain cells per trunk sphere, not 4 x 4
     "feet_iter1": {"trunk_collisions": False, "solver_iterations": 1, "ls_iterations": 5},
-    "max8": {"max_contacts": 8},  # the 8 deepest of the 32 slots go to the solver
+    "all_slots": {"max_contacts": 0},  # all 32 slots go to the solver, not the 16 deepest
     "max12": {"max_contacts": 12},
-    "max16": {"max_contacts": 16},
+    "max8": {"max_contacts": 8},
     "physics": {},  # the default model's PD + mjx.step substeps alone: no obs, reward, reset
 }
 

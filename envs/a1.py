@@ -67,7 +67,8 @@ class RobotConfig:
         max_contacts: keep at most this many robot-terrain contacts per physics step, the
             deepest ones (MJX's max_contact_points; 0 keeps every slot: 4 per sphere-terrain
             pair, 32 with the trunk spheres). The solver's cost grows with the slots, and most
-            of them are inactive (benchmarks/contact_profile.py counts them).
+            are inactive: benchmarks/contact_profile.py found at most 13 of the 32 active
+            (results/contact_profile.jsonl), so the default 16 drops none it saw.
         solver_iterations, ls_iterations: Newton solver budget per physics step.
         armature: rotor inertia added to each leg joint (0 in the URDF).
         foot_friction: tangential friction of the feet (the terrain has 1.0).
@@ -79,7 +80,7 @@ class RobotConfig:
     trunk_collisions: bool = True
     trunk_sphere_radius: float = TRUNK_SPHERE_RADIUS
     sphere_collider: str = "triangles"
-    max_contacts: int = 0
+    max_contacts: int = 16
     solver_iterations: int = 2
     ls_iterations: int = 6
     armature: float = 0.0

@@ -204,7 +204,7 @@ def latest_step(run_dir: str | os.PathLike) -> int | None:
 
 
 def restore(
-    run_dir: str | os.PathLike, target: PyTree, step: int | None = None
+    run_dir: str | os.PathLike, target: PyTree, step: int | None = None, partial: bool = False
 ) -> tuple[int, PyTree]:
     """Restores a checkpoint into the structure, dtypes and shardings of ``target``.
 
@@ -216,6 +216,9 @@ def restore(
             scalars as the same Python type. Dtypes are cast to the target's within one kind
             (float32 -> bfloat16); a change of kind (int -> float) is a mismatch.
         step: which step; None means the latest.
+        partial: ``target`` may hold only some of the saved leaves (e.g. a ``Carry`` whose
+            ``env_state`` is None, to read the params of a run saved under another env
+            config); the others are read but not returned.
     Returns:
         ``(step, state)``.
     Raises:
@@ -247,9 +250,14 @@ def restore(
     try:
         metadata = manager.item_metadata(step)[STATE_ITEM]
         stored = getattr(metadata, "tree", metadata)
-        _check_matches(stored, abstract, f"checkpoint step {step} in {str(run_dir)!r}")
+        _check_matches(
+            stored, abstract, f"checkpoint step {step} in {str(run_dir)!r}", partial=partial
+        )
+        # Orbax restores whole trees: the leaves not asked for are read onto the host.
+        rest = {n: np.empty(m.shape, m.dtype) for n, m in stored.items() if n not in abstract}
         restored = manager.restore(
-            step, args=ocp.args.Composite(**{STATE_ITEM: ocp.args.StandardRestore(abstract)})
+            step,
+            args=ocp.args.Composite(**{STATE_ITEM: ocp.args.StandardRestore({**abstract, **rest})}),
         )[STATE_ITEM]
     finally:
         manager.close()
@@ -388,7 +396,9 @@ def _from_stored(value: Any, leaf: Any) -> Any:
     return value
 
 
-def _check_matches(stored: Mapping[str, Any], abstract: Mapping[str, Any], what: str) -> None:
+def _check_matches(
+    stored: Mapping[str, Any], abstract: Mapping[str, Any], what: str, partial: bool = False
+) -> None:
     problems = []
     for name, want in abstract.items():
         have = stored.get(name)
@@ -401,7 +411,7 @@ def _check_matches(stored: Mapping[str, Any], abstract: Mapping[str, Any], what:
                 f"{want_shape} {np.dtype(want.dtype)} in the target"
             )
     missing = sorted(set(abstract) - set(stored))
-    unexpected = sorted(set(stored) - set(abstract))
+    unexpected = [] if partial else sorted(set(stored) - set(abstract))
     if not (problems or missing or unexpected):
         return
     parts = problems[:3]

@@ -49,12 +49,11 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from agents import networks as networks_lib
 from agents import ppo
-from envs import parkour_env, terrain, wrappers
+from envs import terrain
 from mjx_parkour import checkpoint, configlib, train
 from mjx_parkour.config import TrainConfig
 
@@ -217,25 +216,23 @@ def load_config(run_dir: str | Path, step: int | None = None) -> tuple[TrainConf
     return cfg, step
 
 
-def restore_params(
-    run_dir: str | Path, config: TrainConfig, step: int, env: parkour_env.ParkourEnv
-) -> networks_lib.Params:
+def restore_params(run_dir: str | Path, config: TrainConfig, step: int) -> networks_lib.Params:
     """Restores the agent params of a checkpoint; nothing is compiled or run for the target.
 
-    The target Carry is built with ``jax.eval_shape``: the agent from ``config``, the env state
-    for the saved ``config.env.num_envs`` on ``env`` (its shapes depend only on the robot model,
-    not on the terrain). A checkpoint saved with another network raises a ValueError naming the
-    mismatching leaves.
+    Only the agent is matched (its target from ``jax.eval_shape`` of ``config``'s networks):
+    the saved env state, whose shapes depend on the robot model, is not needed to act, so a
+    run saved under another contact budget evaluates too. A checkpoint saved with another
+    network raises a ValueError naming the mismatching leaves.
     """
     networks = train.make_networks(config)
     key = jax.random.key(0)
     target = train.Carry(
         agent=jax.eval_shape(lambda k: ppo.init_agent(networks, k, config.ppo), key),
-        env_state=jax.eval_shape(lambda k: wrappers.reset(env, k, config.env.num_envs), key),
-        key=jax.eval_shape(lambda: key),
-        iteration=jax.ShapeDtypeStruct((), jnp.int32),
+        env_state=None,
+        key=None,
+        iteration=None,
     )
-    return checkpoint.restore(run_dir, target, step)[1].agent.params
+    return checkpoint.restore(run_dir, target, step, partial=True)[1].agent.params
 
 
 def summarize(outcome: Outcome, course: Course) -> dict[str, Any]:
@@ -391,7 +388,7 @@ def run_benchmark(
     )
     log.info("building %s course for %d robots", benchmark, num_robots)
     evaluator = make_evaluator(cfg, course, num_robots, time_limit_s)
-    params = restore_params(run_dir, cfg, step, evaluator.course.env)
+    params = restore_params(run_dir, cfg, step)
     # Ahead-of-time compile, so the row tells compile time from run time.
     args = evaluator.args(params, jax.random.key(seed))
     t0 = time.perf_counter()

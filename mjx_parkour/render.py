@@ -81,7 +81,7 @@ def simulate(
         cfg, benchmark, "report", num_robots, seconds, field_seed
     )
     evaluator = evaluate.make_evaluator(cfg, course, num_robots, seconds, record=True)
-    params = evaluate.restore_params(run_dir, cfg, step, evaluator.course.env)
+    params = evaluate.restore_params(run_dir, cfg, step)
     outcome, qpos = jax.device_get(evaluator(params, jax.random.key(seed)))
     return Recording(
         course=evaluator.course,

@@ -77,6 +77,22 @@ def test_roundtrip_is_bitwise_and_keeps_types(tmp_path: Path):
     _assert_bitwise_equal(restored_abstract, state)
 
 
+def test_partial_restore_reads_a_subtree_and_still_checks_it(tmp_path: Path):
+    state = _make_state(seed=1)
+    checkpoint.save(tmp_path, 3, state, None)
+    only_params = _make_state(seed=2).replace(
+        opt_state=None, key=None, raw_key=None, done=None, env_steps=None, host_counts=None
+    )
+    with pytest.raises(ValueError, match="leaves in the checkpoint but not in the target"):
+        checkpoint.restore(tmp_path, only_params)
+    _, restored = checkpoint.restore(tmp_path, only_params, partial=True)
+    for a, b in zip(jax.tree.leaves(restored.params), jax.tree.leaves(state.params), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert restored.iteration == state.iteration and restored.opt_state is None
+    with pytest.raises(ValueError, match="'params.actor.kernel' is \\(3, 4\\) float32"):
+        checkpoint.restore(tmp_path, _make_state(seed=2, hidden=8), partial=True)
+
+
 def test_keep_last_n_latest_step_and_no_overwrite(tmp_path: Path):
     states = {s: _make_state(seed=s) for s in (1, 2, 3)}
     with checkpoint.Checkpointer(tmp_path, keep=2, async_save=True) as ckpt:

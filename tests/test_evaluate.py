@@ -227,7 +227,7 @@ def test_checkpoint_restore_cli_and_bad_checkpoints(smoke_eval, tmp_path, capsys
     saved = _save_fresh_run(run_dir, cfg, cfg, env)
     loaded_cfg, step = evaluate.load_config(run_dir)
     assert (loaded_cfg, step) == (cfg, 0)
-    restored = evaluate.restore_params(run_dir, loaded_cfg, step, env)
+    restored = evaluate.restore_params(run_dir, loaded_cfg, step)
     for a, b in zip(jax.tree.leaves(saved), jax.tree.leaves(restored), strict=True):
         np.testing.assert_array_equal(a, b)
 

@@ -183,12 +183,17 @@ def test_robot_settles_alike_under_both_colliders(compiled_env):
 @pytest.mark.slow
 def test_a_contact_cap_above_the_active_count_changes_nothing(compiled_env):
     """robot.max_contacts keeps the deepest contacts. Standing, no more than 12 slots are active,
-    so a cap of 12 of the 32 settles the robot where every slot does, and the feet in contact,
-    read from slots whose geoms now move, are the same."""
+    so the default cap (16) and a cap of 12 settle the robot where all 32 slots do, and the feet
+    in contact, read from slots whose geoms now move, are the same."""
     env = compiled_env.env
-    capped_robot = dataclasses.replace(env.cfg.robot, max_contacts=12)
-    capped = parkour_env.ParkourEnv(tiny_env_config(robot=capped_robot), grid=env.grid)
-    assert (env.num_contacts, capped.num_contacts) == (32, 12)
+    assert env.cfg.robot.max_contacts == env.num_contacts == 16
+
+    def variant(n):
+        robot = dataclasses.replace(env.cfg.robot, max_contacts=n)
+        return parkour_env.ParkourEnv(tiny_env_config(robot=robot), grid=env.grid)
+
+    full, capped = variant(0), variant(12)
+    assert (full.num_contacts, capped.num_contacts) == (32, 12)
     start = compiled_env.reset(jax.random.key(11)).data
 
     def settle(e):
@@ -203,12 +208,14 @@ def test_a_contact_cap_above_the_active_count_changes_nothing(compiled_env):
 
         return jax.jit(jax.vmap(run))(start.qpos, start.qvel)
 
-    (a, a_now, a_active), (b, b_now, b_active) = settle(env), settle(capped)
-    assert np.all(np.asarray(a_active) <= 12)  # the cap drops no active contact here
-    np.testing.assert_array_equal(a_active, b_active)
-    np.testing.assert_allclose(a.qpos, b.qpos, atol=1e-4)
-    np.testing.assert_array_equal(a_now, b_now)
-    assert np.asarray(a_now).mean() > 0.5  # most feet touch: the contact flags were exercised
+    a, a_now, a_active = settle(full)
+    assert np.all(np.asarray(a_active) <= 12)  # no cap here drops an active contact
+    assert np.asarray(a_now).mean() > 0.5  # most feet touch: the contact flags are exercised
+    for e in (env, capped):
+        b, b_now, b_active = settle(e)
+        np.testing.assert_array_equal(a_active, b_active)
+        np.testing.assert_allclose(a.qpos, b.qpos, atol=1e-4)
+        np.testing.assert_array_equal(a_now, b_now)
 
 
 def test_a_negative_contact_cap_is_a_clear_error():
