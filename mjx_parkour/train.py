@@ -176,7 +176,16 @@ def train(
     networks = make_networks(cfg)
     carry = init_carry(env, networks, cfg)
     if resume:
-        step, carry = checkpoint.restore(run_dir, carry)
+        try:
+            step, carry = checkpoint.restore(run_dir, carry)
+        except ValueError as e:
+            if "_impl.contact" not in str(e):
+                raise
+            raise ValueError(
+                f"{e}. The env's contact slots differ from the run's: it was saved under another "
+                f"env.robot.max_contacts than {cfg.env.robot.max_contacts} (runs saved before "
+                "that key existed kept all 32 slots: add env.robot.max_contacts=0)"
+            ) from e
         log.info("resumed %s at iteration %d", run_dir, step)
     sharding = None if mesh is None else carry_sharding(carry, mesh)
     # Commit every leaf to its device(s): a restored carry is committed and a fresh one is not,

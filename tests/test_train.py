@@ -77,6 +77,16 @@ def test_chunks_train_switch_dr_and_resume_exactly(trainer, tmp_path):
         np.testing.assert_array_equal(v, m2[k], err_msg=k)
 
 
+def test_resume_under_another_contact_budget_says_which_key(trainer, tmp_path):
+    cfg, _, fresh = trainer
+    checkpoint.save(tmp_path, 2, jax.device_get(fresh()), {"name": cfg.name})
+    robot = dataclasses.replace(cfg.env.robot, max_contacts=0)
+    other = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, robot=robot))
+    with pytest.raises(ValueError, match="another env.robot.max_contacts than 0"):
+        train.train(other, tmp_path, resume=True)
+    assert checkpoint.all_steps(tmp_path) == [2]  # nothing saved was lost
+
+
 def test_summarize_averages_over_finished_episodes():
     m = {
         "episode/count": np.array([2.0, 0.0]),
