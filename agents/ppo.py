@@ -295,7 +295,8 @@ def _minibatch_step(networks, cfg, priv_reg, do_dagger, state, xs):
         return loss, new, opt
 
     def skip(_):
-        loss = losses.history_loss(params["history_encoder"], networks, params, batch.obs)
+        # The DAgger loss at these params is the PPO loss's priv-reg distance, already computed.
+        loss = metrics["priv_reg"]
         return loss, params["history_encoder"], state.history_opt_state
 
     hist_loss, history, hist_opt = jax.lax.cond(do_dagger, dagger, skip, None)

@@ -246,6 +246,24 @@ def test_update_runs_with_finite_metrics_and_stable_carry(tiny):
     jax.eval_shape(scan_updates, state)
 
 
+def test_history_loss_is_reported_on_iterations_without_dagger(tiny):
+    """Off DAgger iterations the loss comes from the PPO loss's priv-reg distance: with one
+    minibatch step it must equal the DAgger loss at the starting params."""
+    net = tiny.canonical("mlp")
+    cfg = ppo.PPOConfig(num_epochs=1, num_minibatches=1, dagger_every=2)
+    state = ppo.init_agent(net, jax.random.PRNGKey(15), cfg)
+    state = state.replace(num_updates=jnp.ones((), jnp.int32))  # 1 % 2: no DAgger
+    batch = _rollout(tiny, net, state.params, jax.random.PRNGKey(16))
+    _, metrics = jax.jit(ppo.update, static_argnums=(0, 4))(
+        net, state, batch, jax.random.PRNGKey(17), cfg
+    )
+    obs = batch.obs.reshape((-1, batch.obs.shape[-1]))
+    want = losses.history_loss(state.params["history_encoder"], net, state.params, obs)
+    assert float(want) > 0.0
+    np.testing.assert_allclose(metrics["history_loss"], want, rtol=1e-5)
+    assert float(metrics["dagger"]) == 0.0
+
+
 def test_adaptive_rate_shrinks_when_kl_exceeds_target(tiny):
     net = tiny.canonical("mlp")
     cfg = ppo.PPOConfig(
