@@ -68,7 +68,8 @@ class RobotConfig:
             deepest ones (MJX's max_contact_points; 0 keeps every slot: 4 per sphere-terrain
             pair, 32 with the trunk spheres). The solver's cost grows with the slots, and most
             are inactive: benchmarks/contact_profile.py found at most 13 of the 32 active
-            (results/contact_profile.jsonl), so the default 16 drops none it saw.
+            under a trained policy and 14 under random actions (results/contact_profile.jsonl),
+            so the default 16 drops none it saw.
         solver_iterations, ls_iterations: Newton solver budget per physics step.
         armature: rotor inertia added to each leg joint (0 in the URDF).
         foot_friction: tangential friction of the feet (the terrain has 1.0).
