@@ -12,7 +12,7 @@ import pytest
 from mujoco import mjx
 from mujoco.mjx._src import collision_driver, mesh
 
-from envs import a1, hfield_contact, parkour_env
+from envs import hfield_contact, parkour_env
 from tests.conftest import NUM_ENVS, tiny_env_config
 
 NROW, NCOL, N = 30, 40, 12
@@ -153,6 +153,18 @@ def test_patch_is_undone_after_the_trace_even_on_error():
     assert table[key] is before
 
 
+def _hold_default_pose(env, data, steps: int = 25):
+    """The batched data after `steps` control steps of env's physics at the default pose."""
+
+    def run(d):
+        def control(d, _):
+            return env.physics(env.model, d, env.default_pose, env.cfg.kp, env.cfg.kd)[0], None
+
+        return jax.lax.scan(control, d, None, length=steps)[0]
+
+    return jax.jit(jax.vmap(run))(data)
+
+
 @pytest.mark.slow
 def test_robot_settles_alike_under_both_colliders(compiled_env):
     """The A1 dropped at its reset pose on the tiny grid's tiles (rough, all five types), held at
@@ -162,16 +174,7 @@ def test_robot_settles_alike_under_both_colliders(compiled_env):
     mjx_env = parkour_env.ParkourEnv(tiny_env_config(robot=mjx_robot), grid=tri_env.grid)
     data = compiled_env.reset(jax.random.key(11)).data
 
-    def settle(env):
-        def run(d):
-            def control(d, _):
-                return env.physics(env.model, d, env.default_pose, env.cfg.kp, env.cfg.kd)[0], None
-
-            return jax.lax.scan(control, d, None, length=25)[0]
-
-        return jax.jit(jax.vmap(run))(data)
-
-    a, b = settle(tri_env), settle(mjx_env)
+    a, b = _hold_default_pose(tri_env, data), _hold_default_pose(mjx_env, data)
     assert np.all(np.isfinite(np.asarray(a.qpos)))
     # 2.5 mm apart at most when written (secondary contacts differ, see the first test).
     np.testing.assert_allclose(a.qpos[:, :3], b.qpos[:, :3], atol=5e-3)  # base position
@@ -197,16 +200,11 @@ def test_a_contact_cap_above_the_active_count_changes_nothing(compiled_env):
     start = compiled_env.reset(jax.random.key(11)).data
 
     def settle(e):
-        def run(qpos, qvel):
-            d = e._template.replace(qpos=qpos, qvel=qvel)  # the env's own contact slots
-
-            def control(d, _):
-                return e.physics(e.model, d, e.default_pose, e.cfg.kp, e.cfg.kd)[0], None
-
-            d = jax.lax.scan(control, d, None, length=25)[0]
-            return d, e._contacts(e.model, d)["now"], jnp.sum(d._impl.contact.dist < 0)
-
-        return jax.jit(jax.vmap(run))(start.qpos, start.qvel)
+        # Each env's own template: its contact slots.
+        data = jax.vmap(lambda q, v: e._template.replace(qpos=q, qvel=v))(start.qpos, start.qvel)
+        d = _hold_default_pose(e, data)
+        now = jax.jit(jax.vmap(lambda d: e._contacts(e.model, d)["now"]))(d)
+        return d, now, jnp.sum(d._impl.contact.dist < 0, axis=-1)
 
     a, a_now, a_active = settle(full)
     assert np.all(np.asarray(a_active) <= 12)  # no cap here drops an active contact
@@ -216,8 +214,3 @@ def test_a_contact_cap_above_the_active_count_changes_nothing(compiled_env):
         np.testing.assert_array_equal(a_active, b_active)
         np.testing.assert_allclose(a.qpos, b.qpos, atol=1e-4)
         np.testing.assert_array_equal(a_now, b_now)
-
-
-def test_a_negative_contact_cap_is_a_clear_error():
-    with pytest.raises(ValueError, match="max_contacts must be >= 0"):
-        a1.RobotConfig(max_contacts=-1).validate()

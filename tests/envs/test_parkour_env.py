@@ -183,6 +183,8 @@ def test_bad_config_values_raise_clear_errors():
         tiny_env_config(robot=a1.RobotConfig(trunk_sphere_radius=-0.05)).validate()
     with pytest.raises(ValueError, match="'triangles' or 'mjx', got 'prisms'"):
         tiny_env_config(robot=a1.RobotConfig(sphere_collider="prisms")).validate()
+    with pytest.raises(ValueError, match="max_contacts must be >= 0"):
+        tiny_env_config(robot=a1.RobotConfig(max_contacts=-1)).validate()
     with pytest.raises(ValueError, match="friction_range"):
         tiny_env_config(dr=domain_rand.DomainRandConfig(friction_range=(2.0, 1.0))).validate()
     bad_terrain = dataclasses.replace(tiny_env_config().terrain, num_rows=0)
