@@ -50,10 +50,21 @@ class JsonlSink:
     written. Non-finite floats are written as ``NaN``/``Infinity`` (Python's json reads them).
     """
 
-    def __init__(self, path: str | os.PathLike) -> None:
-        """Opens ``path`` for appending, creating parent directories."""
+    def __init__(self, path: str | os.PathLike, keep_until: int | None = None) -> None:
+        """Opens ``path`` for appending, creating parent directories.
+
+        keep_until: first drop the rows whose step is past it (and a truncated last line), so
+            a run resumed from an earlier checkpoint does not log the same steps twice.
+        """
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        if keep_until is not None and self.path.exists():
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # the truncated last line is dropped on purpose
+                kept = [r for r in read_jsonl(self.path) if r.get("step", 0) <= keep_until]
+            tmp = self.path.with_suffix(".jsonl.tmp")
+            tmp.write_text("".join(json.dumps(r) + "\n" for r in kept))
+            os.replace(tmp, self.path)
         self._file: IO[str] | None = self.path.open("a")
 
     def write(self, step: int, metrics: Mapping[str, float]) -> None:

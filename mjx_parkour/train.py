@@ -169,6 +169,12 @@ def train(
 ) -> Carry:
     """Trains (or continues) the run in run_dir; returns the final carry."""
     run_dir = Path(run_dir)
+    if not resume and checkpoint.latest_step(run_dir) is not None:
+        raise ValueError(
+            f"run_dir {str(run_dir)!r} already holds checkpoints (latest iteration "
+            f"{checkpoint.latest_step(run_dir)}): continue it with resume={run_dir}, or give "
+            "another run_dir"
+        )
     mesh = _mesh()
     if mesh is not None and cfg.env.num_envs % mesh.size:
         raise ValueError(f"env.num_envs ({cfg.env.num_envs}) must divide over {mesh.size} devices")
@@ -193,14 +199,14 @@ def train(
     carry = jax.device_put(carry, jax.devices()[0] if sharding is None else sharding)
     chunk_fn = make_train_chunk(env, networks, cfg, sharding)
     total_steps = cfg.num_iterations * cfg.batch_size
+    saved = int(carry.iteration)  # the restored checkpoint, if any, is already on disk
     sinks = sinks or metrics.MultiSink(
         metrics.ConsoleSink(total_env_steps=total_steps),
-        metrics.JsonlSink(run_dir / "metrics.jsonl"),
+        metrics.JsonlSink(run_dir / "metrics.jsonl", keep_until=saved * cfg.batch_size),
         metrics.TensorBoardSink(run_dir / "tb"),
     )
     ckpt = checkpoint.Checkpointer(run_dir, keep=cfg.keep_checkpoints)
     config_dict = configlib.to_dict(cfg)
-    saved = int(carry.iteration)  # the restored checkpoint, if any, is already on disk
     try:
         with _graceful_sigint() as stop:
             iteration = saved

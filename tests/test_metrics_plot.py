@@ -49,6 +49,20 @@ def test_jsonl_sink_appends_and_reads_back(tmp_path: Path):
         assert len(metrics.read_jsonl(path)) == 2
 
 
+def test_jsonl_sink_resumed_from_an_earlier_step_drops_the_later_rows(tmp_path: Path):
+    path = tmp_path / "metrics.jsonl"
+    sink = metrics.JsonlSink(path)
+    for step in (100, 200, 300):
+        sink.write(step, {"iteration": step // 100})
+    sink.close()
+    with path.open("a") as f:
+        f.write('{"step": 400, "itera')  # killed mid-write
+    sink = metrics.JsonlSink(path, keep_until=200)  # resumed from the checkpoint at step 200
+    sink.write(300, {"iteration": 3})
+    sink.close()
+    assert [r["step"] for r in metrics.read_jsonl(path)] == [100, 200, 300]
+
+
 def test_tensorboard_sink_writes_event_file(tmp_path: Path):
     sink = metrics.TensorBoardSink(tmp_path / "tb")
     sink.write(10, {"episode/reward": 1.5, "env/terrain_level": np.float32(0.25)})

@@ -87,6 +87,14 @@ def test_resume_under_another_contact_budget_says_which_key(trainer, tmp_path):
     assert checkpoint.all_steps(tmp_path) == [2]  # nothing saved was lost
 
 
+def test_a_fresh_run_into_a_run_dir_with_checkpoints_is_refused(trainer, tmp_path):
+    cfg, _, fresh = trainer
+    checkpoint.save(tmp_path, 2, jax.device_get(fresh()), {"name": cfg.name})
+    with pytest.raises(ValueError, match=f"continue it with resume={tmp_path}"):
+        train.train(cfg, tmp_path)
+    assert checkpoint.all_steps(tmp_path) == [2]  # nothing saved was lost
+
+
 def test_summarize_averages_over_finished_episodes():
     m = {
         "episode/count": np.array([2.0, 0.0]),
