@@ -72,7 +72,10 @@ class RobotConfig:
             so the default 16 drops none it saw.
         solver_iterations, ls_iterations: Newton solver budget per physics step.
         armature: rotor inertia added to each leg joint (0 in the URDF).
-        foot_friction: tangential friction of the feet (the terrain has 1.0).
+        foot_friction: the feet's tangential friction with DR off. A contact takes the
+            terrain's friction (the floor has priority), so the env gives the terrain the
+            average of this and its own 1.0, as PhysX combined them (§10); DR replaces it by
+            the average with the sampled coefficient.
     """
 
     sim_dt: float = 0.005
@@ -190,8 +193,7 @@ def _leg(leg: str, cfg: RobotConfig) -> str:
                   conaffinity="{leg_aff}"/>
             <body name="{leg}_foot" pos="0 0 -0.2">
               {_inertial(_FOOT)}
-              <geom name="{leg}_foot" type="sphere" size="0.02" conaffinity="1"
-                    friction="{cfg.foot_friction} 0.005 0.0001"/>
+              <geom name="{leg}_foot" type="sphere" size="0.02" conaffinity="1"/>
             </body>
           </body>
         </body>

@@ -53,8 +53,10 @@ class EnvConfig:
 
     @property
     def init_level_cap(self) -> int:
-        """Highest starting level: max_init_level, capped by the grid's top row."""
-        return min(self.max_init_level, self.terrain.num_rows - 1)
+        """Highest starting level: max_init_level capped by the grid's top row; without the
+        curriculum, which then keeps each env's level, the top row itself (§6)."""
+        top = self.terrain.num_rows - 1
+        return min(self.max_init_level, top) if self.curriculum else top
 
     @property
     def max_episode_steps(self) -> int:
@@ -76,6 +78,14 @@ class EnvConfig:
             )
         if self.max_init_level < 0:
             raise ValueError(f"env.max_init_level must be >= 0, got {self.max_init_level}")
+        for name, seconds in (
+            ("env.resample_command_s", self.resample_command_s),
+            ("env.dr.push_interval_s", self.dr.push_interval_s),
+        ):
+            if round(seconds / self.ctrl_dt) < 1:
+                raise ValueError(
+                    f"{name} must be at least one control step ({self.ctrl_dt} s), got {seconds}"
+                )
         self.terrain.validate()
         self.robot.validate()
         self.dr.validate()
@@ -188,8 +198,10 @@ class ParkourEnv:
         col = jax.random.randint(key_col, (), 0, self.num_cols)
         return self.reset_to(key, level, col)
 
-    def reset_to(self, key: jax.Array, level: jax.Array, col: jax.Array) -> EnvState:
-        """Starts an episode at the origin of tile (level, col)."""
+    def reset_to(
+        self, key: jax.Array, level: jax.Array, col: jax.Array, dr_on: jax.Array | float = 0.0
+    ) -> EnvState:
+        """Starts an episode at the origin of tile (level, col), DR switched by dr_on (0 or 1)."""
         cfg = self.cfg
         key, key_q, key_cmd, key_dr = jax.random.split(key, 4)
         level = jnp.asarray(level, jnp.int32)
@@ -223,7 +235,7 @@ class ParkourEnv:
             last_torques=zeros12,
             last_contact=jnp.zeros(4, bool),
             history=jnp.zeros((observation.HISTORY_LEN, observation.N_PROPRIO)),
-            dr_on=jnp.zeros((), jnp.float32),
+            dr_on=jnp.asarray(dr_on, jnp.float32),
             episode_return=jnp.zeros(()),
             key=key,
             metrics=self._zero_metrics(),
@@ -242,8 +254,11 @@ class ParkourEnv:
     def effective_dr(self, state: EnvState) -> dict[str, jax.Array]:
         """DR values in force: nominal when dr_on is 0, the sampled ones when it is 1."""
         on = state.dr_on
+        # Contacts take the terrain's friction (it has priority): as for DR's samples, the
+        # robot's coefficient averaged with the terrain's 1.0 (PhysX's rule, §10).
+        friction = 0.5 * (self.cfg.robot.foot_friction + 1.0)
         return {
-            "friction": 1.0 + on * (state.friction - 1.0),
+            "friction": friction + on * (state.friction - friction),
             "added_mass": on * state.added_mass,
             "com_shift": on * state.com_shift,
             "kp_factor": 1.0 + on * (state.kp_factor - 1.0),

@@ -52,12 +52,12 @@ def _step_one(env: ParkourEnv, state: EnvState, action: jax.Array):
     key, key_level, key_reset = jax.random.split(stepped.key, 3)
     stepped = stepped.replace(key=key)
     level = next_level(env, stepped, key_level)
-    fresh = env.reset_to(key_reset, level, stepped.col)
+    # The fresh episode's first observation (privileged latent) already sees the DR in force.
+    fresh = env.reset_to(key_reset, level, stepped.col, stepped.dr_on)
     fresh = fresh.replace(
         reward=stepped.reward,
         terminated=stepped.terminated,
         truncated=stepped.truncated,
-        dr_on=stepped.dr_on,
         metrics=stepped.metrics,
     )
     new = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, stepped)
@@ -79,7 +79,7 @@ def reset(
     env: ParkourEnv, key: jax.Array, num_envs: int, randomize_episode_step: bool = True
 ) -> EnvState:
     """Resets num_envs envs: env i gets column i * num_cols // num_envs (fixed for the run) and a
-    level uniform in [0, max_init_level]; episode counters start uniformly in [0, max steps) so
+    level uniform in [0, cfg.init_level_cap]; episode counters start uniformly in [0, max steps) so
     that time-outs do not arrive all at once (rsl_rl's init_at_random_ep_len).
     """
     key_levels, key_steps, key_envs = jax.random.split(key, 3)

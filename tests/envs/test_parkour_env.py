@@ -170,6 +170,14 @@ def test_domain_randomization_ranges_and_switch(compiled_env):
     assert compiled_env.step._cache_size() == 1
     priv = new.obs[:, observation.SLICES["priv_latent"]]
     np.testing.assert_allclose(priv[:, 0], state.added_mass, rtol=1e-6)
+    # An episode that auto-resets under DR observes its new sample from its first step.
+    last = on_state.replace(step_count=jnp.full(NUM_ENVS, env.cfg.max_episode_steps - 1, jnp.int32))
+    reset, info = compiled_env.step(last, jnp.zeros((NUM_ENVS, 12)))
+    assert bool(jnp.all(info.done)) and compiled_env.step._cache_size() == 1
+    assert not np.allclose(reset.added_mass, state.added_mass)  # resampled
+    priv = reset.obs[:, observation.SLICES["priv_latent"]]
+    np.testing.assert_allclose(priv[:, 0], reset.added_mass, rtol=1e-6)
+    np.testing.assert_array_equal(reset.dr_on, 1.0)
 
 
 def test_bad_config_values_raise_clear_errors():
@@ -187,6 +195,26 @@ def test_bad_config_values_raise_clear_errors():
         tiny_env_config(robot=a1.RobotConfig(max_contacts=-1)).validate()
     with pytest.raises(ValueError, match="friction_range"):
         tiny_env_config(dr=domain_rand.DomainRandConfig(friction_range=(2.0, 1.0))).validate()
+    with pytest.raises(ValueError, match="env.resample_command_s must be at least one control"):
+        tiny_env_config(resample_command_s=0.001).validate()
+    with pytest.raises(ValueError, match="env.dr.push_interval_s must be at least one control"):
+        tiny_env_config(dr=domain_rand.DomainRandConfig(push_interval_s=0.004)).validate()
     bad_terrain = dataclasses.replace(tiny_env_config().terrain, num_rows=0)
     with pytest.raises(ValueError, match="num_rows"):
         parkour_env.ParkourEnv(tiny_env_config(terrain=bad_terrain))
+
+
+def test_without_the_curriculum_envs_start_on_every_level():
+    rows10 = dataclasses.replace(tiny_env_config().terrain, num_rows=10)
+    assert tiny_env_config(terrain=rows10).init_level_cap == 5  # max_init_level
+    assert tiny_env_config(terrain=rows10, curriculum=False).init_level_cap == 9
+
+
+def test_foot_friction_sets_the_nominal_contact_friction(compiled_env):
+    state = jax.tree.map(lambda x: x[0], compiled_env.reset(jax.random.key(12)))
+    assert float(compiled_env.env.effective_dr(state)["friction"]) == 1.0
+    robot = a1.RobotConfig(foot_friction=2.0)
+    env = parkour_env.ParkourEnv(tiny_env_config(robot=robot))
+    assert float(env.effective_dr(state)["friction"]) == 1.5  # averaged with the terrain's 1.0
+    on = env.effective_dr(state.replace(dr_on=jnp.ones(())))
+    assert float(on["friction"]) == pytest.approx(float(state.friction))  # DR's sample
