@@ -27,6 +27,9 @@ _LR_MIN, _LR_MAX = 1e-5, 1e-2
 class PPOConfig:
     """PPO, estimator and history-encoder settings (Extreme Parkour values by default).
 
+    ``joint_grad_clip``: clip the actor's and the critic's gradients by their joint norm, as
+    rsl_rl's one optimizer over both does (Extreme Parkour's baselines); off, each is clipped on
+    its own (the report's separate critic optimizer). Adam's states are per parameter either way.
     ``dagger_every``: the history encoder is trained on updates where
     ``num_updates % dagger_every == 0`` (Extreme Parkour: every 20th iteration, and those
     iterations' rollouts act with the history latent, see ``use_history_latent``).
@@ -42,6 +45,7 @@ class PPOConfig:
     learning_rate: float = 2e-4
     critic_learning_rate: float = 2e-4
     max_grad_norm: float = 1.0
+    joint_grad_clip: bool = False
     schedule: str = "fixed"
     desired_kl: float = 0.01
     clip_value_loss: bool = False
@@ -242,6 +246,16 @@ def _apply(tx, grads, opt_state, params, lr):
     return params, opt_state
 
 
+def step_actor_critic(cfg: PPOConfig, grads, actor_opt, critic_opt, params, lr, critic_lr):
+    """One clipped Adam step of the actor and the critic: (actor, critic, both opt states)."""
+    tx = _optimizer(cfg)
+    if cfg.joint_grad_clip:  # the per-part clips in tx then change nothing
+        grads, _ = optax.clip_by_global_norm(cfg.max_grad_norm).update(grads, optax.EmptyState())
+    actor, actor_opt = _apply(tx, grads["actor"], actor_opt, params["actor"], lr)
+    critic, critic_opt = _apply(tx, grads["critic"], critic_opt, params["critic"], critic_lr)
+    return actor, critic, actor_opt, critic_opt
+
+
 def _adapt_lr(lr: jax.Array, kl: jax.Array, cfg: PPOConfig) -> jax.Array:
     """rsl_rl rule: KL > 2d -> lr / 1.5 (floor 1e-5); 0 < KL < d / 2 -> lr * 1.5 (cap 1e-2)."""
     if cfg.schedule != "adaptive":
@@ -267,9 +281,8 @@ def _minibatch_step(networks, cfg, priv_reg, do_dagger, state, xs):
     critic_lr = cfg.critic_learning_rate
     if cfg.schedule == "adaptive":
         critic_lr = critic_lr * lr / cfg.learning_rate  # one schedule, as rsl_rl's single Adam
-    actor, actor_opt = _apply(tx, grads["actor"], state.actor_opt_state, params["actor"], lr)
-    critic, critic_opt = _apply(
-        tx, grads["critic"], state.critic_opt_state, params["critic"], critic_lr
+    actor, critic, actor_opt, critic_opt = step_actor_critic(
+        cfg, grads, state.actor_opt_state, state.critic_opt_state, params, lr, critic_lr
     )
 
     est_loss, est_grads = jax.value_and_grad(losses.estimator_loss)(

@@ -1,5 +1,7 @@
-"""Extreme Parkour's PPO unchanged: 6144 envs, 5 epochs x 4 minibatches, adaptive KL and
-clipped value loss."""
+"""Extreme Parkour's PPO unchanged: 6144 envs, 5 epochs x 4 minibatches, adaptive KL, clipped
+value loss and one gradient clip over actor and critic. Domain randomisation starts at
+dr_start_iteration (8000, the report's reading), after these 6000 iterations; Extreme Parkour's
+code randomises the physics from the start: add dr_start_iteration=0 for that."""
 
 from agents import networks, ppo
 from envs import parkour_env
@@ -12,7 +14,11 @@ def get_config() -> config.TrainConfig:
         env=parkour_env.EnvConfig(num_envs=6144),
         network=networks.NetworkConfig(actor="mlp"),
         ppo=ppo.PPOConfig(
-            num_epochs=5, num_minibatches=4, schedule="adaptive", clip_value_loss=True
+            num_epochs=5,
+            num_minibatches=4,
+            schedule="adaptive",
+            clip_value_loss=True,
+            joint_grad_clip=True,  # rsl_rl's one optimizer over actor and critic
         ),
         num_iterations=6000,
     )

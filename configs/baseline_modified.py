@@ -11,6 +11,12 @@ def get_config() -> config.TrainConfig:
         name="baseline_modified",
         env=parkour_env.EnvConfig(num_envs=2048),
         network=networks.NetworkConfig(actor="mlp"),
-        ppo=ppo.PPOConfig(num_epochs=8, num_minibatches=4, schedule="fixed", clip_value_loss=False),
+        ppo=ppo.PPOConfig(
+            num_epochs=8,
+            num_minibatches=4,
+            schedule="fixed",
+            clip_value_loss=False,
+            joint_grad_clip=True,  # still Cheng's one optimizer over actor and critic
+        ),
         num_iterations=6000,
     )

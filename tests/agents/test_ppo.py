@@ -279,6 +279,36 @@ def test_adaptive_rate_shrinks_when_kl_exceeds_target(tiny):
     assert ppo._adapt_lr(jnp.float32(1e-3), jnp.float32(1.0), ppo.PPOConfig()) == jnp.float32(1e-3)
 
 
+@pytest.mark.parametrize("joint", [True, False])
+def test_joint_grad_clip_is_one_optimizer_over_actor_and_critic(joint):
+    """joint_grad_clip: two Adam states behind one joint clip step exactly as rsl_rl's single
+    clipped Adam over both trees; without it the larger part no longer shrinks the other."""
+    cfg = ppo.PPOConfig(joint_grad_clip=joint)
+    keys = iter(jax.random.split(jax.random.PRNGKey(20), 8))
+    params = {
+        "actor": {"w": jax.random.normal(next(keys), (3, 4))},
+        "critic": {"w": jax.random.normal(next(keys), (5,))},
+    }
+    tx = ppo._optimizer(cfg)
+    actor_opt, critic_opt = tx.init(params["actor"]), tx.init(params["critic"])
+    ref, ref_opt = params, tx.init(params)
+    for scale in (0.1, 30.0, 300.0):  # below and far above max_grad_norm
+        grads = {
+            "actor": {"w": jax.random.normal(next(keys), (3, 4))},
+            "critic": {"w": scale * jax.random.normal(next(keys), (5,))},
+        }
+        actor, critic, actor_opt, critic_opt = ppo.step_actor_critic(
+            cfg, grads, actor_opt, critic_opt, params, 1e-3, 1e-3
+        )
+        params = {"actor": actor, "critic": critic}
+        ref, ref_opt = ppo._apply(tx, grads, ref_opt, ref, 1e-3)
+    same = all(
+        np.allclose(a, b, rtol=1e-6, atol=1e-7)
+        for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(ref), strict=True)
+    )
+    assert same == joint
+
+
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
