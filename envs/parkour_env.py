@@ -100,7 +100,8 @@ class EnvState:
     reward: jax.Array  # []
     terminated: jax.Array  # [] bool: fell, tilted past max_tilt_rad, dropped below fall_height_m
     truncated: jax.Array  # [] bool: time limit or last waypoint reached
-    step_count: jax.Array  # [] int32, control steps in this episode
+    step_count: jax.Array  # [] int32, episode clock for the time limit (may start past 0)
+    episode_steps: jax.Array  # [] int32, control steps taken in this episode
     level: jax.Array  # [] int32, terrain row (difficulty)
     col: jax.Array  # [] int32, terrain column (type), fixed per env
     goal_idx: jax.Array  # [] int32
@@ -222,6 +223,7 @@ class ParkourEnv:
             terminated=jnp.zeros((), bool),
             truncated=jnp.zeros((), bool),
             step_count=jnp.zeros((), jnp.int32),
+            episode_steps=jnp.zeros((), jnp.int32),
             level=level,
             col=col,
             goal_idx=jnp.zeros((), jnp.int32),
@@ -325,6 +327,7 @@ class ParkourEnv:
         state = state.replace(
             data=data,
             step_count=step_count,
+            episode_steps=state.episode_steps + 1,
             v_cmd=v_cmd,
             goal_idx=goal_idx,
             goal_timer=goal_timer,

@@ -64,7 +64,7 @@ def _step_one(env: ParkourEnv, state: EnvState, action: jax.Array):
     info = StepInfo(
         terminal_obs=stepped.obs,
         episode_return=jnp.where(done, stepped.episode_return, 0.0),
-        episode_length=jnp.where(done, stepped.step_count, 0),
+        episode_length=jnp.where(done, stepped.episode_steps, 0),
         done=done,
     )
     return new, info
@@ -80,7 +80,8 @@ def reset(
 ) -> EnvState:
     """Resets num_envs envs: env i gets column i * num_cols // num_envs (fixed for the run) and a
     level uniform in [0, cfg.init_level_cap]; episode counters start uniformly in [0, max steps) so
-    that time-outs do not arrive all at once (rsl_rl's init_at_random_ep_len).
+    that time-outs do not arrive all at once (rsl_rl's init_at_random_ep_len); the reported
+    episode lengths count the steps actually taken.
     """
     key_levels, key_steps, key_envs = jax.random.split(key, 3)
     cols = (jnp.arange(num_envs) * env.num_cols) // num_envs

@@ -107,7 +107,9 @@ def test_autoreset_on_termination_keeps_terminal_obs_and_applies_curriculum(comp
     np.testing.assert_array_equal(new.col, state.col)
     origin = env.origins[new.level[:2], new.col[:2], :2]
     np.testing.assert_allclose(new.data.qpos[:2, :2], origin, atol=1e-6)
-    assert float(info.episode_length[1]) == env.cfg.max_episode_steps
+    # The clock ran out for env 1, but each episode length counts the one step it took.
+    assert info.episode_length.tolist() == [1, 1, 0, 0, 0]
+    assert int(new.episode_steps[0]) == 0 and int(new.episode_steps[2]) == 1
 
 
 def test_nan_state_is_reset_and_counted(compiled_env):
