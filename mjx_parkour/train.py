@@ -169,11 +169,11 @@ def train(
 ) -> Carry:
     """Trains (or continues) the run in run_dir; returns the final carry."""
     run_dir = Path(run_dir)
-    if not resume and checkpoint.latest_step(run_dir) is not None:
+    existing = None if resume else checkpoint.latest_step(run_dir)
+    if existing is not None:
         raise ValueError(
-            f"run_dir {str(run_dir)!r} already holds checkpoints (latest iteration "
-            f"{checkpoint.latest_step(run_dir)}): continue it with resume={run_dir}, or give "
-            "another run_dir"
+            f"run_dir {str(run_dir)!r} already holds checkpoints (latest iteration {existing}): "
+            f"continue it with resume={run_dir}, or give another run_dir"
         )
     mesh = _mesh()
     if mesh is not None and cfg.env.num_envs % mesh.size:
