@@ -195,6 +195,8 @@ def test_bad_config_values_raise_clear_errors():
         tiny_env_config(robot=a1.RobotConfig(sphere_collider="prisms")).validate()
     with pytest.raises(ValueError, match="max_contacts must be >= 0"):
         tiny_env_config(robot=a1.RobotConfig(max_contacts=-1)).validate()
+    with pytest.raises(ValueError, match=r"robot.foot_friction > 0"):
+        tiny_env_config(robot=a1.RobotConfig(foot_friction=0.0)).validate()
     with pytest.raises(ValueError, match="friction_range"):
         tiny_env_config(dr=domain_rand.DomainRandConfig(friction_range=(2.0, 1.0))).validate()
     with pytest.raises(ValueError, match="env.resample_command_s must be at least one control"):
