@@ -9,13 +9,13 @@ after warm-up (first call compiles, two more warm up, the next is timed). Prints
 
 Variants (--variants) change the physics to profile the cost: default, mjx_spheres (MJX's own
 sphere-heightfield collider instead of envs.hfield_contact's triangles), box (URDF trunk box
-instead of four spheres), legs (thigh/calf capsules collide), iter1 (1 Newton iteration, 5 line
-search steps: Playground Go1's solver budget), feet (trunk does not collide: Go1 rough's
-collision set), feet_iter1 (both), trunk_r05 (trunk spheres of 0.05 m: 3 x 3 terrain cells
-each instead of 4 x 4), all_slots/max12/max8 (robot.max_contacts: all 32 contact slots reach
-the solver, or the 12 or 8 deepest, instead of the default 16), physics (the default env's
-physics substeps alone, so the rest of the step's cost shows as the difference). Only `default`
-is the env that trains; the others profile it.
+instead of four spheres), legs (thigh/calf capsules collide), iter2 (2 Newton iterations, 6 line
+search steps: the default until the H100 rows of commit 9c1d6a2, where the rows named iter1
+measured today's 1 and 5), feet (trunk does not collide: Go1 rough's collision set), trunk_r05
+(trunk spheres of 0.05 m: 3 x 3 terrain cells each instead of 4 x 4), all_slots/max12/max8
+(robot.max_contacts: all 32 contact slots reach the solver, or the 12 or 8 deepest, instead of
+the default 16), physics (the default env's physics substeps alone, so the rest of the step's
+cost shows as the difference). Only `default` is the env that trains; the others profile it.
 """
 
 from __future__ import annotations
@@ -41,10 +41,9 @@ VARIANTS = {
     "mjx_spheres": {"sphere_collider": "mjx"},  # MJX's prism-by-prism sphere-hfield test
     "box": {"trunk_shape": "box"},
     "legs": {"leg_collisions": True},
-    "iter1": {"solver_iterations": 1, "ls_iterations": 5},
+    "iter2": {"solver_iterations": 2, "ls_iterations": 6},
     "feet": {"trunk_collisions": False},
     "trunk_r05": {"trunk_sphere_radius": 0.05},  # 3 x 3 terrain cells per trunk sphere, not 4 x 4
-    "feet_iter1": {"trunk_collisions": False, "solver_iterations": 1, "ls_iterations": 5},
     "all_slots": {"max_contacts": 0},  # all 32 slots go to the solver, not the 16 deepest
     "max12": {"max_contacts": 12},
     "max8": {"max_contacts": 8},

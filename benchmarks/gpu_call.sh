@@ -24,7 +24,7 @@ quiet() { grep -v -i "import warp\|mujoco_warp"; }
 has() { [[ " ${PHASES:-env tt} " == *" $1 "* ]]; }
 if has env; then
   timeout ${ENV_S:-240} python3 benchmarks/env_throughput.py --envs ${ENV_SIZES:-8192} ${PEER---peer} \
-      --variants default ${VARIANTS-all_slots max8 feet iter1 mjx_spheres physics feet_iter1 trunk_r05 box legs} \
+      --variants default ${VARIANTS-all_slots max8 feet iter2 mjx_spheres physics trunk_r05 box legs} \
       --out $OUT/env_throughput.jsonl 2>&1 | quiet > /tmp/env.log
 fi
 if has tt; then

@@ -4,7 +4,8 @@ The robot starts at each env's reset pose on a small grid, then follows one fixe
 action sequence (a trot-like sine on every joint) for `--seconds`; nothing random after the
 reset, so every solver budget sees the same commands. Prints one JSON line per budget: the base
 position's largest distance from the 8-iteration run, the deepest contact penetration, and the
-mean base height. Physics, not speed: use env_throughput's iter1 variant for speed.
+mean base height. Physics, not speed: env_throughput's iter2 variant times 2 iterations against
+the default's 1.
 
   python benchmarks/solver_check.py --envs 16 --seconds 1.5 \
       --out benchmarks/results/solver_check.jsonl

@@ -70,7 +70,10 @@ class RobotConfig:
             are inactive: benchmarks/contact_profile.py found at most 13 of the 32 active
             under a trained policy and 14 under random actions (results/contact_profile.jsonl),
             so the default 16 drops none it saw.
-        solver_iterations, ls_iterations: Newton solver budget per physics step.
+        solver_iterations, ls_iterations: Newton solver budget per physics step; the default
+            1 and 5 are Playground's Go1 budget. On a GPU every env waits for the slowest,
+            so a second iteration costs 1.46x the env time (H100, results/env_throughput.jsonl)
+            for a smaller drift from an 8-iteration solve (results/solver_check.jsonl).
         armature: rotor inertia added to each leg joint (0 in the URDF).
         foot_friction: the feet's tangential friction with DR off. A contact takes the
             terrain's friction (the floor has priority), so the env gives the terrain the
@@ -85,8 +88,8 @@ class RobotConfig:
     trunk_sphere_radius: float = TRUNK_SPHERE_RADIUS
     sphere_collider: str = "triangles"
     max_contacts: int = 16
-    solver_iterations: int = 2
-    ls_iterations: int = 6
+    solver_iterations: int = 1
+    ls_iterations: int = 5
     armature: float = 0.0
     foot_friction: float = 1.0
 
