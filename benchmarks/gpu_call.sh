@@ -8,8 +8,10 @@
 #          apart). On an H100, 300 s covered the 8192-env rows only: give it TT_S=540, alone.
 #   learn: baseline_modified and moe_dense side by side for TRAIN_S seconds (stopped by SIGINT,
 #          checkpoint every 20 iterations).
+#          TAR=1 brings each run's latest checkpoint back as $OUT/ckpt_CONFIG.tar.gz.
 #   eval:  rocky field of each final checkpoint: statistical (1024 robots x 75 s, timed, one at
-#          a time, EVAL_S each), then the report protocol for both side by side (REPORT_S).
+#          a time, EVAL_S each), then the report protocol for both side by side (REPORT_S;
+#          REPORT_CONFIGS= skips it).
 # Before the call, here: git rev-parse --short HEAD > .device_commit, and carry [".whl",
 # ".device_commit"] (the copy there has no .git; see benchmarks/common.py commit()). .whl holds
 # ../shared/tools/device-wheels.sh --peers plus decorator (tfp-nightly imports it and the device
@@ -38,7 +40,12 @@ if has learn; then
         checkpoint_every=20 num_iterations=100000 > /tmp/train_$c.log 2>&1 &
   done
   wait
-  for c in baseline_modified moe_dense; do cp /tmp/runs/$c/metrics.jsonl $OUT/${c}_metrics.jsonl; done
+  for c in baseline_modified moe_dense; do
+    cp /tmp/runs/$c/metrics.jsonl $OUT/${c}_metrics.jsonl
+    # The latest checkpoint comes back (TAR=1) to be evaluated or resumed elsewhere.
+    last=$(ls /tmp/runs/$c/checkpoints | sort -n | tail -n 1)
+    [ -n "${TAR:-}" ] && tar czf $OUT/ckpt_$c.tar.gz -C /tmp/runs $c/config.json $c/checkpoints/$last
+  done
   python3 benchmarks/learning_summary.py /tmp/runs/baseline_modified /tmp/runs/moe_dense \
       --note "TRAIN_S=${TRAIN_S:-300}, both runs side by side on one GPU" --out $OUT/learning.jsonl > /dev/null 2>&1
 fi
@@ -50,7 +57,7 @@ if has eval; then
   done
   # 10 robots x 3750 sequential policy steps are latency-bound: on an H100, two of them side by
   # side did not finish within 80 s (statistical: ~50 s each, compile included).
-  for c in baseline_modified moe_dense; do  # side by side: these rows are not timings
+  for c in ${REPORT_CONFIGS-baseline_modified moe_dense}; do  # side by side: not timings
     timeout ${REPORT_S:-200} python3 -m mjx_parkour.evaluate checkpoint=/tmp/runs/$c protocol=report \
         out=$OUT/rocky_field.jsonl > /tmp/eval_${c}.log 2>&1 &
   done
