@@ -176,10 +176,11 @@ def test_robot_settles_alike_under_both_colliders(compiled_env):
 
     a, b = _hold_default_pose(tri_env, data), _hold_default_pose(mjx_env, data)
     assert np.all(np.isfinite(np.asarray(a.qpos)))
-    # 2.5 mm apart at most when written (secondary contacts differ, see the first test).
-    np.testing.assert_allclose(a.qpos[:, :3], b.qpos[:, :3], atol=5e-3)  # base position
+    # Secondary contacts differ (see the first test): 2.5 mm apart at most under 2 Newton
+    # iterations, 6.3 mm under the default 1, which settles less far in 0.5 s.
+    np.testing.assert_allclose(a.qpos[:, :3], b.qpos[:, :3], atol=1e-2)  # base position
     feet = tri_env.foot_geoms
-    np.testing.assert_allclose(a.geom_xpos[:, feet], b.geom_xpos[:, feet], atol=5e-3)
+    np.testing.assert_allclose(a.geom_xpos[:, feet], b.geom_xpos[:, feet], atol=1e-2)
     assert a.qpos.shape[0] == NUM_ENVS
 
 
