@@ -8,7 +8,7 @@
 #          apart). On an H100, 300 s covered the 8192-env rows only: give it TT_S=540, alone.
 #   learn: baseline_modified and moe_dense side by side for TRAIN_S seconds (stopped by SIGINT,
 #          checkpoint every 20 iterations).
-#          TAR=1 brings each run's latest checkpoint back as $OUT/ckpt_CONFIG.tar.gz.
+#          TAR=1 brings each run's latest params back: cat agents.tgz.part-* | tar xz.
 #   eval:  rocky field of each final checkpoint: statistical (1024 robots x 75 s, timed, one at
 #          a time, EVAL_S each), then the report protocol for both side by side (REPORT_S;
 #          REPORT_CONFIGS= skips it).
@@ -40,12 +40,13 @@ if has learn; then
         checkpoint_every=20 num_iterations=100000 > /tmp/train_$c.log 2>&1 &
   done
   wait
-  for c in baseline_modified moe_dense; do
-    cp /tmp/runs/$c/metrics.jsonl $OUT/${c}_metrics.jsonl
-    # The latest checkpoint comes back (TAR=1) to be evaluated or resumed elsewhere.
-    last=$(ls /tmp/runs/$c/checkpoints | sort -n | tail -n 1)
-    [ -n "${TAR:-}" ] && tar czf $OUT/ckpt_$c.tar.gz -C /tmp/runs $c/config.json $c/checkpoints/$last
-  done
+  for c in baseline_modified moe_dense; do cp /tmp/runs/$c/metrics.jsonl $OUT/${c}_metrics.jsonl; done
+  if [ -n "${TAR:-}" ]; then  # each run's latest params (mjx_parkour.export), in 15 MiB parts
+    for c in baseline_modified moe_dense; do
+      python3 -m mjx_parkour.export checkpoint=/tmp/runs/$c out=/tmp/export/$c > /dev/null 2>&1
+    done
+    tar czf - -C /tmp/export . | split -b 15M - $OUT/agents.tgz.part-
+  fi
   python3 benchmarks/learning_summary.py /tmp/runs/baseline_modified /tmp/runs/moe_dense \
       --note "TRAIN_S=${TRAIN_S:-300}, both runs side by side on one GPU" --out $OUT/learning.jsonl > /dev/null 2>&1
 fi

@@ -219,20 +219,21 @@ def load_config(run_dir: str | Path, step: int | None = None) -> tuple[TrainConf
 def restore_params(run_dir: str | Path, config: TrainConfig, step: int) -> networks_lib.Params:
     """Restores the agent params of a checkpoint; nothing is compiled or run for the target.
 
-    Only the agent is matched (its target from ``jax.eval_shape`` of ``config``'s networks):
-    the saved env state, whose shapes depend on the robot model, is not needed to act, so a
-    run saved under another contact budget evaluates too. A checkpoint saved with another
+    Only the agent's params are matched (their target from ``jax.eval_shape`` of ``config``'s
+    networks): the optimizer states and the saved env state, whose shapes depend on the robot
+    model, are not needed to act, so a run saved under another contact budget evaluates too,
+    and so does an agent-only export (mjx_parkour.export). A checkpoint saved with another
     network raises a ValueError naming the mismatching leaves.
     """
     networks = train.make_networks(config)
-    key = jax.random.key(0)
-    target = train.Carry(
-        agent=jax.eval_shape(lambda k: ppo.init_agent(networks, k, config.ppo), key),
-        env_state=None,
-        key=None,
-        iteration=None,
-    )
+    agent = jax.eval_shape(lambda k: ppo.init_agent(networks, k, config.ppo), jax.random.key(0))
+    target = train.Carry(agent=params_only(agent.params), env_state=None, key=None, iteration=None)
     return checkpoint.restore(run_dir, target, step, partial=True)[1].agent.params
+
+
+def params_only(params: networks_lib.Params) -> ppo.AgentState:
+    """An AgentState holding ``params`` and nothing else: what acting needs of a checkpoint."""
+    return ppo.AgentState(params, None, None, None, None, None, None)
 
 
 def summarize(outcome: Outcome, course: Course) -> dict[str, Any]:

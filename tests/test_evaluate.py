@@ -17,7 +17,7 @@ import pytest
 from agents import ppo
 from configs import smoke
 from envs import terrain, wrappers
-from mjx_parkour import checkpoint, evaluate, train
+from mjx_parkour import checkpoint, evaluate, export, train
 
 NUM_ROBOTS = 2
 TIME_LIMIT_S = 1.0  # 50 control steps
@@ -239,6 +239,21 @@ def test_checkpoint_restore_cli_and_bad_checkpoints(smoke_eval, tmp_path, capsys
     assert row["field_seeds"] == [[0]] and 0.0 <= row["success_rate"] <= 1.0
     assert "rocky_field / report" in capsys.readouterr().out
     assert smoke_eval.evaluator.run._cache_size() == 1  # the CLI reused the compiled rollout
+
+    # An agent-only export evaluates like the run and holds no env state.
+    exported = tmp_path / "export"
+    assert export.main([f"checkpoint={run_dir}", f"out={exported}"]) == 0
+    assert evaluate.load_config(exported) == (cfg, 0)
+    again = evaluate.restore_params(exported, cfg, 0)
+    for a, b in zip(jax.tree.leaves(saved), jax.tree.leaves(again), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert evaluate.main([f"checkpoint={exported}", *argv[1:]]) == 0
+    assert smoke_eval.evaluator.run._cache_size() == 1
+    shapes = jax.eval_shape(lambda k: wrappers.reset(env, k, cfg.env.num_envs), jax.random.key(0))
+    with pytest.raises(ValueError, match="does not match the target state .*env_state"):
+        checkpoint.restore(exported, train.Carry(None, shapes, None, None), 0)
+    assert export.main([f"checkpoint={run_dir}", f"out={exported}"]) == 2
+    assert "already holds checkpoints" in capsys.readouterr().err
 
     other = dataclasses.replace(cfg, network=dataclasses.replace(cfg.network, actor_hidden=(32,)))
     mismatched = tmp_path / "mismatched"
