@@ -3,7 +3,7 @@
 # under its own time limit so that a cut loses the least. Rows land in $OUT/*.jsonl.
 #   env:   env throughput at 8192 envs, ours then Playground Go1 rough (PEER= skips it), then the
 #          profile variants ($VARIANTS).
-#   tt:    end-to-end train throughput (MLP, dense MoE) at 8192 and 2048 envs, the raw env at
+#   tt:    end-to-end train throughput ($TT_CONFIGS: MLP, dense MoE) at 8192 and 2048 envs, the raw env at
 #          the same sizes, and Brax PPO on Go1 rough (SPLIT=1 adds rollout and update timed
 #          apart). On an H100, 300 s covered the 8192-env rows only: give it TT_S=540, alone.
 #   learn: baseline_modified and moe_dense side by side for TRAIN_S seconds (stopped by SIGINT,
@@ -30,7 +30,7 @@ if has env; then
       --out $OUT/env_throughput.jsonl 2>&1 | quiet > /tmp/env.log
 fi
 if has tt; then
-  timeout ${TT_S:-540} python3 benchmarks/train_throughput.py --configs baseline_modified moe_dense \
+  timeout ${TT_S:-540} python3 benchmarks/train_throughput.py --configs ${TT_CONFIGS:-baseline_modified moe_dense} \
       --envs ${TT_ENVS:-8192 2048} --iterations 2 --raw ${BRAX---brax} ${SPLIT+--split} --out $OUT/train_throughput.jsonl 2>&1 | quiet > /tmp/tt.log
 fi
 if has learn; then
