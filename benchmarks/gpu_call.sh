@@ -3,8 +3,8 @@
 # under its own time limit so that a cut loses the least. Rows land in $OUT/*.jsonl.
 #   env:   env throughput at 8192 envs, ours then Playground Go1 rough (PEER= skips it), then the
 #          profile variants ($VARIANTS).
-#   tt:    end-to-end train throughput ($TT_CONFIGS: MLP, dense MoE) at 8192 and 2048 envs, the raw env at
-#          the same sizes, and Brax PPO on Go1 rough (SPLIT=1 adds rollout and update timed
+#   tt:    end-to-end train throughput ($TT_CONFIGS: MLP, dense MoE) at 8192 and 2048 envs,
+#          the raw env at the same sizes, and Brax PPO on Go1 rough (SPLIT=1 adds rollout and update timed
 #          apart). On an H100, 300 s covered the 8192-env rows only: give it TT_S=540, alone.
 #   learn: baseline_modified and moe_dense side by side for TRAIN_S seconds (stopped by SIGINT,
 #          checkpoint every 20 iterations).
