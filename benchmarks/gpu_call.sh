@@ -4,8 +4,9 @@
 #   env:   env throughput at 8192 envs, ours then Playground Go1 rough (PEER= skips it), then the
 #          profile variants ($VARIANTS).
 #   tt:    end-to-end train throughput ($TT_CONFIGS: MLP, dense MoE) at 8192 and 2048 envs,
-#          the raw env at the same sizes, and Brax PPO on Go1 rough (SPLIT=1 adds rollout and update timed
-#          apart). On an H100, 300 s covered the 8192-env rows only: give it TT_S=540, alone.
+#          the raw env at the same sizes, and Brax PPO on Go1 rough (SPLIT=1 adds rollout and
+#          update timed apart). On an H100, 300 s covered the 8192-env rows only: give it
+#          TT_S=540, alone.
 #   learn: baseline_modified and moe_dense side by side for TRAIN_S seconds (stopped by SIGINT,
 #          checkpoint every 20 iterations).
 #          TAR=1 brings each run's latest params back: cat agents.tgz.part-* | tar xz.

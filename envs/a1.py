@@ -71,9 +71,10 @@ class RobotConfig:
             under a trained policy and 14 under random actions (results/contact_profile.jsonl),
             so the default 16 drops none it saw.
         solver_iterations, ls_iterations: Newton solver budget per physics step; the default
-            1 and 5 are Playground's Go1 budget. On a GPU every env waits for the slowest,
-            so a second iteration costs 1.46x the env time (H100, results/env_throughput.jsonl)
-            for a smaller drift from an 8-iteration solve (results/solver_check.jsonl).
+            1 and 5 are Playground's Go1 budget. Under vmap the solver loop runs until the
+            slowest env converges, so on an H100 2 iterations ran 1.46x slower than 1
+            (results/env_throughput.jsonl), for a smaller drift from an 8-iteration solve
+            (results/solver_check.jsonl).
         armature: rotor inertia added to each leg joint (0 in the URDF).
         foot_friction: the feet's tangential friction with DR off. A contact takes the
             terrain's friction (the floor has priority), so the env gives the terrain the
