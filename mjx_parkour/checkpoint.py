@@ -421,9 +421,15 @@ def _check_matches(
         parts.append(f"leaves missing from the checkpoint: {_first(missing)}")
     if unexpected:
         parts.append(f"leaves in the checkpoint but not in the target: {_first(unexpected)}")
+    cause = "was it saved with a different network or config?"
+    if missing and not (problems or unexpected):
+        cause = (
+            "it holds only part of the state: a run saved by an older version, or an "
+            "agent-only export (mjx_parkour.export), which evaluates but cannot be resumed"
+        )
     raise ValueError(
-        f"{what} does not match the target state built from the config (was it saved with a "
-        f"different network or config?): " + "; ".join(parts)
+        f"{what} does not match the target state built from the config ({cause}): "
+        + "; ".join(parts)
     )
 
 

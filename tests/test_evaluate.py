@@ -249,9 +249,15 @@ def test_checkpoint_restore_cli_and_bad_checkpoints(smoke_eval, tmp_path, capsys
         np.testing.assert_array_equal(a, b)
     assert evaluate.main([f"checkpoint={exported}", *argv[1:]]) == 0
     assert smoke_eval.evaluator.run._cache_size() == 1
-    shapes = jax.eval_shape(lambda k: wrappers.reset(env, k, cfg.env.num_envs), jax.random.key(0))
-    with pytest.raises(ValueError, match="does not match the target state .*env_state"):
-        checkpoint.restore(exported, train.Carry(None, shapes, None, None), 0)
+    key = jax.random.key(0)
+    full = train.Carry(
+        agent=jax.eval_shape(lambda k: ppo.init_agent(train.make_networks(cfg), k, cfg.ppo), key),
+        env_state=jax.eval_shape(lambda k: wrappers.reset(env, k, cfg.env.num_envs), key),
+        key=jax.eval_shape(lambda: key),
+        iteration=jax.ShapeDtypeStruct((), jnp.int32),
+    )
+    with pytest.raises(ValueError, match="export.*cannot be resumed.*missing.*actor_opt_state"):
+        checkpoint.restore(exported, full, 0)
     assert export.main([f"checkpoint={run_dir}", f"out={exported}"]) == 2
     assert "already holds checkpoints" in capsys.readouterr().err
 
