@@ -31,8 +31,7 @@ def export_agent(run_dir: str | Path, out_dir: str | Path, step: int | None = No
             its config's networks.
     """
     cfg, step = evaluate.load_config(run_dir, step)
-    out_dir = Path(out_dir)
-    if out_dir.is_dir() and checkpoint.all_steps(out_dir):
+    if checkpoint.latest_step(out_dir) is not None:
         raise ValueError(f"{str(out_dir)!r} already holds checkpoints; give an empty out=")
     params = evaluate.restore_params(run_dir, cfg, step)
     agent = evaluate.params_only(params)

@@ -258,8 +258,17 @@ def test_checkpoint_restore_cli_and_bad_checkpoints(smoke_eval, tmp_path, capsys
     )
     with pytest.raises(ValueError, match="export.*cannot be resumed.*missing.*actor_opt_state"):
         checkpoint.restore(exported, full, 0)
-    assert export.main([f"checkpoint={run_dir}", f"out={exported}"]) == 2
-    assert "already holds checkpoints" in capsys.readouterr().err
+    for args, message in [
+        ([f"checkpoint={run_dir}", f"out={exported}"], "already holds checkpoints"),
+        ([f"checkpoint={run_dir}"], "missing out=DIR"),
+        ([f"checkpoint={tmp_path / 'missing'}", f"out={tmp_path / 'x'}"], "does not exist"),
+        ([f"checkpoint={run_dir}", f"out={tmp_path / 'x'}", "step=7"], "available steps: 0"),
+        ([f"checkpoint={run_dir}", "dir=x"], "unknown argument 'dir=x'; valid keys"),
+    ]:
+        capsys.readouterr()
+        assert export.main(args) == 2, args
+        assert message in capsys.readouterr().err, args
+    assert not (tmp_path / "x").exists()  # nothing written on bad input
 
     other = dataclasses.replace(cfg, network=dataclasses.replace(cfg.network, actor_hidden=(32,)))
     mismatched = tmp_path / "mismatched"
