@@ -7,6 +7,8 @@
 #          the raw env at the same sizes, and Brax PPO on Go1 rough (SPLIT=1 adds rollout and
 #          update timed apart). On an H100, 300 s covered the 8192-env rows only: give it
 #          TT_S=540, alone.
+#   prof:  the PPO update alone on a synthetic batch (update_profile.py: precisions, parts) and a
+#          Perfetto trace with the optimized HLO ($OUT/perfetto_trace.json.gz, update_hlo.txt).
 #   learn: baseline_modified and moe_dense side by side for TRAIN_S seconds (stopped by SIGINT,
 #          checkpoint every 20 iterations).
 #          TAR=1 brings each run's latest params back: cat agents.tgz.part-* | tar xz.
@@ -33,6 +35,12 @@ fi
 if has tt; then
   timeout ${TT_S:-540} python3 benchmarks/train_throughput.py --configs ${TT_CONFIGS:-baseline_modified moe_dense} \
       --envs ${TT_ENVS:-8192 2048} --iterations 2 --raw ${BRAX---brax} ${SPLIT+--split} --out $OUT/train_throughput.jsonl 2>&1 | quiet > /tmp/tt.log
+fi
+if has prof; then
+  timeout ${PROF_S:-200} python3 benchmarks/update_profile.py --configs ${PROF_CONFIGS:-baseline_modified moe_dense} \
+      --envs ${PROF_ENVS:-8192} --parts --trace /tmp/trace --out $OUT/update_profile.jsonl 2>&1 | quiet > /tmp/prof.log
+  f=$(find /tmp/trace -name perfetto_trace.json.gz 2>/dev/null | head -n 1)
+  [ -n "$f" ] && cp "$f" $OUT/ && gzip -c /tmp/trace/update_hlo.txt > $OUT/update_hlo.txt.gz
 fi
 if has learn; then
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45
@@ -65,5 +73,5 @@ if has eval; then
   done
   wait
 fi
-for f in /tmp/env.log /tmp/tt.log /tmp/train_*.log /tmp/eval_*.log; do [ -f "$f" ] || continue; echo "== $f"; quiet < $f | tail -n 25; done > $OUT/logs.txt
+for f in /tmp/env.log /tmp/tt.log /tmp/prof.log /tmp/train_*.log /tmp/eval_*.log; do [ -f "$f" ] || continue; echo "== $f"; quiet < $f | tail -n 25; done > $OUT/logs.txt
 tail -n 3 /tmp/train_*.log 2>/dev/null; cut -c1-400 $OUT/*.jsonl | grep -v '"iteration"' | head -30

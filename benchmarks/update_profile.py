@@ -1,0 +1,204 @@
+"""Where a PPO update's time goes, with no simulator: `ppo.update` on a synthetic rollout batch.
+
+The batch has the config's shape (unroll_length x num_envs samples of the 753-value
+observation, random values), so no MJX model is built and the script runs in seconds. Rows:
+- `ppo_update`: one whole `ppo.update` (epochs x minibatches steps), jitted and timed after
+  warm-up, under each `--precisions` value of jax.default_matmul_precision ("default" leaves
+  it unset: TF32 on Hopper GPUs, full float32 on CPUs).
+- `ppo_update_part` (with --parts): epochs x minibatches repeats, in one lax.scan, of a
+  single piece of a minibatch step on one minibatch: the actor-critic loss's value and grad,
+  the estimator's value and grad, the forward history latent (the priv-reg target), and the
+  whole minibatch step (`ppo._minibatch_step`, DAgger off) for reference.
+--trace DIR writes a Perfetto trace (DIR/**/perfetto_trace.json.gz) of two default updates of
+the first config, and its optimized HLO (DIR/update_hlo.txt).
+
+  python benchmarks/update_profile.py --configs baseline_modified moe_dense --envs 8192 \
+      --precisions default float32 bfloat16 --parts --out benchmarks/results/update_profile.jsonl
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+from agents import losses, ppo  # noqa: E402
+from benchmarks import common  # noqa: E402
+from mjx_parkour import config, train  # noqa: E402
+
+
+def synthetic_batch(networks, num_envs: int, unroll: int, key: jax.Array) -> ppo.Transition:
+    """A time-major rollout of the right shapes and plausible scales (normal obs and actions)."""
+    keys = jax.random.split(key, 6)
+    shape = (unroll, num_envs)
+    return ppo.Transition(
+        obs=jax.random.normal(keys[0], shape + (networks.layout.obs_size,)),
+        action=jax.random.normal(keys[1], shape + (networks.action_size,)),
+        log_prob=jnp.full(shape, -10.0),
+        value=jax.random.normal(keys[2], shape),
+        next_value=jax.random.normal(keys[3], shape),
+        reward=jax.random.normal(keys[4], shape),
+        terminated=jax.random.bernoulli(keys[5], 0.01, shape),
+        truncated=jnp.zeros(shape, bool),
+        gate_noise=jax.random.normal(keys[0], shape + (networks.num_gate_noise,)),
+    )
+
+
+def _setup(name: str, num_envs: int):
+    cfg, _ = config.load([f"config={name}"])
+    cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, num_envs=num_envs))
+    networks = train.make_networks(cfg)
+    agent = ppo.init_agent(networks, jax.random.key(0), cfg.ppo)
+    batch = synthetic_batch(networks, num_envs, cfg.unroll_length, jax.random.key(1))
+    return cfg, networks, agent, batch
+
+
+def _head(name: str, cfg) -> dict:
+    return dict(
+        config=name,
+        actor=cfg.network.actor,
+        num_envs=cfg.env.num_envs,
+        unroll=cfg.unroll_length,
+        epochs=cfg.ppo.num_epochs,
+        minibatches=cfg.ppo.num_minibatches,
+        samples=cfg.env.num_envs * cfg.unroll_length,
+    )
+
+
+def time_update(name: str, num_envs: int, precision: str, repeats: int) -> dict:
+    cfg, networks, agent, batch = _setup(name, num_envs)
+
+    def upd(agent, key, batch):
+        agent, metrics = ppo.update(networks, agent, batch, key, cfg.ppo)
+        return agent, jax.random.fold_in(key, 1), batch, metrics
+
+    value = None if precision == "default" else precision
+    with jax.default_matmul_precision(value):  # read when the first call traces
+        compile_s, per_call, retraced, out = common.time_jitted(
+            jax.jit(upd), agent, jax.random.key(2), batch, repeats=repeats
+        )
+    steps = cfg.ppo.num_epochs * cfg.ppo.num_minibatches
+    return common.row(
+        "ppo_update",
+        **_head(name, cfg),
+        precision=precision,
+        update_s=round(per_call, 5),
+        minibatch_step_ms=round(1e3 * per_call / steps, 3),
+        samples_per_s=round(cfg.ppo.num_epochs * num_envs * cfg.unroll_length / per_call),
+        compile_s=round(compile_s, 2),
+        retraced=retraced,
+        finite=bool(jnp.isfinite(out[3]["surrogate"])),
+        peak_mem_gb=common.peak_memory_gb(),
+    )
+
+
+def time_parts(name: str, num_envs: int, repeats: int) -> list[dict]:
+    """Each piece of a minibatch step, repeated epochs x minibatches times on one minibatch."""
+    cfg, networks, agent, batch = _setup(name, num_envs)
+    data, _ = ppo._flatten_batch(networks, agent.params, batch, cfg.ppo)
+    size = data.obs.shape[0] // cfg.ppo.num_minibatches
+    mb = jax.tree.map(lambda x: x[:size], data)
+    steps = cfg.ppo.num_epochs * cfg.ppo.num_minibatches
+    params = agent.params
+    priv_reg = jnp.asarray(cfg.ppo.priv_reg_coef, jnp.float32)
+
+    def actor_critic(p, key):
+        def loss(trainable):
+            return losses.ppo_loss(networks, {**p, **trainable}, mb, key, cfg.ppo, priv_reg)
+
+        grads = jax.grad(lambda t: loss(t)[0])({"actor": p["actor"], "critic": p["critic"]})
+        return {**p, **jax.tree.map(lambda x, g: x - 1e-9 * g, {k: p[k] for k in grads}, grads)}
+
+    def estimator(p, key):
+        g = jax.grad(losses.estimator_loss)(p["estimator"], networks, p, mb.obs)
+        return {**p, "estimator": jax.tree.map(lambda x, d: x - 1e-9 * d, p["estimator"], g)}
+
+    def history_forward(p, key):
+        z = networks.history_latent(p, mb.obs)
+        return {
+            **p,
+            "history_encoder": jax.tree.map(lambda x: x + 1e-9 * z[0, 0], p["history_encoder"]),
+        }
+
+    def minibatch_step(p, key):
+        state = agent.replace(params=p)
+        state, _ = ppo._minibatch_step(
+            networks, cfg.ppo, priv_reg, jnp.array(False), state, (mb, key)
+        )
+        return state.params
+
+    rows = []
+    pieces = [
+        ("actor_critic_grad", actor_critic),
+        ("estimator_grad", estimator),
+        ("history_forward", history_forward),
+        ("minibatch_step", minibatch_step),
+    ]
+    for part, fn in pieces:
+
+        def run(p, key, fn=fn):
+            def body(p, k):
+                return fn(p, k), None
+
+            p, _ = jax.lax.scan(body, p, jax.random.split(key, steps))
+            return p, jax.random.fold_in(key, 1)
+
+        _, per_call, retraced, _ = common.time_jitted(
+            jax.jit(run), params, jax.random.key(3), repeats=repeats
+        )
+        rows.append(
+            common.row(
+                "ppo_update_part",
+                **_head(name, cfg),
+                part=part,
+                minibatch=size,
+                repeats_per_update=steps,
+                part_s_per_update=round(per_call, 5),
+                part_ms=round(1e3 * per_call / steps, 3),
+                retraced=retraced,
+            )
+        )
+    return rows
+
+
+def trace(name: str, num_envs: int, log_dir: str) -> None:
+    cfg, networks, agent, batch = _setup(name, num_envs)
+    upd = jax.jit(lambda a, k, b: ppo.update(networks, a, b, k, cfg.ppo))
+    agent, _ = jax.block_until_ready(upd(agent, jax.random.key(2), batch))
+    with jax.profiler.trace(log_dir, create_perfetto_trace=True):
+        for i in range(2):
+            agent, _ = jax.block_until_ready(upd(agent, jax.random.key(3 + i), batch))
+    # The optimized HLO names the fusions that the trace's kernels come from.
+    hlo = upd.lower(agent, jax.random.key(5), batch).compile().as_text()
+    Path(log_dir, "update_hlo.txt").write_text(hlo)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--configs", nargs="+", default=["baseline_modified", "moe_dense"])
+    p.add_argument("--envs", type=int, nargs="+", default=[8192])
+    p.add_argument("--precisions", nargs="+", default=["default", "float32", "bfloat16"])
+    p.add_argument("--parts", action="store_true", help="also time the pieces of a minibatch step")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--trace", default=None, help="write a Perfetto trace of the first config here")
+    p.add_argument("--out", default=None)
+    args = p.parse_args()
+    for n in args.envs:
+        for name in args.configs:
+            for precision in args.precisions:
+                common.emit(time_update(name, n, precision, args.repeats), args.out)
+            if args.parts:
+                for r in time_parts(name, n, args.repeats):
+                    common.emit(r, args.out)
+    if args.trace:
+        trace(args.configs[0], args.envs[0], args.trace)
+
+
+if __name__ == "__main__":
+    main()
