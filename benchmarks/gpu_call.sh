@@ -38,7 +38,8 @@ if has tt; then
 fi
 if has prof; then
   timeout ${PROF_S:-200} python3 benchmarks/update_profile.py --configs ${PROF_CONFIGS:-baseline_modified moe_dense} \
-      --envs ${PROF_ENVS:-8192} --parts --trace /tmp/trace --out $OUT/update_profile.jsonl 2>&1 | quiet > /tmp/prof.log
+      --envs ${PROF_ENVS:-8192} --precisions ${PROF_PRECISIONS:-default F32_F32_F32 BF16_BF16_F32} --parts \
+      --trace /tmp/trace --out $OUT/update_profile.jsonl 2>&1 | quiet > /tmp/prof.log
   f=$(find /tmp/trace -name perfetto_trace.json.gz 2>/dev/null | head -n 1)
   [ -n "$f" ] && cp "$f" $OUT/ && gzip -c /tmp/trace/update_hlo.txt > $OUT/update_hlo.txt.gz
 fi

@@ -3,8 +3,10 @@
 The batch has the config's shape (unroll_length x num_envs samples of the 753-value
 observation, random values), so no MJX model is built and the script runs in seconds. Rows:
 - `ppo_update`: one whole `ppo.update` (epochs x minibatches steps), jitted and timed after
-  warm-up, under each `--precisions` value of jax.default_matmul_precision ("default" leaves
-  it unset: TF32 on Hopper GPUs, full float32 on CPUs).
+  warm-up, under each `--precisions` value of jax.default_matmul_precision: "default" leaves
+  it unset (TF32 on Hopper GPUs, full float32 on CPUs), the others name a dot algorithm
+  (F32_F32_F32, TF32_TF32_F32, BF16_BF16_F32: operand types and accumulator). One the
+  backend does not support gives a row with its error.
 - `ppo_update_part` (with --parts): epochs x minibatches repeats, in one lax.scan, of a
   single piece of a minibatch step on one minibatch: the actor-critic loss's value and grad,
   the estimator's value and grad, the forward history latent (the priv-reg target), and the
@@ -13,7 +15,8 @@ observation, random values), so no MJX model is built and the script runs in sec
 the first config, and its optimized HLO (DIR/update_hlo.txt).
 
   python benchmarks/update_profile.py --configs baseline_modified moe_dense --envs 8192 \
-      --precisions default float32 bfloat16 --parts --out benchmarks/results/update_profile.jsonl
+      --precisions default F32_F32_F32 BF16_BF16_F32 --parts \
+      --out benchmarks/results/update_profile.jsonl
 """
 
 from __future__ import annotations
@@ -183,7 +186,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--configs", nargs="+", default=["baseline_modified", "moe_dense"])
     p.add_argument("--envs", type=int, nargs="+", default=[8192])
-    p.add_argument("--precisions", nargs="+", default=["default", "float32", "bfloat16"])
+    p.add_argument("--precisions", nargs="+", default=["default", "F32_F32_F32", "BF16_BF16_F32"])
     p.add_argument("--parts", action="store_true", help="also time the pieces of a minibatch step")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--trace", default=None, help="write a Perfetto trace of the first config here")
@@ -192,7 +195,17 @@ def main() -> None:
     for n in args.envs:
         for name in args.configs:
             for precision in args.precisions:
-                common.emit(time_update(name, n, precision, args.repeats), args.out)
+                try:
+                    r = time_update(name, n, precision, args.repeats)
+                except Exception as e:  # e.g. TF32_TF32_F32 on a CPU
+                    r = common.row(
+                        "ppo_update",
+                        config=name,
+                        num_envs=n,
+                        precision=precision,
+                        error=f"{type(e).__name__}: {str(e)[:300]}",
+                    )
+                common.emit(r, args.out)
             if args.parts:
                 for r in time_parts(name, n, args.repeats):
                     common.emit(r, args.out)
