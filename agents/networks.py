@@ -14,6 +14,7 @@ the transition and reused in every update pass (moe_policy.md 3.4, option A); ep
 evaluation. MoE maths (top-k, losses, entropy, metrics) lives in ``agents.moe``.
 """
 
+import contextlib
 import dataclasses
 import functools
 import math
@@ -31,6 +32,7 @@ Params = dict[str, Any]
 _ACTORS = ("mlp", "moe")
 _GATE_NOISE = ("linear", "param", "none")
 _EVAL_ACTIONS = ("mean", "top")
+_MATMUL_PRECISIONS = ("default", "F32_F32_F32", "TF32_TF32_F32", "BF16_BF16_F32")
 _kernel_init = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform")
 
 
@@ -87,6 +89,11 @@ class NetworkConfig:
     ``torch.Tensor.var()`` and therefore a coefficient tuned in PyTorch; 0 is the population
     variance of TF and ``jnp.var``. At one-hot collapse CV^2 = N (ddof 1) or N - 1 (ddof 0).
     ``gate_noise_floor`` is added to the softplus noise std, as in tensor2tensor (0.01).
+    ``matmul_precision``: the dot algorithm of every network matmul and convolution, forward
+    and backward (operand types and accumulator, see jax.lax.DotAlgorithmPreset); "default"
+    leaves JAX's choice (TF32 on Hopper GPUs, float32 on CPUs). Params, activations and the
+    losses stay float32 either way, and the simulator is not affected. TF32_TF32_F32 exists
+    on GPUs only.
     """
 
     actor: str = "mlp"
@@ -109,6 +116,7 @@ class NetworkConfig:
     history_step_size: int = 30
     history_channels: tuple[int, int] = (20, 10)
     estimator_hidden: tuple[int, ...] = (128, 64)
+    matmul_precision: str = "default"
 
     def validate(self) -> None:
         """Raises ValueError naming the valid values of the first bad field."""
@@ -126,6 +134,11 @@ class NetworkConfig:
         if self.eval_action not in _EVAL_ACTIONS:
             raise ValueError(
                 f"eval_action must be one of {_EVAL_ACTIONS}, got {self.eval_action!r}"
+            )
+        if self.matmul_precision not in _MATMUL_PRECISIONS:
+            raise ValueError(
+                f"matmul_precision must be one of {_MATMUL_PRECISIONS}, "
+                f"got {self.matmul_precision!r}"
             )
         if self.importance_ddof not in (0, 1):
             raise ValueError(f"importance_ddof must be one of (0, 1), got {self.importance_ddof}")
@@ -362,20 +375,29 @@ def make_networks(cfg: NetworkConfig, layout: ObsLayout, action_size: int = 12) 
             "history_encoder": history.init(key_history, obs)["params"],
         }
 
+    def precision():  # read when each dot is traced; its backward pass keeps it
+        if cfg.matmul_precision == "default":
+            return contextlib.nullcontext()
+        return jax.default_matmul_precision(cfg.matmul_precision)
+
+    def apply(module, module_params, *args, **kwargs):
+        with precision():
+            return module.apply({"params": module_params}, *args, **kwargs)
+
     def policy(params, obs, gate_noise=None, *, latent=None, priv_explicit=None):
-        return actor.apply({"params": params["actor"]}, obs, gate_noise, latent, priv_explicit)
+        return apply(actor, params["actor"], obs, gate_noise, latent, priv_explicit)
 
     def value(params, obs):
-        return critic.apply({"params": params["critic"]}, obs)[..., 0]
+        return apply(critic, params["critic"], obs)[..., 0]
 
     def estimate(params, proprio):
-        return estimator.apply({"params": params["estimator"]}, proprio)
+        return apply(estimator, params["estimator"], proprio)
 
     def history_latent(params, obs):
-        return history.apply({"params": params["history_encoder"]}, obs)
+        return apply(history, params["history_encoder"], obs)
 
     def priv_latent(params, obs):
-        return actor.apply({"params": params["actor"]}, obs, method=_Actor.encode_priv)
+        return apply(actor, params["actor"], obs, method=_Actor.encode_priv)
 
     def deterministic_action(params, obs, *, latent=None, priv_explicit=None):
         out = policy(params, obs, None, latent=latent, priv_explicit=priv_explicit)

@@ -30,7 +30,9 @@ from mjx_parkour import config, rollout, train  # noqa: E402
 
 
 def _config(name: str, num_envs: int, iterations: int, rows: int, cols: int):
-    cfg, _ = config.load([f"config={name}"])
+    """`name` is a config, optionally followed by ':key=value,key=value' overrides."""
+    name, _, overrides = name.partition(":")
+    cfg, _ = config.load([f"config={name}", *filter(None, overrides.split(","))])
     return dataclasses.replace(
         cfg,
         env=dataclasses.replace(
@@ -180,7 +182,13 @@ def brax_ppo_go1(num_envs: int) -> dict:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--configs", nargs="+", default=["baseline_modified", "moe_dense"])
+    p.add_argument(
+        "--configs",
+        nargs="+",
+        default=["baseline_modified", "moe_dense"],
+        help="config names, each optionally with overrides: "
+        "baseline_modified:network.matmul_precision=BF16_BF16_F32",
+    )
     p.add_argument("--envs", type=int, nargs="+", default=[2048, 8192])
     p.add_argument("--iterations", type=int, default=4)
     p.add_argument("--rows", type=int, default=10)

@@ -1,5 +1,6 @@
 """Properties of the actor, critic and MoE maths, on tiny networks."""
 
+import functools
 import math
 
 import jax
@@ -77,11 +78,43 @@ def test_default_architecture_shapes():
         (dict(init_std=0.0), r"init_std must be > 0"),
         (dict(actor="moe", load_coef=0.1), r"load_coef > 0 needs a sparse noisy gate"),
         (dict(actor_hidden=()), r"actor_hidden must be a non-empty tuple"),
+        (
+            dict(matmul_precision="bf16"),
+            r"matmul_precision must be one of \('default', 'F32_F32_F32'",
+        ),
     ],
 )
 def test_network_config_rejects_bad_values(kwargs, match):
     with pytest.raises(ValueError, match=match):
         nw.NetworkConfig(**kwargs).validate()
+
+
+@pytest.mark.parametrize("actor", ["mlp", "moe"])
+def test_matmul_precision_reaches_every_dot_forward_and_backward(tiny, actor):
+    """Every matmul and convolution of policy, value and history latent, and of their
+    gradients, runs the configured algorithm; bf16 operands move the loss little."""
+    ref = tiny.canonical(actor)
+    kwargs = {"mlp": dict(actor="mlp", init_std=0.7), "moe": dict(actor="moe", top_k=2)}[actor]
+    bf16 = tiny.net(**kwargs, matmul_precision="BF16_BF16_F32")
+    params = tiny.params(actor)
+    obs = tiny.obs(jax.random.PRNGKey(1))
+    noise = nw.sample_gate_noise(jax.random.PRNGKey(2), obs.shape[0], ref)
+
+    def loss(net, p):
+        out = net.policy(p, obs, noise)
+        lp = out.log_prob(jnp.zeros((obs.shape[0], tiny.actions)))
+        return (
+            jnp.mean(lp) + jnp.mean(net.value(p, obs) ** 2) + jnp.mean(net.history_latent(p, obs))
+        )
+
+    def grad_jaxpr(net):
+        return str(jax.make_jaxpr(jax.grad(functools.partial(loss, net)))(params))
+
+    text = grad_jaxpr(bf16)
+    ops = text.count("dot_general[") + text.count("conv_general_dilated[")
+    assert ops > 0 and text.count("precision=BF16_BF16_F32") == ops
+    assert "BF16_BF16_F32" not in grad_jaxpr(ref)
+    np.testing.assert_allclose(loss(bf16, params), loss(ref, params), rtol=2e-2, atol=2e-2)
 
 
 def test_mixture_log_prob_matches_hand_computation(tiny):
