@@ -192,6 +192,8 @@ def main() -> None:
     p.add_argument("--trace", default=None, help="write a Perfetto trace of the first config here")
     p.add_argument("--out", default=None)
     args = p.parse_args()
+    if args.trace:  # first: a time limit should cut the rows, not the trace
+        trace(args.configs[0], args.envs[0], args.trace)
     for n in args.envs:
         for name in args.configs:
             for precision in args.precisions:
@@ -209,8 +211,6 @@ def main() -> None:
             if args.parts:
                 for r in time_parts(name, n, args.repeats):
                     common.emit(r, args.out)
-    if args.trace:
-        trace(args.configs[0], args.envs[0], args.trace)
 
 
 if __name__ == "__main__":
