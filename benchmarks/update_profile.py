@@ -193,7 +193,10 @@ def main() -> None:
     p.add_argument("--out", default=None)
     args = p.parse_args()
     if args.trace:  # first: a time limit should cut the rows, not the trace
-        trace(args.configs[0], args.envs[0], args.trace)
+        try:
+            trace(args.configs[0], args.envs[0], args.trace)
+        except Exception as e:  # a profiler failure must not cost the rows
+            print(f"trace failed: {type(e).__name__}: {e}", file=sys.stderr)
     for n in args.envs:
         for name in args.configs:
             for precision in args.precisions:
