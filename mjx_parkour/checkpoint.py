@@ -370,10 +370,13 @@ def _to_storable(state: PyTree) -> dict[str, Any]:
 
 def _abstract(leaf: Any) -> Any:
     if isinstance(leaf, jax.ShapeDtypeStruct):
+        # Without a sharding Orbax would take the saved one, which names the saving machine's
+        # devices: a checkpoint written on a GPU would not restore on a CPU.
+        sharding = leaf.sharding or jax.sharding.SingleDeviceSharding(jax.devices()[0])
         if _is_key(leaf):
             data = jax.eval_shape(jax.random.key_data, leaf)
-            return jax.ShapeDtypeStruct(data.shape, data.dtype, sharding=leaf.sharding)
-        return leaf
+            return jax.ShapeDtypeStruct(data.shape, data.dtype, sharding=sharding)
+        return jax.ShapeDtypeStruct(leaf.shape, leaf.dtype, sharding=sharding)
     if isinstance(leaf, jax.Array):
         data = jax.random.key_data(leaf) if _is_key(leaf) else leaf
         return jax.ShapeDtypeStruct(data.shape, data.dtype, sharding=leaf.sharding)

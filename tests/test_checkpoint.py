@@ -1,6 +1,7 @@
 """Tests for mjx_parkour.checkpoint: bitwise round trip, retention, and error messages."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -165,3 +166,33 @@ def test_save_survives_process_exit_without_close(tmp_path: Path):
     assert checkpoint.all_steps(tmp_path) == [7]
     _, restored = checkpoint.restore(tmp_path, {"w": jnp.zeros(200_000, jnp.float32)})
     assert jnp.array_equal(restored["w"], jnp.arange(200_000, dtype=jnp.float32))
+
+
+def test_checkpoint_of_another_topology_restores_into_abstract_target(tmp_path: Path):
+    """A checkpoint saved on other devices (here: two host devices, env axis sharded; in use:
+    a GPU run exported and evaluated on a CPU) restores into a sharding-free eval_shape target."""
+    script = (
+        "import sys, jax, jax.numpy as jnp, numpy as np\n"
+        "from jax.sharding import Mesh, NamedSharding, PartitionSpec\n"
+        "from mjx_parkour import checkpoint\n"
+        "assert jax.device_count() == 2\n"
+        "mesh = Mesh(np.array(jax.devices()), ('envs',))\n"
+        "w = jax.device_put(jnp.arange(8.0), NamedSharding(mesh, PartitionSpec('envs')))\n"
+        "checkpoint.save(sys.argv[1], 3, {'w': w, 'b': jnp.ones(3)}, {'seed': 0})\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", script, str(tmp_path)],
+        capture_output=True,
+        text=True,
+        cwd=Path(__file__).resolve().parents[1],
+        env={**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"},
+    )
+    assert result.returncode == 0, result.stderr
+    target = {
+        "w": jax.ShapeDtypeStruct((8,), jnp.float32),
+        "b": jax.ShapeDtypeStruct((3,), jnp.float32),
+    }
+    step, restored = checkpoint.restore(tmp_path, target)
+    assert step == 3 and restored["w"].devices() == {jax.devices()[0]}
+    np.testing.assert_array_equal(restored["w"], np.arange(8.0))
+    np.testing.assert_array_equal(restored["b"], np.ones(3))
