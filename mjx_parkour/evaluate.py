@@ -2,7 +2,7 @@
 
   python -m mjx_parkour.evaluate checkpoint=RUN_DIR [benchmark=rocky_field|training_terrains]
       [protocol=report|statistical] [num_robots=N] [time_limit_s=T] [step=N] [seed=S]
-      [field_seed=F] [out=results.jsonl]
+      [field_seed=F] [rock_height_scale=1.0] [out=results.jsonl]
 
 The rocky course (``terrain.rocky_field``, never a training type) is, per 18 x 4 m tile: a flat
 start x in [0, 3) m, then an 8 m x 4 m field of 60-120 irregular ellipsoidal boulders (1.9-3.75
@@ -28,6 +28,9 @@ Protocol of one evaluation (the same for every policy; fields fixed by ``field_s
   Falls and exits are counted; progress is the best distance along the lane over all attempts.
   The row also gives ``first_try_successes``: robots that reached the goal with no fall or
   exit before it (the score if a fall ended a robot's run).
+
+``rock_height_scale`` multiplies every rock's peak height (1.5: 0.12-0.45 m), for a harder
+field than the benchmark's (which stays at 1); rows record the heights used.
 
 Two protocols: ``report`` (the report's: 10 robots on one field, 75 s, success %) and
 ``statistical`` (1024 robots on 4 x 8 fields, 75 s, success % with a 95% Wilson interval).
@@ -338,6 +341,7 @@ def benchmark_setup(
     num_robots: int | None = None,
     time_limit_s: float | None = None,
     field_seed: int = 0,
+    rock_height_scale: float = 1.0,
 ) -> tuple[CourseConfig, int, float]:
     """(course, num_robots, time_limit_s) of a benchmark and protocol; None takes its default.
 
@@ -352,7 +356,14 @@ def benchmark_setup(
     if benchmark == "rocky_field":
         rows, cols = p.field_shape
         seeds = (field_seed + np.arange(rows * cols)).reshape(rows, cols)
-        course = CourseConfig(field_seeds=tuple(tuple(r) for r in seeds.tolist()))
+        if not rock_height_scale > 0:
+            raise ValueError(f"rock_height_scale must be > 0, got {rock_height_scale}")
+        rocky = terrain.RockyConfig()
+        lo, hi = rocky.height_m
+        rocky = dataclasses.replace(
+            rocky, height_m=(lo * rock_height_scale, hi * rock_height_scale)
+        )
+        course = CourseConfig(field_seeds=tuple(tuple(r) for r in seeds.tolist()), rocky=rocky)
         default_robots, default_limit = p.num_robots, p.time_limit_s
     elif benchmark == "training_terrains":
         course = CourseConfig(benchmark=benchmark, lane_span_m=0.0, goal_radius_m=0.0)
@@ -376,6 +387,7 @@ def run_benchmark(
     step: int | None = None,
     seed: int = 0,
     field_seed: int = 0,
+    rock_height_scale: float = 1.0,
 ) -> dict[str, Any]:
     """Loads a checkpoint, evaluates it and returns the JSON result row.
 
@@ -385,7 +397,7 @@ def run_benchmark(
     """
     cfg, step = load_config(run_dir, step)
     course, num_robots, time_limit_s = benchmark_setup(
-        cfg, benchmark, protocol, num_robots, time_limit_s, field_seed
+        cfg, benchmark, protocol, num_robots, time_limit_s, field_seed, rock_height_scale
     )
     log.info("building %s course for %d robots", benchmark, num_robots)
     evaluator = make_evaluator(cfg, course, num_robots, time_limit_s)
@@ -406,6 +418,7 @@ def run_benchmark(
         "actor": cfg.network.actor,
         "time_limit_s": time_limit_s,
         "field_seeds": course.field_seeds if benchmark == "rocky_field" else None,
+        "rock_height_m": course.rocky.height_m if benchmark == "rocky_field" else None,
         "goal_radius_m": course.goal_radius_m,
         "seed": seed,
         **summarize(outcome, evaluator.course),
@@ -428,6 +441,7 @@ _CLI_KEYS = {
     "step": int,
     "seed": int,
     "field_seed": int,
+    "rock_height_scale": float,
     "out": str,
 }
 

@@ -92,6 +92,19 @@ def test_summary_counts_first_try_successes_apart():
     assert row["mean_time_to_goal_s"] == 30.0 and row["robots_fallen"] == 2
 
 
+def test_rock_height_scale_makes_the_same_field_taller():
+    cfg = smoke.get_config()
+    base, _, _ = evaluate.benchmark_setup(cfg, "rocky_field", "report")
+    tall, _, _ = evaluate.benchmark_setup(cfg, "rocky_field", "report", rock_height_scale=1.5)
+    assert tall.rocky.height_m == pytest.approx((0.12, 0.45))
+    assert base.rocky.height_m == terrain.RockyConfig().height_m
+    h0 = evaluate.course_tiles(base, cfg.env.terrain).heights_m
+    h1 = evaluate.course_tiles(tall, cfg.env.terrain).heights_m
+    assert h1.max() > h0.max() + 0.05  # same rocks (same seed), taller peaks
+    with pytest.raises(ValueError, match="rock_height_scale must be > 0"):
+        evaluate.benchmark_setup(cfg, "rocky_field", "report", rock_height_scale=0.0)
+
+
 def test_rocky_course_fixed_by_seed_lanes_cross_the_field():
     cfg = smoke.get_config()
     course, robots, limit = evaluate.benchmark_setup(cfg, "rocky_field", "report")
