@@ -361,7 +361,7 @@ def benchmark_setup(
         rocky = terrain.RockyConfig()
         lo, hi = rocky.height_m
         rocky = dataclasses.replace(
-            rocky, height_m=(lo * rock_height_scale, hi * rock_height_scale)
+            rocky, height_m=(round(lo * rock_height_scale, 6), round(hi * rock_height_scale, 6))
         )
         course = CourseConfig(field_seeds=tuple(tuple(r) for r in seeds.tolist()), rocky=rocky)
         default_robots, default_limit = p.num_robots, p.time_limit_s
