@@ -53,7 +53,7 @@ if has learn; then
   for c in baseline_modified moe_dense; do cp /tmp/runs/$c/metrics.jsonl $OUT/${c}_metrics.jsonl; done
   if [ -n "${TAR:-}" ]; then  # each run's latest params (mjx_parkour.export), in 15 MiB parts
     for c in baseline_modified moe_dense; do
-      python3 -m mjx_parkour.export checkpoint=/tmp/runs/$c out=/tmp/export/$c > /dev/null 2>&1
+      python3 -m mjx_parkour.export checkpoint=/tmp/runs/$c out=/tmp/export/$c > /tmp/export_$c.log 2>&1
     done
     tar czf - -C /tmp/export . | split -b 15M - $OUT/agents.tgz.part-
   fi
@@ -74,5 +74,5 @@ if has eval; then
   done
   wait
 fi
-for f in /tmp/env.log /tmp/tt.log /tmp/prof.log /tmp/train_*.log /tmp/eval_*.log; do [ -f "$f" ] || continue; echo "== $f"; quiet < $f | tail -n 25; done > $OUT/logs.txt
+for f in /tmp/env.log /tmp/tt.log /tmp/prof.log /tmp/train_*.log /tmp/export_*.log /tmp/eval_*.log; do [ -f "$f" ] || continue; echo "== $f"; quiet < $f | tail -n 25; done > $OUT/logs.txt
 tail -n 3 /tmp/train_*.log 2>/dev/null; cut -c1-400 $OUT/*.jsonl | grep -v '"iteration"' | head -30

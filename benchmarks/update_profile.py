@@ -11,6 +11,7 @@ observation, random values), so no MJX model is built and the script runs in sec
   single piece of a minibatch step on one minibatch: the actor-critic loss's value and grad,
   the estimator's value and grad, the forward history latent (the priv-reg target), and the
   whole minibatch step (`ppo._minibatch_step`, DAgger off) for reference.
+- `ppo_update_flops`: XLA's FLOP count of one minibatch step and of the whole update.
 --trace DIR writes a Perfetto trace (DIR/**/perfetto_trace.json.gz) of two default updates of
 the first config, and its optimized HLO (DIR/update_hlo.txt).
 
@@ -170,6 +171,37 @@ def time_parts(name: str, num_envs: int, repeats: int) -> list[dict]:
     return rows
 
 
+def _flops(fn, *args) -> float | None:
+    cost = jax.jit(fn).lower(*args).compile().cost_analysis()
+    cost = cost[0] if isinstance(cost, list | tuple) else cost  # a list on older jax
+    return float(cost["flops"]) if cost and "flops" in cost else None
+
+
+def count_flops(name: str, num_envs: int) -> dict:
+    """XLA's FLOP count of one minibatch step (DAgger off), compiled, not run; the update's is
+    that times epochs x minibatches (XLA counts a loop body once, so the scanned update itself
+    would be undercounted), plus the GAE and the shuffles, which are small."""
+    cfg, networks, agent, batch = _setup(name, num_envs)
+    data, _ = ppo._flatten_batch(networks, agent.params, batch, cfg.ppo)
+    size = data.obs.shape[0] // cfg.ppo.num_minibatches
+    mb = jax.tree.map(lambda x: x[:size], data)
+    priv_reg = jnp.asarray(cfg.ppo.priv_reg_coef, jnp.float32)
+
+    def step(state, key):
+        return ppo._minibatch_step(networks, cfg.ppo, priv_reg, jnp.array(False), state, (mb, key))
+
+    flops = _flops(step, agent, jax.random.key(0))
+    steps = cfg.ppo.num_epochs * cfg.ppo.num_minibatches
+    return common.row(
+        "ppo_update_flops",
+        **_head(name, cfg),
+        minibatch=size,
+        minibatch_step_gflop=None if flops is None else round(flops / 1e9, 2),
+        update_tflop=None if flops is None else round(flops * steps / 1e12, 3),
+        mflop_per_sample=None if flops is None else round(flops / size / 1e6, 3),
+    )
+
+
 def trace(name: str, num_envs: int, log_dir: str) -> None:
     cfg, networks, agent, batch = _setup(name, num_envs)
     upd = jax.jit(lambda a, k, b: ppo.update(networks, a, b, k, cfg.ppo))
@@ -189,6 +221,9 @@ def main() -> None:
     p.add_argument("--precisions", nargs="+", default=["default", "F32_F32_F32", "BF16_BF16_F32"])
     p.add_argument("--parts", action="store_true", help="also time the pieces of a minibatch step")
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument(
+        "--flops-only", action="store_true", help="only XLA's FLOP count per config (no timing)"
+    )
     p.add_argument("--trace", default=None, help="write a Perfetto trace of the first config here")
     p.add_argument("--out", default=None)
     args = p.parse_args()
@@ -199,6 +234,9 @@ def main() -> None:
             print(f"trace failed: {type(e).__name__}: {e}", file=sys.stderr)
     for n in args.envs:
         for name in args.configs:
+            common.emit(count_flops(name, n), args.out)
+            if args.flops_only:
+                continue
             for precision in args.precisions:
                 try:
                     r = time_update(name, n, precision, args.repeats)
