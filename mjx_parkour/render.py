@@ -2,7 +2,7 @@
 
   MUJOCO_GL=egl python -m mjx_parkour.render checkpoint=RUN_DIR [benchmark=rocky_field]
       [out=video.mp4] [gif=true] [png=course.png] [num_robots=3] [seconds=20] [step=N] [seed=S]
-      [field_seed=F] [width=640] [height=480] [fps=25]
+      [field_seed=F] [rock_height_scale=1.0] [width=640] [height=480] [fps=25]
 
 The trajectory is simulated by the jitted MJX rollout of ``mjx_parkour.evaluate`` (same course,
 lanes, deterministic policy and scoring, with the joint positions recorded), then replayed into
@@ -74,11 +74,12 @@ def simulate(
     step: int | None = None,
     seed: int = 0,
     field_seed: int = 0,
+    rock_height_scale: float = 1.0,
 ) -> Recording:
     """Loads a checkpoint and records its robots on the course (report fields, given robots)."""
     cfg, step = evaluate.load_config(run_dir, step)
     course, num_robots, seconds = evaluate.benchmark_setup(
-        cfg, benchmark, "report", num_robots, seconds, field_seed
+        cfg, benchmark, "report", num_robots, seconds, field_seed, rock_height_scale
     )
     evaluator = evaluate.make_evaluator(cfg, course, num_robots, seconds, record=True)
     params = evaluate.restore_params(run_dir, cfg, step)
@@ -351,6 +352,7 @@ _CLI_KEYS = {
     "step": int,
     "seed": int,
     "field_seed": int,
+    "rock_height_scale": float,
     "width": int,
     "height": int,
     "fps": float,
@@ -395,6 +397,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             step=args.get("step"),
             seed=args.get("seed", 0),
             field_seed=args.get("field_seed", 0),
+            rock_height_scale=args.get("rock_height_scale", 1.0),
         )
         for path in (args["png"], args["out"]):
             if path is not None:

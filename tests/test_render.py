@@ -105,3 +105,12 @@ def test_render_frames_and_videos(tmp_path):
     assert result["shape"] == [3, 64, 96, 3] and result["std"] > 5
     assert (tmp_path / "v.mp4").read_bytes()[4:8] == b"ftyp"
     assert Image.open(tmp_path / "v.gif").n_frames == 2
+
+
+def test_cli_takes_the_harder_field_and_names_bad_values():
+    args = render.parse_args(["checkpoint=run", "rock_height_scale=1.5", "out=none"])
+    assert args["rock_height_scale"] == 1.5 and args["out"] is None
+    with pytest.raises(ValueError, match="rock_height_scale must be float, got 'tall'"):
+        render.parse_args(["checkpoint=run", "rock_height_scale=tall"])
+    with pytest.raises(ValueError, match="valid keys: .*rock_height_scale"):
+        render.parse_args(["checkpoint=run", "rock_scale=2"])
