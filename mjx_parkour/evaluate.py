@@ -262,22 +262,30 @@ def summarize(outcome: Outcome, course: Course) -> dict[str, Any]:
         "course_length_m": float(lengths.mean()),
     }
     if course.tiles.field_extent_m is None:  # the training grid
-        row["by_type"] = per_type_level(o.success, course.tiles, course.tile_ij)
+        progress = np.clip(o.progress_m / np.maximum(lengths, 1e-6), 0.0, 1.0)
+        row["by_type"] = per_type_level(o.success, course.tiles, course.tile_ij, progress)
     return row
 
 
 def per_type_level(
-    success: np.ndarray, tiles: terrain.TerrainGrid, tile_ij: np.ndarray
+    success: np.ndarray,
+    tiles: terrain.TerrainGrid,
+    tile_ij: np.ndarray,
+    progress: np.ndarray | None = None,
 ) -> dict[str, dict[str, list]]:
-    """Success rate per terrain type and level (tile row) of robots on the training grid.
+    """Success rate (and mean progress) per terrain type and level (tile row) on the training grid.
 
     Args:
         success: [R] bool.
         tiles: the grid the robots ran on.
         tile_ij: [R, 2] tile (row, col) of each robot.
+        progress: optional [R] best progress as a fraction of the straight start-to-goal
+            distance. It tells a robot that walks the course too slowly for the time limit
+            (the long, zigzag flat and hurdle courses) from one that fails an obstacle.
     Returns:
-        {type name: {"levels": [...], "success_rate": [...], "num_robots": [...]}}, types in
-        column order, levels ascending, only cells that had robots.
+        {type name: {"levels": [...], "success_rate": [...], "num_robots": [...]}} (and
+        "progress": [...] when given), types in column order, levels ascending, only cells
+        that had robots.
     """
     names = np.asarray(tiles.col_names)[tile_ij[:, 1]]
     out = {}
@@ -289,6 +297,8 @@ def per_type_level(
             "success_rate": [float(success[c].mean()) for c in cells],
             "num_robots": [int(c.sum()) for c in cells],
         }
+        if progress is not None:
+            out[name]["progress"] = [float(progress[c].mean()) for c in cells]
     return out
 
 
@@ -311,16 +321,19 @@ def format_table(row: dict[str, Any]) -> str:
     by_type = row.get("by_type")
     if by_type:
         levels = sorted({lv for v in by_type.values() for lv in v["levels"]})
-        lines.append("success % per type (rows) and level (columns)")
-        lines.append(f"{'':>8}" + "".join(f"{lv:>6}" for lv in levels))
-        for name, v in by_type.items():
-            cells = dict(zip(v["levels"], v["success_rate"], strict=True))
-            lines.append(
-                f"{name:>8}"
-                + "".join(
-                    f"{100 * cells[lv]:>6.0f}" if lv in cells else f"{'':>6}" for lv in levels
+        for key, title in (("success_rate", "success"), ("progress", "mean progress")):
+            if not all(key in v for v in by_type.values()):
+                continue
+            lines.append(f"{title} % per type (rows) and level (columns)")
+            lines.append(f"{'':>8}" + "".join(f"{lv:>6}" for lv in levels))
+            for name, v in by_type.items():
+                cells = dict(zip(v["levels"], v[key], strict=True))
+                lines.append(
+                    f"{name:>8}"
+                    + "".join(
+                        f"{100 * cells[lv]:>6.0f}" if lv in cells else f"{'':>6}" for lv in levels
+                    )
                 )
-            )
     return "\n".join(lines)
 
 

@@ -147,10 +147,37 @@ def test_training_terrains_setup_and_table():
     tiles = evaluate.course_tiles(course, cfg.env.terrain)
     tile_ij = np.array([[0, 0], [0, 0], [1, 0], [1, 4], [0, 3]])
     success = np.array([True, False, True, False, True])
-    table = evaluate.per_type_level(success, tiles, tile_ij)
+    progress = np.array([1.0, 0.5, 1.0, 0.25, 1.0])
+    table = evaluate.per_type_level(success, tiles, tile_ij, progress)
     first, last, fourth = tiles.col_names[0], tiles.col_names[4], tiles.col_names[3]
-    assert table[first] == {"levels": [0, 1], "success_rate": [0.5, 1.0], "num_robots": [2, 1]}
+    assert table[first] == {
+        "levels": [0, 1],
+        "success_rate": [0.5, 1.0],
+        "num_robots": [2, 1],
+        "progress": [0.75, 1.0],
+    }
     assert table[last]["success_rate"] == [0.0] and table[fourth]["success_rate"] == [1.0]
+    assert table[last]["progress"] == [0.25]
+    assert "progress" not in evaluate.per_type_level(success, tiles, tile_ij)[first]
+    row = {
+        "benchmark": "training_terrains",
+        "protocol": "report",
+        "checkpoint": "run",
+        "step": 1,
+        "ci95": [0.0, 1.0],
+        "mean_time_to_goal_s": None,
+        "num_robots": 5,
+        "first_try_successes": 3,
+        "falls_per_robot": 0.0,
+        "mean_progress_m": 1.0,
+        "course_length_m": 2.0,
+        "success_rate": 0.6,
+        "by_type": table,
+    }
+    text = evaluate.format_table(row)
+    assert "success % per type" in text and "mean progress % per type" in text
+    progress_rows = [r.split() for r in text.split("mean progress % per type")[1].splitlines()]
+    assert [last, "25"] in [r[:2] for r in progress_rows]
     with pytest.raises(ValueError, match="benchmark must be one of"):
         evaluate.benchmark_setup(cfg, "stairs")
     with pytest.raises(ValueError, match="protocol must be one of"):
