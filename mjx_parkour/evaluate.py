@@ -366,11 +366,15 @@ def benchmark_setup(
     if protocol not in PROTOCOLS:
         raise ValueError(f"protocol must be one of {tuple(PROTOCOLS)}, got {protocol!r}")
     p = PROTOCOLS[protocol]
+    if not (math.isfinite(rock_height_scale) and rock_height_scale > 0):
+        raise ValueError(f"rock_height_scale must be a finite number > 0, got {rock_height_scale}")
+    if benchmark != "rocky_field" and rock_height_scale != 1.0:
+        raise ValueError(
+            f"rock_height_scale applies to benchmark=rocky_field only, not {benchmark!r}"
+        )
     if benchmark == "rocky_field":
         rows, cols = p.field_shape
         seeds = (field_seed + np.arange(rows * cols)).reshape(rows, cols)
-        if not rock_height_scale > 0:
-            raise ValueError(f"rock_height_scale must be > 0, got {rock_height_scale}")
         rocky = terrain.RockyConfig()
         lo, hi = rocky.height_m
         rocky = dataclasses.replace(

@@ -101,8 +101,11 @@ def test_rock_height_scale_makes_the_same_field_taller():
     h0 = evaluate.course_tiles(base, cfg.env.terrain).heights_m
     h1 = evaluate.course_tiles(tall, cfg.env.terrain).heights_m
     assert h1.max() > h0.max() + 0.05  # same rocks (same seed), taller peaks
-    with pytest.raises(ValueError, match="rock_height_scale must be > 0"):
-        evaluate.benchmark_setup(cfg, "rocky_field", "report", rock_height_scale=0.0)
+    for bad in (0.0, float("inf")):
+        with pytest.raises(ValueError, match="rock_height_scale must be a finite number > 0"):
+            evaluate.benchmark_setup(cfg, "rocky_field", "report", rock_height_scale=bad)
+    with pytest.raises(ValueError, match="rock_height_scale applies to benchmark=rocky_field"):
+        evaluate.benchmark_setup(cfg, "training_terrains", "report", rock_height_scale=2.0)
 
 
 def test_rocky_course_fixed_by_seed_lanes_cross_the_field():
