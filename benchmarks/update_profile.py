@@ -94,7 +94,7 @@ def time_update(name: str, num_envs: int, precision: str, repeats: int) -> dict:
         precision=precision,
         update_s=round(per_call, 5),
         minibatch_step_ms=round(1e3 * per_call / steps, 3),
-        samples_per_s=round(cfg.ppo.num_epochs * num_envs * cfg.unroll_length / per_call),
+        sample_epochs_per_s=round(cfg.ppo.num_epochs * num_envs * cfg.unroll_length / per_call),
         compile_s=round(compile_s, 2),
         retraced=retraced,
         finite=bool(jnp.isfinite(out[3]["surrogate"])),
@@ -127,7 +127,8 @@ def time_parts(name: str, num_envs: int, repeats: int) -> list[dict]:
         z = networks.history_latent(p, mb.obs)
         return {
             **p,
-            "history_encoder": jax.tree.map(lambda x: x + 1e-9 * z[0, 0], p["history_encoder"]),
+            # The mean keeps every sample live (a single element would let XLA slice the rest).
+            "history_encoder": jax.tree.map(lambda x: x + 1e-9 * jnp.mean(z), p["history_encoder"]),
         }
 
     def minibatch_step(p, key):
