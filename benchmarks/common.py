@@ -56,6 +56,18 @@ def row(name: str, **fields) -> dict:
     }
 
 
+def train_fields(name: str, cfg) -> dict:
+    """The training-config fields every train or update row starts with."""
+    return dict(
+        config=name,
+        actor=cfg.network.actor,
+        num_envs=cfg.env.num_envs,
+        unroll=cfg.unroll_length,
+        epochs=cfg.ppo.num_epochs,
+        minibatches=cfg.ppo.num_minibatches,
+    )
+
+
 def emit(r: dict, path: str | None = None) -> None:
     line = json.dumps(r)
     print(line, flush=True)

@@ -55,17 +55,6 @@ def _setup(name: str, num_envs: int, iterations: int, rows: int, cols: int, env=
     return cfg, env, networks, carry
 
 
-def _head(name: str, cfg) -> dict:
-    return dict(
-        config=name,
-        actor=cfg.network.actor,
-        num_envs=cfg.env.num_envs,
-        unroll=cfg.unroll_length,
-        epochs=cfg.ppo.num_epochs,
-        minibatches=cfg.ppo.num_minibatches,
-    )
-
-
 def parkour_train(name: str, num_envs: int, iterations: int, rows: int, cols: int):
     """(row, env): the fused training chunk's throughput, and the env it built."""
     cfg, env, networks, carry = _setup(name, num_envs, iterations, rows, cols)
@@ -75,7 +64,7 @@ def parkour_train(name: str, num_envs: int, iterations: int, rows: int, cols: in
     sps = iterations * cfg.batch_size / per_call
     row = common.row(
         "a1_parkour_train",
-        **_head(name, cfg),
+        **common.train_fields(name, cfg),
         iterations=iterations,
         env_steps_per_s=round(sps),
         iteration_s=round(per_call / iterations, 4),
@@ -111,7 +100,7 @@ def parkour_train_split(name: str, num_envs: int, rows: int, cols: int, env=None
     )
     return common.row(
         "a1_parkour_train_split",
-        **_head(name, cfg),
+        **common.train_fields(name, cfg),
         rollout_s=round(roll_s, 4),
         update_s=round(upd_s, 4),
         rollout_compile_s=round(roll_compile, 2),

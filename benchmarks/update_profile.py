@@ -64,15 +64,21 @@ def _setup(name: str, num_envs: int):
 
 
 def _head(name: str, cfg) -> dict:
-    return dict(
-        config=name,
-        actor=cfg.network.actor,
-        num_envs=cfg.env.num_envs,
-        unroll=cfg.unroll_length,
-        epochs=cfg.ppo.num_epochs,
-        minibatches=cfg.ppo.num_minibatches,
-        samples=cfg.env.num_envs * cfg.unroll_length,
-    )
+    return {**common.train_fields(name, cfg), "samples": cfg.env.num_envs * cfg.unroll_length}
+
+
+def _first_minibatch(cfg, networks, agent, batch):
+    """(minibatch, its size, the full priv-reg weight, a one-minibatch step fn(state, key) ->
+    (state, metrics) with DAgger off under it): what the parts and the FLOP count run."""
+    data, _ = ppo._flatten_batch(networks, agent.params, batch, cfg.ppo)
+    size = data.obs.shape[0] // cfg.ppo.num_minibatches
+    mb = jax.tree.map(lambda x: x[:size], data)
+    priv_reg = jnp.asarray(cfg.ppo.priv_reg_coef, jnp.float32)
+
+    def step(state, key):
+        return ppo._minibatch_step(networks, cfg.ppo, priv_reg, jnp.array(False), state, (mb, key))
+
+    return mb, size, priv_reg, step
 
 
 def time_update(name: str, num_envs: int, precision: str, repeats: int) -> dict:
@@ -105,12 +111,9 @@ def time_update(name: str, num_envs: int, precision: str, repeats: int) -> dict:
 def time_parts(name: str, num_envs: int, repeats: int) -> list[dict]:
     """Each piece of a minibatch step, repeated epochs x minibatches times on one minibatch."""
     cfg, networks, agent, batch = _setup(name, num_envs)
-    data, _ = ppo._flatten_batch(networks, agent.params, batch, cfg.ppo)
-    size = data.obs.shape[0] // cfg.ppo.num_minibatches
-    mb = jax.tree.map(lambda x: x[:size], data)
+    mb, size, priv_reg, step = _first_minibatch(cfg, networks, agent, batch)
     steps = cfg.ppo.num_epochs * cfg.ppo.num_minibatches
     params = agent.params
-    priv_reg = jnp.asarray(cfg.ppo.priv_reg_coef, jnp.float32)
 
     def actor_critic(p, key):
         def loss(trainable):
@@ -132,11 +135,7 @@ def time_parts(name: str, num_envs: int, repeats: int) -> list[dict]:
         }
 
     def minibatch_step(p, key):
-        state = agent.replace(params=p)
-        state, _ = ppo._minibatch_step(
-            networks, cfg.ppo, priv_reg, jnp.array(False), state, (mb, key)
-        )
-        return state.params
+        return step(agent.replace(params=p), key)[0].params
 
     rows = []
     pieces = [
@@ -183,14 +182,7 @@ def count_flops(name: str, num_envs: int) -> dict:
     that times epochs x minibatches (XLA counts a loop body once, so the scanned update itself
     would be undercounted), plus the GAE and the shuffles, which are small."""
     cfg, networks, agent, batch = _setup(name, num_envs)
-    data, _ = ppo._flatten_batch(networks, agent.params, batch, cfg.ppo)
-    size = data.obs.shape[0] // cfg.ppo.num_minibatches
-    mb = jax.tree.map(lambda x: x[:size], data)
-    priv_reg = jnp.asarray(cfg.ppo.priv_reg_coef, jnp.float32)
-
-    def step(state, key):
-        return ppo._minibatch_step(networks, cfg.ppo, priv_reg, jnp.array(False), state, (mb, key))
-
+    _, size, _, step = _first_minibatch(cfg, networks, agent, batch)
     flops = _flops(step, agent, jax.random.key(0))
     steps = cfg.ppo.num_epochs * cfg.ppo.num_minibatches
     return common.row(
