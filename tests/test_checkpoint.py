@@ -148,6 +148,18 @@ def test_errors_are_clear_and_leave_checkpoints_intact(tmp_path: Path):
     _assert_bitwise_equal(restored, state)
 
 
+def _run_python(script: str, run_dir: Path, **env: str) -> None:
+    """Runs ``script`` with argv[1] = run_dir in a fresh interpreter from the repo root."""
+    result = subprocess.run(
+        [sys.executable, "-c", script, str(run_dir)],
+        capture_output=True,
+        text=True,
+        cwd=Path(__file__).resolve().parents[1],
+        env={**os.environ, **env},
+    )
+    assert result.returncode == 0, result.stderr
+
+
 def test_save_survives_process_exit_without_close(tmp_path: Path):
     script = (
         "import sys, jax.numpy as jnp\n"
@@ -156,13 +168,7 @@ def test_save_survives_process_exit_without_close(tmp_path: Path):
         "ckpt.save(7, {'w': jnp.arange(200_000, dtype=jnp.float32)}, {'seed': 0})\n"
         "raise SystemExit(0)\n"
     )
-    result = subprocess.run(
-        [sys.executable, "-c", script, str(tmp_path)],
-        capture_output=True,
-        text=True,
-        cwd=Path(__file__).resolve().parents[1],
-    )
-    assert result.returncode == 0, result.stderr
+    _run_python(script, tmp_path)
     assert checkpoint.all_steps(tmp_path) == [7]
     _, restored = checkpoint.restore(tmp_path, {"w": jnp.zeros(200_000, jnp.float32)})
     assert jnp.array_equal(restored["w"], jnp.arange(200_000, dtype=jnp.float32))
@@ -180,14 +186,7 @@ def test_checkpoint_of_another_topology_restores_into_abstract_target(tmp_path: 
         "w = jax.device_put(jnp.arange(8.0), NamedSharding(mesh, PartitionSpec('envs')))\n"
         "checkpoint.save(sys.argv[1], 3, {'w': w, 'b': jnp.ones(3)}, {'seed': 0})\n"
     )
-    result = subprocess.run(
-        [sys.executable, "-c", script, str(tmp_path)],
-        capture_output=True,
-        text=True,
-        cwd=Path(__file__).resolve().parents[1],
-        env={**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"},
-    )
-    assert result.returncode == 0, result.stderr
+    _run_python(script, tmp_path, XLA_FLAGS="--xla_force_host_platform_device_count=2")
     target = {
         "w": jax.ShapeDtypeStruct((8,), jnp.float32),
         "b": jax.ShapeDtypeStruct((3,), jnp.float32),
