@@ -41,6 +41,7 @@ training episode length and reports last-waypoint success per terrain type and l
 from __future__ import annotations
 
 import dataclasses
+import datetime
 import functools
 import json
 import logging
@@ -505,6 +506,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(format_table(row))
+    # Provenance, as benchmarks/ rows carry it (the commit is the appender's to add).
+    row["date"] = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d")
+    row["command"] = " ".join(["python -m mjx_parkour.evaluate", *argv])
     line = json.dumps(row)
     print(line)
     if out:

@@ -280,6 +280,8 @@ def test_checkpoint_restore_cli_and_bad_checkpoints(smoke_eval, tmp_path, capsys
     row = json.loads(out.read_text().splitlines()[-1])
     assert row["benchmark"] == "rocky_field" and row["step"] == 0 and row["num_robots"] == 2
     assert row["field_seeds"] == [[0]] and 0.0 <= row["success_rate"] <= 1.0
+    assert row["command"] == " ".join(["python -m mjx_parkour.evaluate", *argv, f"out={out}"])
+    assert re.fullmatch(r"\d{4}-\d{2}-\d{2}", row["date"])
     assert "rocky_field / report" in capsys.readouterr().out
     assert smoke_eval.evaluator.run._cache_size() == 1  # the CLI reused the compiled rollout
 
