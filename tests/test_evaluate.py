@@ -276,14 +276,16 @@ def test_checkpoint_restore_cli_and_bad_checkpoints(smoke_eval, tmp_path, capsys
 
     out = tmp_path / "results.jsonl"
     argv = [f"checkpoint={run_dir}", f"num_robots={NUM_ROBOTS}", f"time_limit_s={TIME_LIMIT_S}"]
+    hits = evaluate.make_evaluator.cache_info().hits
     assert evaluate.main([*argv, f"out={out}"]) == 0
+    # The CLI reused the fixture's evaluator (same config, course, robots and time limit).
+    assert evaluate.make_evaluator.cache_info().hits == hits + 1
     row = json.loads(out.read_text().splitlines()[-1])
     assert row["benchmark"] == "rocky_field" and row["step"] == 0 and row["num_robots"] == 2
     assert row["field_seeds"] == [[0]] and 0.0 <= row["success_rate"] <= 1.0
     assert row["command"] == " ".join(["python -m mjx_parkour.evaluate", *argv, f"out={out}"])
     assert re.fullmatch(r"\d{4}-\d{2}-\d{2}", row["date"])
     assert "rocky_field / report" in capsys.readouterr().out
-    assert smoke_eval.evaluator.run._cache_size() == 1  # the CLI reused the compiled rollout
 
     # An agent-only export evaluates like the run and holds no env state.
     exported = tmp_path / "export"
@@ -293,7 +295,7 @@ def test_checkpoint_restore_cli_and_bad_checkpoints(smoke_eval, tmp_path, capsys
     for a, b in zip(jax.tree.leaves(saved), jax.tree.leaves(again), strict=True):
         np.testing.assert_array_equal(a, b)
     assert evaluate.main([f"checkpoint={exported}", *argv[1:]]) == 0
-    assert smoke_eval.evaluator.run._cache_size() == 1
+    assert evaluate.make_evaluator.cache_info().hits == hits + 2
     key = jax.random.key(0)
     full = train.Carry(
         agent=jax.eval_shape(lambda k: ppo.init_agent(train.make_networks(cfg), k, cfg.ppo), key),
