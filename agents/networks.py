@@ -170,6 +170,30 @@ class NetworkConfig:
 PolicyOutput = moe.PolicyOutput  # re-exported: networks.policy returns it
 
 
+@jax.custom_vjp
+def elu(x: jax.Array) -> jax.Array:
+    """ELU (alpha 1), as ``jax.nn.elu``, whose gradient is computed from its output alone.
+
+    elu'(x) = 1 where x > 0, else exp(x) = elu(x) + 1, and elu(x) > 0 exactly where x > 0. The
+    output is kept for the backward pass anyway (the next layer's kernel gradient reads it), so
+    the backward needs nothing else: autodiff of ``jax.nn.elu`` keeps its input and the
+    exponential as well, and each is an extra [batch, width] buffer written and read again.
+    """
+    return jax.nn.elu(x)
+
+
+def _elu_fwd(x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    y = jax.nn.elu(x)
+    return y, y
+
+
+def _elu_bwd(y: jax.Array, g: jax.Array) -> tuple[jax.Array]:
+    return (g * jnp.where(y > 0, 1.0, y + 1.0).astype(g.dtype),)
+
+
+elu.defvjp(_elu_fwd, _elu_bwd)
+
+
 class _MLP(nn.Module):
     """Dense stack with ELU between layers; ``final`` is 'none', 'elu' or 'tanh'."""
 
@@ -181,7 +205,7 @@ class _MLP(nn.Module):
         for i, size in enumerate(self.features):
             x = nn.Dense(size, kernel_init=_kernel_init, name=f"dense_{i}")(x)
             if i < len(self.features) - 1 or self.final == "elu":
-                x = nn.elu(x)
+                x = elu(x)
             elif self.final == "tanh":
                 x = jnp.tanh(x)
         return x
@@ -302,12 +326,12 @@ class _HistoryEncoder(nn.Module):
     def __call__(self, obs: jax.Array) -> jax.Array:
         lay = self.layout
         h = obs[..., lay.history].reshape(obs.shape[:-1] + (lay.history_len, lay.n_proprio))
-        h = nn.elu(nn.Dense(self.step_size, kernel_init=_kernel_init, name="step")(h))
+        h = elu(nn.Dense(self.step_size, kernel_init=_kernel_init, name="step")(h))
         conv = functools.partial(nn.Conv, padding="VALID", kernel_init=_kernel_init)
-        h = nn.elu(conv(self.channels[0], (4,), (2,), name="conv_0")(h))  # length (L - 4) // 2 + 1
-        h = nn.elu(conv(self.channels[1], (2,), (1,), name="conv_1")(h))  # one shorter
+        h = elu(conv(self.channels[0], (4,), (2,), name="conv_0")(h))  # length (L - 4) // 2 + 1
+        h = elu(conv(self.channels[1], (2,), (1,), name="conv_1")(h))  # one shorter
         h = h.reshape(obs.shape[:-1] + (-1,))
-        return nn.elu(nn.Dense(self.latent_size, kernel_init=_kernel_init, name="out")(h))
+        return elu(nn.Dense(self.latent_size, kernel_init=_kernel_init, name="out")(h))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -7,8 +7,12 @@
 #          the raw env at the same sizes, and Brax PPO on Go1 rough (SPLIT=1 adds rollout and
 #          update timed apart). On an H100, 300 s covered the 8192-env rows only: give it
 #          TT_S=540, alone.
-#   prof:  the PPO update alone on a synthetic batch (update_profile.py: precisions, parts) and a
+#   prof:  the PPO update alone on a synthetic batch (update_profile.py: precisions, parts unless
+#          PARTS= ) and a
 #          Perfetto trace with the optimized HLO ($OUT/perfetto_trace.json.gz, update_hlo.txt).
+#          PROF_AB=DIR then runs the rows again in a copy of the tree whose agents/ is DIR/agents,
+#          under the commit in DIR/COMMIT (an A/B of another commit's agents/: git archive C agents | tar x -C DIR;
+#          carry DIR), into update_profile_ab.jsonl.
 #   learn: baseline_modified and moe_dense side by side for TRAIN_S seconds (stopped by SIGINT,
 #          checkpoint every 20 iterations).
 #          TAR=1 brings each run's latest params back: cat agents.tgz.part-* | tar xz.
@@ -38,10 +42,17 @@ if has tt; then
 fi
 if has prof; then
   timeout ${PROF_S:-200} python3 benchmarks/update_profile.py --configs ${PROF_CONFIGS:-baseline_modified moe_dense} \
-      --envs ${PROF_ENVS:-8192} --precisions ${PROF_PRECISIONS:-default F32_F32_F32 BF16_BF16_F32} --parts \
+      --envs ${PROF_ENVS:-8192} --precisions ${PROF_PRECISIONS:-default F32_F32_F32 BF16_BF16_F32} ${PARTS---parts} \
       --trace /tmp/trace --out $OUT/update_profile.jsonl 2>&1 | quiet > /tmp/prof.log
   f=$(find /tmp/trace -name perfetto_trace.json.gz 2>/dev/null | head -n 1)
   [ -n "$f" ] && cp "$f" $OUT/ && gzip -c /tmp/trace/update_hlo.txt > $OUT/update_hlo.txt.gz
+  if [ -n "${PROF_AB:-}" ]; then  # the same rows under another commit's agents/ (an A/B)
+    mkdir -p /tmp/ab && cp -r benchmarks mjx_parkour envs configs /tmp/ab/ && cp -r $PROF_AB/agents /tmp/ab/
+    (cd /tmp/ab && MJX_PARKOUR_COMMIT=$(cat $OLDPWD/$PROF_AB/COMMIT) \
+      timeout ${PROF_AB_S:-120} python3 benchmarks/update_profile.py --configs ${PROF_CONFIGS:-baseline_modified moe_dense} \
+      --envs ${PROF_ENVS:-8192} --precisions ${PROF_PRECISIONS:-default F32_F32_F32 BF16_BF16_F32} \
+      --out $OUT/update_profile_ab.jsonl 2>&1 | quiet > /tmp/prof_ab.log)
+  fi
 fi
 if has learn; then
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45
@@ -74,5 +85,5 @@ if has eval; then
   done
   wait
 fi
-for f in /tmp/env.log /tmp/tt.log /tmp/prof.log /tmp/train_*.log /tmp/export_*.log /tmp/eval_*.log; do [ -f "$f" ] || continue; echo "== $f"; quiet < $f | tail -n 25; done > $OUT/logs.txt
+for f in /tmp/env.log /tmp/tt.log /tmp/prof.log /tmp/prof_ab.log /tmp/train_*.log /tmp/export_*.log /tmp/eval_*.log; do [ -f "$f" ] || continue; echo "== $f"; quiet < $f | tail -n 25; done > $OUT/logs.txt
 tail -n 3 /tmp/train_*.log 2>/dev/null; cut -c1-400 $OUT/*.jsonl | grep -v '"iteration"' | head -30

@@ -11,7 +11,8 @@ observation, random values), so no MJX model is built and the script runs in sec
   single piece of a minibatch step on one minibatch: the actor-critic loss's value and grad,
   the estimator's value and grad, the forward history latent (the priv-reg target), and the
   whole minibatch step (`ppo._minibatch_step`, DAgger off) for reference.
-- `ppo_update_flops`: XLA's FLOP count of one minibatch step and of the whole update.
+- `ppo_update_flops`: XLA's FLOP count and bytes accessed of one minibatch step and of the
+  whole update.
 --trace DIR writes a Perfetto trace (DIR/**/perfetto_trace.json.gz) of two default updates of
 the first config, and its optimized HLO (DIR/update_hlo.txt).
 
@@ -171,10 +172,13 @@ def time_parts(name: str, num_envs: int, repeats: int) -> list[dict]:
     return rows
 
 
-def _flops(fn, *args) -> float | None:
+def _cost(fn, *args) -> tuple[float | None, float | None]:
+    """XLA's (FLOPs, bytes accessed) of the compiled fn on this backend (its fusions)."""
     cost = jax.jit(fn).lower(*args).compile().cost_analysis()
     cost = cost[0] if isinstance(cost, list | tuple) else cost  # a list on older jax
-    return float(cost["flops"]) if cost and "flops" in cost else None
+    cost = cost or {}
+    flops, nbytes = cost.get("flops"), cost.get("bytes accessed")
+    return (None if flops is None else float(flops)), (None if nbytes is None else float(nbytes))
 
 
 def count_flops(name: str, num_envs: int) -> dict:
@@ -183,7 +187,7 @@ def count_flops(name: str, num_envs: int) -> dict:
     would be undercounted), plus the GAE and the shuffles, which are small."""
     cfg, networks, agent, batch = _setup(name, num_envs)
     _, size, _, step = _first_minibatch(cfg, networks, agent, batch)
-    flops = _flops(step, agent, jax.random.key(0))
+    flops, nbytes = _cost(step, agent, jax.random.key(0))
     steps = cfg.ppo.num_epochs * cfg.ppo.num_minibatches
     return common.row(
         "ppo_update_flops",
@@ -192,6 +196,11 @@ def count_flops(name: str, num_envs: int) -> dict:
         minibatch_step_gflop=None if flops is None else round(flops / 1e9, 2),
         update_tflop=None if flops is None else round(flops * steps / 1e12, 3),
         mflop_per_sample=None if flops is None else round(flops / size / 1e6, 3),
+        # Memory traffic as XLA counts it for this backend's fusions (operands and results of
+        # each fused kernel): the update's time at the GPU's bandwidth bounds it from below.
+        minibatch_step_gb_accessed=None if nbytes is None else round(nbytes / 1e9, 3),
+        update_gb_accessed=None if nbytes is None else round(nbytes * steps / 1e9, 1),
+        flop_per_byte=None if not (flops and nbytes) else round(flops / nbytes, 1),
     )
 
 

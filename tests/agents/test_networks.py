@@ -89,6 +89,28 @@ def test_network_config_rejects_bad_values(kwargs, match):
         nw.NetworkConfig(**kwargs).validate()
 
 
+def test_elu_matches_jax_elu_in_value_and_gradient():
+    """The output-only backward gives jax.nn.elu's values and gradients: below zero, at zero
+    (gradient 1 from both sides), above, far below (exp underflows to 0) and at -0.0."""
+    x = jnp.array([-80.0, -20.0, -3.0, -1.0, -1e-6, -0.0, 0.0, 1e-6, 0.5, 3.0, 50.0])
+    np.testing.assert_array_equal(nw.elu(x), jax.nn.elu(x))
+    mine = jax.vmap(jax.grad(nw.elu))(x)
+    ref = jax.vmap(jax.grad(jax.nn.elu))(x)
+    np.testing.assert_allclose(mine, ref, rtol=1e-6, atol=0)
+    # Through a layer: the same gradient of a loss with respect to the weights.
+    w = jax.random.normal(jax.random.PRNGKey(0), (7, 5))
+    inp = jax.random.normal(jax.random.PRNGKey(1), (64, 7)) * 2.0
+
+    def loss(act, w):
+        return jnp.sum(act(inp @ w) ** 2)
+
+    np.testing.assert_allclose(
+        jax.grad(functools.partial(loss, nw.elu))(w),
+        jax.grad(functools.partial(loss, jax.nn.elu))(w),
+        rtol=1e-5,
+    )
+
+
 @pytest.mark.parametrize("actor", ["mlp", "moe"])
 def test_matmul_precision_reaches_every_dot_forward_and_backward(tiny, actor):
     """Every matmul and convolution of policy, value and history latent, and of their
