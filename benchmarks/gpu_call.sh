@@ -7,12 +7,12 @@
 #          the raw env at the same sizes, and Brax PPO on Go1 rough (SPLIT=1 adds rollout and
 #          update timed apart). On an H100, 300 s covered the 8192-env rows only: give it
 #          TT_S=540, alone.
-#   prof:  the PPO update alone on a synthetic batch (update_profile.py: precisions, parts unless
-#          PARTS= ) and a
-#          Perfetto trace with the optimized HLO ($OUT/perfetto_trace.json.gz, update_hlo.txt).
-#          PROF_AB=DIR then runs the rows again in a copy of the tree whose agents/ is DIR/agents,
-#          under the commit in DIR/COMMIT (an A/B of another commit's agents/: git archive C agents | tar x -C DIR;
-#          carry DIR), into update_profile_ab.jsonl.
+#   prof:  the PPO update alone on a synthetic batch (update_profile.py: precisions; parts
+#          unless PARTS= ) and a Perfetto trace with the optimized HLO unless TRACE=
+#          ($OUT/perfetto_trace.json.gz, update_hlo.txt). PROF_AB=DIR then runs the rows again
+#          in a copy of the tree whose agents/ is DIR/agents, under the commit in DIR/COMMIT,
+#          into update_profile_ab.jsonl: an A/B of another commit's agents/ (here:
+#          git archive C agents | tar x -C DIR; echo C > DIR/COMMIT; carry DIR).
 #   learn: baseline_modified and moe_dense side by side for TRAIN_S seconds (stopped by SIGINT,
 #          checkpoint every 20 iterations).
 #          TAR=1 brings each run's latest params back: cat agents.tgz.part-* | tar xz.
@@ -43,7 +43,7 @@ fi
 if has prof; then
   timeout ${PROF_S:-200} python3 benchmarks/update_profile.py --configs ${PROF_CONFIGS:-baseline_modified moe_dense} \
       --envs ${PROF_ENVS:-8192} --precisions ${PROF_PRECISIONS:-default F32_F32_F32 BF16_BF16_F32} ${PARTS---parts} \
-      --trace /tmp/trace --out $OUT/update_profile.jsonl 2>&1 | quiet > /tmp/prof.log
+      ${TRACE---trace /tmp/trace} --out $OUT/update_profile.jsonl 2>&1 | quiet > /tmp/prof.log
   f=$(find /tmp/trace -name perfetto_trace.json.gz 2>/dev/null | head -n 1)
   [ -n "$f" ] && cp "$f" $OUT/ && gzip -c /tmp/trace/update_hlo.txt > $OUT/update_hlo.txt.gz
   if [ -n "${PROF_AB:-}" ]; then  # the same rows under another commit's agents/ (an A/B)
