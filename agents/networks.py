@@ -174,10 +174,11 @@ PolicyOutput = moe.PolicyOutput  # re-exported: networks.policy returns it
 def elu(x: jax.Array) -> jax.Array:
     """ELU (alpha 1), as ``jax.nn.elu``, whose gradient is computed from its output alone.
 
-    elu'(x) = 1 where x > 0, else exp(x) = elu(x) + 1, and elu(x) > 0 exactly where x > 0. The
-    output is kept for the backward pass anyway (the next layer's kernel gradient reads it), so
-    the backward needs nothing else: autodiff of ``jax.nn.elu`` keeps its input and the
-    exponential as well, and each is an extra [batch, width] buffer written and read again.
+    elu'(x) = 1 where x > 0, else exp(x) = elu(x) + 1 (JAX's own derivative rule for expm1, so
+    the gradients are the same floats), and elu(x) > 0 exactly where x > 0. The output is kept
+    for the backward pass anyway (the next layer's kernel gradient reads it), so the backward
+    needs nothing else: autodiff of ``jax.nn.elu`` keeps its input and the exponential as well,
+    and each is an extra [batch, width] buffer written and read again.
     """
     return jax.nn.elu(x)
 

@@ -90,13 +90,16 @@ def test_network_config_rejects_bad_values(kwargs, match):
 
 
 def test_elu_matches_jax_elu_in_value_and_gradient():
-    """The output-only backward gives jax.nn.elu's values and gradients: below zero, at zero
-    (gradient 1 from both sides), above, far below (exp underflows to 0) and at -0.0."""
+    """The output-only backward gives jax.nn.elu's values and gradients, float for float: below
+    zero, at zero (gradient 1 from both sides), above, far below (elu + 1 rounds to 0), -0.0,
+    and many random values, eagerly and jitted."""
     x = jnp.array([-80.0, -20.0, -3.0, -1.0, -1e-6, -0.0, 0.0, 1e-6, 0.5, 3.0, 50.0])
+    x = jnp.concatenate([x, 5.0 * jax.random.normal(jax.random.PRNGKey(2), (4096,))])
     np.testing.assert_array_equal(nw.elu(x), jax.nn.elu(x))
-    mine = jax.vmap(jax.grad(nw.elu))(x)
-    ref = jax.vmap(jax.grad(jax.nn.elu))(x)
-    np.testing.assert_allclose(mine, ref, rtol=1e-6, atol=0)
+    for wrap in (lambda f: f, jax.jit):
+        mine = wrap(jax.vmap(jax.grad(nw.elu)))(x)
+        ref = wrap(jax.vmap(jax.grad(jax.nn.elu)))(x)
+        np.testing.assert_array_equal(mine, ref)
     # Through a layer: the same gradient of a loss with respect to the weights.
     w = jax.random.normal(jax.random.PRNGKey(0), (7, 5))
     inp = jax.random.normal(jax.random.PRNGKey(1), (64, 7)) * 2.0
