@@ -182,9 +182,10 @@ def _cost(fn, *args) -> tuple[float | None, float | None]:
 
 
 def count_flops(name: str, num_envs: int) -> dict:
-    """XLA's FLOP count of one minibatch step (DAgger off), compiled, not run; the update's is
-    that times epochs x minibatches (XLA counts a loop body once, so the scanned update itself
-    would be undercounted), plus the GAE and the shuffles, which are small."""
+    """XLA's FLOP count and bytes accessed of one minibatch step (DAgger off), compiled, not
+    run; the update's are those times epochs x minibatches (XLA counts a loop body once, so the
+    scanned update itself would be undercounted), plus the GAE and the shuffles, which are
+    small."""
     cfg, networks, agent, batch = _setup(name, num_envs)
     _, size, _, step = _first_minibatch(cfg, networks, agent, batch)
     flops, nbytes = _cost(step, agent, jax.random.key(0))
