@@ -9,10 +9,11 @@ observation, random values), so no MJX model is built and the script runs in sec
   backend does not support gives a row with its error.
 - `ppo_update_part` (with --parts): epochs x minibatches repeats, in one lax.scan, of a
   single piece of a minibatch step on one minibatch: the actor-critic loss's value and grad,
-  the estimator's value and grad, the forward history latent (the priv-reg target), and the
-  whole minibatch step (`ppo._minibatch_step`, DAgger off) for reference.
+  the actor's log-prob and the critic's value loss apart (their gradients), the estimator's
+  value and grad, the forward history latent (the priv-reg target), and the whole minibatch
+  step (`ppo._minibatch_step`, DAgger off) for reference.
 - `ppo_update_flops`: XLA's FLOP count and bytes accessed of one minibatch step and of the
-  whole update.
+  whole update; `ppo_update_part_flops` the same for each of those pieces (always counted).
 --trace DIR writes a Perfetto trace (DIR/**/perfetto_trace.json.gz) of two default updates of
 the first config, and its optimized HLO (DIR/update_hlo.txt).
 
@@ -109,12 +110,8 @@ def time_update(name: str, num_envs: int, precision: str, repeats: int) -> dict:
     )
 
 
-def time_parts(name: str, num_envs: int, repeats: int) -> list[dict]:
-    """Each piece of a minibatch step, repeated epochs x minibatches times on one minibatch."""
-    cfg, networks, agent, batch = _setup(name, num_envs)
-    mb, size, priv_reg, step = _first_minibatch(cfg, networks, agent, batch)
-    steps = cfg.ppo.num_epochs * cfg.ppo.num_minibatches
-    params = agent.params
+def _pieces(cfg, networks, agent, mb, priv_reg, step) -> list:
+    """(name, fn(params, key) -> params) for each piece of a minibatch step on one minibatch."""
 
     def actor_critic(p, key):
         def loss(trainable):
@@ -122,6 +119,30 @@ def time_parts(name: str, num_envs: int, repeats: int) -> list[dict]:
 
         grads = jax.grad(lambda t: loss(t)[0])({"actor": p["actor"], "critic": p["critic"]})
         return {**p, **jax.tree.map(lambda x, g: x - 1e-9 * g, {k: p[k] for k in grads}, grads)}
+
+    def actor(p, key):  # the policy's log-prob alone: the actor's share of actor_critic
+        def loss(a):
+            return jnp.mean(
+                networks.policy({**p, "actor": a}, mb.obs, mb.gate_noise).log_prob(mb.action)
+            )
+
+        return {
+            **p,
+            "actor": jax.tree.map(
+                lambda x, g: x - 1e-9 * g, p["actor"], jax.grad(loss)(p["actor"])
+            ),
+        }
+
+    def critic(p, key):  # the value loss alone: the critic's share
+        def loss(c):
+            return jnp.mean((networks.value({**p, "critic": c}, mb.obs) - mb.target) ** 2)
+
+        return {
+            **p,
+            "critic": jax.tree.map(
+                lambda x, g: x - 1e-9 * g, p["critic"], jax.grad(loss)(p["critic"])
+            ),
+        }
 
     def estimator(p, key):
         g = jax.grad(losses.estimator_loss)(p["estimator"], networks, p, mb.obs)
@@ -138,13 +159,24 @@ def time_parts(name: str, num_envs: int, repeats: int) -> list[dict]:
     def minibatch_step(p, key):
         return step(agent.replace(params=p), key)[0].params
 
-    rows = []
-    pieces = [
+    return [
         ("actor_critic_grad", actor_critic),
+        ("actor_logprob_grad", actor),
+        ("critic_value_grad", critic),
         ("estimator_grad", estimator),
         ("history_forward", history_forward),
         ("minibatch_step", minibatch_step),
     ]
+
+
+def time_parts(name: str, num_envs: int, repeats: int) -> list[dict]:
+    """Each piece of a minibatch step, repeated epochs x minibatches times on one minibatch."""
+    cfg, networks, agent, batch = _setup(name, num_envs)
+    mb, size, priv_reg, step = _first_minibatch(cfg, networks, agent, batch)
+    steps = cfg.ppo.num_epochs * cfg.ppo.num_minibatches
+    params = agent.params
+    rows = []
+    pieces = _pieces(cfg, networks, agent, mb, priv_reg, step)
     for part, fn in pieces:
 
         def run(p, key, fn=fn):
@@ -181,28 +213,39 @@ def _cost(fn, *args) -> tuple[float | None, float | None]:
     return (None if flops is None else float(flops)), (None if nbytes is None else float(nbytes))
 
 
-def count_flops(name: str, num_envs: int) -> dict:
+def count_flops(name: str, num_envs: int) -> list[dict]:
     """XLA's FLOP count and bytes accessed of one minibatch step (DAgger off), compiled, not
     run; the update's are those times epochs x minibatches (XLA counts a loop body once, so the
     scanned update itself would be undercounted), plus the GAE and the shuffles, which are
-    small."""
+    small. Then the same counts for each piece of the step (`ppo_update_part_flops`)."""
     cfg, networks, agent, batch = _setup(name, num_envs)
-    _, size, _, step = _first_minibatch(cfg, networks, agent, batch)
-    flops, nbytes = _cost(step, agent, jax.random.key(0))
+    mb, size, priv_reg, step = _first_minibatch(cfg, networks, agent, batch)
     steps = cfg.ppo.num_epochs * cfg.ppo.num_minibatches
-    return common.row(
-        "ppo_update_flops",
-        **_head(name, cfg),
-        minibatch=size,
-        minibatch_step_gflop=None if flops is None else round(flops / 1e9, 2),
-        update_tflop=None if flops is None else round(flops * steps / 1e12, 3),
-        mflop_per_sample=None if flops is None else round(flops / size / 1e6, 3),
-        # Memory traffic as XLA counts it for this backend's fusions (operands and results of
-        # each fused kernel): the update's time at the GPU's bandwidth bounds it from below.
-        minibatch_step_gb_accessed=None if nbytes is None else round(nbytes / 1e9, 3),
-        update_gb_accessed=None if nbytes is None else round(nbytes * steps / 1e9, 1),
-        flop_per_byte=None if not (flops and nbytes) else round(flops / nbytes, 1),
-    )
+    key = jax.random.key(0)
+    rows = []
+    for part, fn in [("update", None)] + _pieces(cfg, networks, agent, mb, priv_reg, step):
+        if fn is None:
+            flops, nbytes = _cost(step, agent, key)
+        else:
+            flops, nbytes = _cost(fn, agent.params, key)
+        rows.append(
+            common.row(
+                "ppo_update_flops" if fn is None else "ppo_update_part_flops",
+                **_head(name, cfg),
+                **({} if fn is None else {"part": part}),
+                minibatch=size,
+                minibatch_step_gflop=None if flops is None else round(flops / 1e9, 2),
+                update_tflop=None if flops is None else round(flops * steps / 1e12, 3),
+                mflop_per_sample=None if flops is None else round(flops / size / 1e6, 3),
+                # Memory traffic as XLA counts it for this backend's fusions (operands and
+                # results of each fused kernel): at the GPU's bandwidth it bounds the time
+                # from below.
+                minibatch_step_gb_accessed=None if nbytes is None else round(nbytes / 1e9, 3),
+                update_gb_accessed=None if nbytes is None else round(nbytes * steps / 1e9, 1),
+                flop_per_byte=None if not (flops and nbytes) else round(flops / nbytes, 1),
+            )
+        )
+    return rows
 
 
 def trace(name: str, num_envs: int, log_dir: str) -> None:
@@ -237,7 +280,8 @@ def main() -> None:
             print(f"trace failed: {type(e).__name__}: {e}", file=sys.stderr)
     for n in args.envs:
         for name in args.configs:
-            common.emit(count_flops(name, n), args.out)
+            for r in count_flops(name, n):
+                common.emit(r, args.out)
             if args.flops_only:
                 continue
             for precision in args.precisions:
