@@ -13,7 +13,8 @@ observation, random values), so no MJX model is built and the script runs in sec
   value and grad, the forward history latent (the priv-reg target), and the whole minibatch
   step (`ppo._minibatch_step`, DAgger off) for reference.
 - `ppo_update_flops`: XLA's FLOP count and bytes accessed of one minibatch step and of the
-  whole update; `ppo_update_part_flops` the same for each of those pieces (always counted).
+  whole update; `ppo_update_part_flops` the same for each of those pieces (with --parts or
+  --flops-only).
 --trace DIR writes a Perfetto trace (DIR/**/perfetto_trace.json.gz) of two default updates of
 the first config, and its optimized HLO (DIR/update_hlo.txt).
 
@@ -213,38 +214,35 @@ def _cost(fn, *args) -> tuple[float | None, float | None]:
     return (None if flops is None else float(flops)), (None if nbytes is None else float(nbytes))
 
 
-def count_flops(name: str, num_envs: int) -> list[dict]:
+def count_flops(name: str, num_envs: int, parts: bool) -> list[dict]:
     """XLA's FLOP count and bytes accessed of one minibatch step (DAgger off), compiled, not
     run; the update's are those times epochs x minibatches (XLA counts a loop body once, so the
     scanned update itself would be undercounted), plus the GAE and the shuffles, which are
-    small. Then the same counts for each piece of the step (`ppo_update_part_flops`)."""
+    small. With ``parts``, the same counts for each piece of the step as well."""
     cfg, networks, agent, batch = _setup(name, num_envs)
     mb, size, priv_reg, step = _first_minibatch(cfg, networks, agent, batch)
     steps = cfg.ppo.num_epochs * cfg.ppo.num_minibatches
     key = jax.random.key(0)
-    rows = []
-    for part, fn in [("update", None)] + _pieces(cfg, networks, agent, mb, priv_reg, step):
-        if fn is None:
-            flops, nbytes = _cost(step, agent, key)
-        else:
-            flops, nbytes = _cost(fn, agent.params, key)
-        rows.append(
-            common.row(
-                "ppo_update_flops" if fn is None else "ppo_update_part_flops",
-                **_head(name, cfg),
-                **({} if fn is None else {"part": part}),
-                minibatch=size,
-                minibatch_step_gflop=None if flops is None else round(flops / 1e9, 2),
-                update_tflop=None if flops is None else round(flops * steps / 1e12, 3),
-                mflop_per_sample=None if flops is None else round(flops / size / 1e6, 3),
-                # Memory traffic as XLA counts it for this backend's fusions (operands and
-                # results of each fused kernel): at the GPU's bandwidth it bounds the time
-                # from below.
-                minibatch_step_gb_accessed=None if nbytes is None else round(nbytes / 1e9, 3),
-                update_gb_accessed=None if nbytes is None else round(nbytes * steps / 1e9, 1),
-                flop_per_byte=None if not (flops and nbytes) else round(flops / nbytes, 1),
-            )
+
+    def cost_row(row_name, flops, nbytes, **extra):
+        return common.row(
+            row_name,
+            **_head(name, cfg),
+            **extra,
+            minibatch=size,
+            minibatch_step_gflop=None if flops is None else round(flops / 1e9, 2),
+            update_tflop=None if flops is None else round(flops * steps / 1e12, 3),
+            mflop_per_sample=None if flops is None else round(flops / size / 1e6, 3),
+            # Memory traffic as XLA counts it for this backend's fusions (operands and results
+            # of each fused kernel): at the GPU's bandwidth it bounds the time from below.
+            minibatch_step_gb_accessed=None if nbytes is None else round(nbytes / 1e9, 3),
+            update_gb_accessed=None if nbytes is None else round(nbytes * steps / 1e9, 1),
+            flop_per_byte=None if not (flops and nbytes) else round(flops / nbytes, 1),
         )
+
+    rows = [cost_row("ppo_update_flops", *_cost(step, agent, key))]
+    for part, fn in _pieces(cfg, networks, agent, mb, priv_reg, step) if parts else []:
+        rows.append(cost_row("ppo_update_part_flops", *_cost(fn, agent.params, key), part=part))
     return rows
 
 
@@ -280,7 +278,7 @@ def main() -> None:
             print(f"trace failed: {type(e).__name__}: {e}", file=sys.stderr)
     for n in args.envs:
         for name in args.configs:
-            for r in count_flops(name, n):
+            for r in count_flops(name, n, parts=args.parts or args.flops_only):
                 common.emit(r, args.out)
             if args.flops_only:
                 continue
