@@ -41,16 +41,16 @@ if has tt; then
       --envs ${TT_ENVS:-8192 2048} --iterations 2 --raw ${BRAX---brax} ${SPLIT+--split} --out $OUT/train_throughput.jsonl 2>&1 | quiet > /tmp/tt.log
 fi
 if has prof; then
-  timeout ${PROF_S:-200} python3 benchmarks/update_profile.py --configs ${PROF_CONFIGS:-baseline_modified moe_dense} \
-      --envs ${PROF_ENVS:-8192} --precisions ${PROF_PRECISIONS:-default F32_F32_F32 BF16_BF16_F32} ${PARTS---parts} \
+  prof_args="--configs ${PROF_CONFIGS:-baseline_modified moe_dense} --envs ${PROF_ENVS:-8192} \
+      --precisions ${PROF_PRECISIONS:-default F32_F32_F32 BF16_BF16_F32}"
+  timeout ${PROF_S:-200} python3 benchmarks/update_profile.py $prof_args ${PARTS---parts} \
       ${TRACE---trace /tmp/trace} --out $OUT/update_profile.jsonl 2>&1 | quiet > /tmp/prof.log
   f=$(find /tmp/trace -name perfetto_trace.json.gz 2>/dev/null | head -n 1)
   [ -n "$f" ] && cp "$f" $OUT/ && gzip -c /tmp/trace/update_hlo.txt > $OUT/update_hlo.txt.gz
   if [ -n "${PROF_AB:-}" ]; then  # the same rows under another commit's agents/ (an A/B)
     mkdir -p /tmp/ab && cp -r benchmarks mjx_parkour envs configs /tmp/ab/ && cp -r $PROF_AB/agents /tmp/ab/
     (cd /tmp/ab && MJX_PARKOUR_COMMIT=$(cat $OLDPWD/$PROF_AB/COMMIT) \
-      timeout ${PROF_AB_S:-120} python3 benchmarks/update_profile.py --configs ${PROF_CONFIGS:-baseline_modified moe_dense} \
-      --envs ${PROF_ENVS:-8192} --precisions ${PROF_PRECISIONS:-default F32_F32_F32 BF16_BF16_F32} \
+      timeout ${PROF_AB_S:-120} python3 benchmarks/update_profile.py $prof_args \
       --out $OUT/update_profile_ab.jsonl 2>&1 | quiet > /tmp/prof_ab.log)
   fi
 fi

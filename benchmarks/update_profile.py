@@ -114,40 +114,31 @@ def time_update(name: str, num_envs: int, precision: str, repeats: int) -> dict:
 def _pieces(cfg, networks, agent, mb, priv_reg, step) -> list:
     """(name, fn(params, key) -> params) for each piece of a minibatch step on one minibatch."""
 
+    def nudge(p, grads):  # a tiny step along the gradients keeps them live, as an update does
+        return {**p, **jax.tree.map(lambda x, g: x - 1e-9 * g, {k: p[k] for k in grads}, grads)}
+
     def actor_critic(p, key):
         def loss(trainable):
-            return losses.ppo_loss(networks, {**p, **trainable}, mb, key, cfg.ppo, priv_reg)
+            return losses.ppo_loss(networks, {**p, **trainable}, mb, key, cfg.ppo, priv_reg)[0]
 
-        grads = jax.grad(lambda t: loss(t)[0])({"actor": p["actor"], "critic": p["critic"]})
-        return {**p, **jax.tree.map(lambda x, g: x - 1e-9 * g, {k: p[k] for k in grads}, grads)}
+        return nudge(p, jax.grad(loss)({"actor": p["actor"], "critic": p["critic"]}))
 
     def actor(p, key):  # the policy's log-prob alone: the actor's share of actor_critic
         def loss(a):
-            return jnp.mean(
-                networks.policy({**p, "actor": a}, mb.obs, mb.gate_noise).log_prob(mb.action)
-            )
+            out = networks.policy({**p, "actor": a}, mb.obs, mb.gate_noise)
+            return jnp.mean(out.log_prob(mb.action))
 
-        return {
-            **p,
-            "actor": jax.tree.map(
-                lambda x, g: x - 1e-9 * g, p["actor"], jax.grad(loss)(p["actor"])
-            ),
-        }
+        return nudge(p, {"actor": jax.grad(loss)(p["actor"])})
 
     def critic(p, key):  # the value loss alone: the critic's share
         def loss(c):
             return jnp.mean((networks.value({**p, "critic": c}, mb.obs) - mb.target) ** 2)
 
-        return {
-            **p,
-            "critic": jax.tree.map(
-                lambda x, g: x - 1e-9 * g, p["critic"], jax.grad(loss)(p["critic"])
-            ),
-        }
+        return nudge(p, {"critic": jax.grad(loss)(p["critic"])})
 
     def estimator(p, key):
         g = jax.grad(losses.estimator_loss)(p["estimator"], networks, p, mb.obs)
-        return {**p, "estimator": jax.tree.map(lambda x, d: x - 1e-9 * d, p["estimator"], g)}
+        return nudge(p, {"estimator": g})
 
     def history_forward(p, key):
         z = networks.history_latent(p, mb.obs)
