@@ -4,9 +4,9 @@
 #   env:   env throughput at 8192 envs, ours then Playground Go1 rough (PEER= skips it), then the
 #          profile variants ($VARIANTS).
 #   tt:    end-to-end train throughput ($TT_CONFIGS: MLP, dense MoE) at 8192 and 2048 envs,
-#          the raw env at the same sizes, and Brax PPO on Go1 rough (SPLIT=1 adds rollout and
-#          update timed apart). On an H100, 300 s covered the 8192-env rows only: give it
-#          TT_S=540, alone.
+#          the raw env at the same sizes (RAW= skips it), and Brax PPO on Go1 rough (BRAX=
+#          skips it; TT_CONFIGS= RAW= runs it alone; SPLIT=1 adds rollout and update timed
+#          apart). On an H100, 300 s covered the 8192-env rows only: give it TT_S=540, alone.
 #   prof:  the PPO update alone on a synthetic batch (update_profile.py: precisions; parts
 #          unless PARTS= ) and a Perfetto trace with the optimized HLO unless TRACE=
 #          ($OUT/perfetto_trace.json.gz, update_hlo.txt). PROF_AB=DIR then runs the rows again
@@ -37,8 +37,8 @@ if has env; then
       --out $OUT/env_throughput.jsonl 2>&1 | quiet > /tmp/env.log
 fi
 if has tt; then
-  timeout ${TT_S:-540} python3 benchmarks/train_throughput.py --configs ${TT_CONFIGS:-baseline_modified moe_dense} \
-      --envs ${TT_ENVS:-8192 2048} --iterations 2 --raw ${BRAX---brax} ${SPLIT+--split} --out $OUT/train_throughput.jsonl 2>&1 | quiet > /tmp/tt.log
+  timeout ${TT_S:-540} python3 benchmarks/train_throughput.py --configs ${TT_CONFIGS-baseline_modified moe_dense} \
+      --envs ${TT_ENVS:-8192 2048} --iterations 2 ${RAW---raw} ${BRAX---brax} ${SPLIT+--split} --out $OUT/train_throughput.jsonl 2>&1 | quiet > /tmp/tt.log
 fi
 if has prof; then
   prof_args="--configs ${PROF_CONFIGS:-baseline_modified moe_dense} --envs ${PROF_ENVS:-8192} \

@@ -121,6 +121,11 @@ def _shim_device_put_replicated() -> None:
     jax.device_put_replicated = device_put_replicated
 
 
+def _wall_sps(marks: list[tuple[int, float]]) -> list[int]:
+    """Env steps per second between consecutive progress calls, from the wall clock."""
+    return [round((s1 - s0) / (t1 - t0)) for (s0, t0), (s1, t1) in zip(marks, marks[1:])]
+
+
 def brax_ppo_go1(num_envs: int) -> dict:
     _shim_device_put_replicated()
     env_throughput._placeholder_menagerie_meshes()
@@ -140,9 +145,10 @@ def brax_ppo_go1(num_envs: int) -> dict:
     params["batch_size"] = num_envs // params["num_minibatches"]
     params["num_envs"] = num_envs
     per_step = params["batch_size"] * params["num_minibatches"] * params["unroll_length"]
-    sps = []
+    sps, marks = [], []  # Brax's own sps; (env steps, wall clock) at each progress call
 
     def progress(step, metrics):
+        marks.append((int(step), time.perf_counter()))
         if "training/sps" in metrics:
             sps.append(float(metrics["training/sps"]))
 
@@ -150,7 +156,7 @@ def brax_ppo_go1(num_envs: int) -> dict:
     ppo_train.train(
         environment=env,
         num_timesteps=per_step * 10 * 3,
-        num_evals=3,
+        num_evals=4,
         run_evals=False,
         wrap_env_fn=wrapper.wrap_for_brax_training,
         network_factory=lambda *a, **k: ppo_networks.make_ppo_networks(*a, **k, **net),
@@ -162,6 +168,13 @@ def brax_ppo_go1(num_envs: int) -> dict:
         num_envs=num_envs,
         env_steps_per_s=round(sps[-1]) if sps else None,
         sps_per_epoch=[round(s) for s in sps],
+        # The epochs timed from outside Brax: env steps between consecutive progress calls over
+        # the wall clock between them. Progress comes after each epoch (no evals here), so the
+        # first epoch's compile is in none of these intervals. On jax 0.10/0.11 Brax's own sps
+        # can time the dispatch rather than the work (its pmapped epoch returns before the
+        # device finishes; the int() of env_steps after it is what waits), so this is the
+        # figure compared.
+        wall_sps_per_epoch=_wall_sps(marks),
         wall_s=round(time.perf_counter() - t0, 1),
         unroll=params["unroll_length"],
         minibatches=params["num_minibatches"],
@@ -173,10 +186,10 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument(
         "--configs",
-        nargs="+",
+        nargs="*",
         default=["baseline_modified", "moe_dense"],
         help="config names, each optionally with overrides: "
-        "baseline_modified:network.matmul_precision=BF16_BF16_F32",
+        "baseline_modified:network.matmul_precision=BF16_BF16_F32 (none: only --raw, --brax)",
     )
     p.add_argument("--envs", type=int, nargs="+", default=[2048, 8192])
     p.add_argument("--iterations", type=int, default=4)
