@@ -123,7 +123,8 @@ def _shim_device_put_replicated() -> None:
 
 def _wall_sps(marks: list[tuple[int, float]]) -> list[int]:
     """Env steps per second between consecutive progress calls, from the wall clock."""
-    return [round((s1 - s0) / (t1 - t0)) for (s0, t0), (s1, t1) in zip(marks, marks[1:])]
+    pairs = zip(marks[:-1], marks[1:], strict=True)
+    return [round((s1 - s0) / (t1 - t0)) for (s0, t0), (s1, t1) in pairs]
 
 
 def brax_ppo_go1(num_envs: int) -> dict:
