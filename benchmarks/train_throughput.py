@@ -164,18 +164,19 @@ def brax_ppo_go1(num_envs: int) -> dict:
         progress_fn=progress,
         **params,
     )
+    wall = _wall_sps(marks)
     return common.row(
         "brax_ppo_go1_rough",
         num_envs=num_envs,
-        env_steps_per_s=round(sps[-1]) if sps else None,
-        sps_per_epoch=[round(s) for s in sps],
-        # The epochs timed from outside Brax: env steps between consecutive progress calls over
-        # the wall clock between them. Progress comes after each epoch (no evals here), so the
-        # first epoch's compile is in none of these intervals. On jax 0.10/0.11 Brax's own sps
-        # can time the dispatch rather than the work (its pmapped epoch returns before the
-        # device finishes; the int() of env_steps after it is what waits), so this is the
-        # figure compared.
-        wall_sps_per_epoch=_wall_sps(marks),
+        # Timed from outside Brax: env steps between consecutive progress calls over the wall
+        # clock between them (the last interval; progress comes after each eval period, and
+        # the compile is in the first period, before any interval). Brax 0.14.2's own
+        # training/sps divides the steps of all num_resets_per_eval sub-epochs of a period by
+        # the time of one of them, so with Playground's 10 for Go1 rough it reads 10x high.
+        env_steps_per_s=wall[-1] if wall else None,
+        wall_sps_per_epoch=wall,
+        brax_sps_per_epoch=[round(s) for s in sps],
+        num_resets_per_eval=params.get("num_resets_per_eval", 0),
         wall_s=round(time.perf_counter() - t0, 1),
         unroll=params["unroll_length"],
         minibatches=params["num_minibatches"],
