@@ -9,6 +9,7 @@ _ACTORS = ("mlp", "moe")
 _GATE_NOISE = ("linear", "param", "none")
 _EVAL_ACTIONS = ("mean", "top")
 _MATMUL_PRECISIONS = ("default", "F32_F32_F32", "TF32_TF32_F32", "BF16_BF16_F32")
+_ACTIVATION_DTYPES = ("float32", "bfloat16")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -69,6 +70,11 @@ class NetworkConfig:
     leaves JAX's choice (TF32 on Hopper GPUs, float32 on CPUs). Params, activations and the
     losses stay float32 either way, and the simulator is not affected. TF32_TF32_F32 exists
     on GPUs only.
+    ``activation_dtype``: the dtype that every layer computes in and hands to the next
+    ("bfloat16" halves the activations that the backward pass keeps and reads). Params and
+    their gradients stay float32; each network's outputs (action means, gate logits, values,
+    latents, estimates) are cast back to float32, so the distributions and losses are
+    float32 either way.
     """
 
     actor: str = "mlp"
@@ -92,6 +98,7 @@ class NetworkConfig:
     history_channels: tuple[int, int] = (20, 10)
     estimator_hidden: tuple[int, ...] = (128, 64)
     matmul_precision: str = "default"
+    activation_dtype: str = "float32"
 
     def validate(self) -> None:
         """Raises ValueError naming the valid values of the first bad field."""
@@ -114,6 +121,11 @@ class NetworkConfig:
             raise ValueError(
                 f"matmul_precision must be one of {_MATMUL_PRECISIONS}, "
                 f"got {self.matmul_precision!r}"
+            )
+        if self.activation_dtype not in _ACTIVATION_DTYPES:
+            raise ValueError(
+                f"activation_dtype must be one of {_ACTIVATION_DTYPES}, "
+                f"got {self.activation_dtype!r}"
             )
         if self.importance_ddof not in (0, 1):
             raise ValueError(f"importance_ddof must be one of (0, 1), got {self.importance_ddof}")

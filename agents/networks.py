@@ -61,16 +61,27 @@ def _elu_bwd(y: jax.Array, g: jax.Array) -> tuple[jax.Array]:
 elu.defvjp(_elu_fwd, _elu_bwd)
 
 
+def activation_dtype(cfg: NetworkConfig) -> Any:
+    """The jnp dtype of ``cfg.activation_dtype``."""
+    return jnp.bfloat16 if cfg.activation_dtype == "bfloat16" else jnp.float32
+
+
+def _to_float32(x: Any) -> Any:
+    floating = isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jnp.floating)
+    return x.astype(jnp.float32) if floating else x
+
+
 class _MLP(nn.Module):
     """Dense stack with ELU between layers; ``final`` is 'none', 'elu' or 'tanh'."""
 
     features: tuple[int, ...]
     final: str = "none"
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for i, size in enumerate(self.features):
-            x = nn.Dense(size, kernel_init=_kernel_init, name=f"dense_{i}")(x)
+            x = nn.Dense(size, kernel_init=_kernel_init, dtype=self.dtype, name=f"dense_{i}")(x)
             if i < len(self.features) - 1 or self.final == "elu":
                 x = elu(x)
             elif self.final == "tanh":
@@ -85,14 +96,16 @@ class _Gate(nn.Module):
     hidden: tuple[int, ...]
     noise: str
     noise_floor: float
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x: jax.Array) -> tuple[jax.Array, jax.Array]:
-        h = _MLP(self.hidden, final="elu", name="hidden")(x)
+        h = _MLP(self.hidden, final="elu", dtype=self.dtype, name="hidden")(x)
         zeros = nn.initializers.zeros
-        logits = nn.Dense(self.num_experts, kernel_init=zeros, name="logits")(h)
+        head = functools.partial(nn.Dense, self.num_experts, kernel_init=zeros, dtype=self.dtype)
+        logits = head(name="logits")(h).astype(jnp.float32)  # top-k and softmax in float32
         if self.noise == "linear":
-            raw = nn.Dense(self.num_experts, kernel_init=zeros, name="noise")(h)
+            raw = head(name="noise")(h).astype(jnp.float32)
         elif self.noise == "param":
             raw = jnp.broadcast_to(self.param("noise", zeros, (self.num_experts,)), logits.shape)
         else:
@@ -109,15 +122,19 @@ class _Actor(nn.Module):
 
     def setup(self):
         cfg = self.cfg
-        self.scan_encoder = _MLP(cfg.scan_hidden + (cfg.scan_latent_size,), final="tanh")
-        self.priv_encoder = _MLP(cfg.priv_hidden + (cfg.latent_size,), final="elu")
+        dtype = activation_dtype(cfg)
+        mlp = functools.partial(_MLP, dtype=dtype)
+        self.scan_encoder = mlp(cfg.scan_hidden + (cfg.scan_latent_size,), final="tanh")
+        self.priv_encoder = mlp(cfg.priv_hidden + (cfg.latent_size,), final="elu")
         features = cfg.actor_hidden + (self.action_size,)
         log_std_init = nn.initializers.constant(math.log(cfg.init_std))
         if cfg.actor == "mlp":
-            self.backbone = _MLP(features)
+            self.backbone = mlp(features)
             self.log_std = self.param("log_std", log_std_init, (self.action_size,))
             return
-        self.gate = _Gate(cfg.num_experts, cfg.gate_hidden, cfg.gate_noise, cfg.gate_noise_floor)
+        self.gate = _Gate(
+            cfg.num_experts, cfg.gate_hidden, cfg.gate_noise, cfg.gate_noise_floor, dtype
+        )
         stacked = nn.vmap(
             _MLP,
             in_axes=None,  # every expert sees the same input
@@ -126,7 +143,7 @@ class _Actor(nn.Module):
             split_rngs={"params": True},  # independent initialisation per expert
             axis_size=cfg.num_experts,
         )
-        self.experts = stacked(features)
+        self.experts = stacked(features, dtype=dtype)
         self.log_std = self.param("log_std", log_std_init, (cfg.num_experts, self.action_size))
 
     def encode_priv(self, obs: jax.Array) -> jax.Array:
@@ -147,7 +164,7 @@ class _Actor(nn.Module):
         scan_latent = self.scan_encoder(obs[..., lay.scan])
         x = jnp.concatenate([obs[..., lay.proprio], scan_latent, priv_explicit, latent], axis=-1)
         if self.cfg.actor == "mlp":
-            loc = self.backbone(x)[:, None, :]
+            loc = self.backbone(x).astype(jnp.float32)[:, None, :]
             ones = jnp.ones(loc.shape[:2], loc.dtype)
             zeros = jnp.zeros_like(ones)
             return PolicyOutput(
@@ -166,7 +183,7 @@ class _Actor(nn.Module):
         if gate_noise is not None and self.cfg.gate_noise != "none":
             noisy = clean + gate_noise * noise_std
         masked, mask = moe.keep_top_k(noisy, self.cfg.top_k)
-        loc = self.experts(x)
+        loc = self.experts(x).astype(jnp.float32)
         return PolicyOutput(
             loc=loc,
             scale=jnp.broadcast_to(jnp.exp(self.log_std), loc.shape),
@@ -188,17 +205,21 @@ class _HistoryEncoder(nn.Module):
     step_size: int
     channels: tuple[int, int]
     latent_size: int
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
         lay = self.layout
         h = obs[..., lay.history].reshape(obs.shape[:-1] + (lay.history_len, lay.n_proprio))
-        h = elu(nn.Dense(self.step_size, kernel_init=_kernel_init, name="step")(h))
-        conv = functools.partial(nn.Conv, padding="VALID", kernel_init=_kernel_init)
+        dense = functools.partial(nn.Dense, kernel_init=_kernel_init, dtype=self.dtype)
+        h = elu(dense(self.step_size, name="step")(h))
+        conv = functools.partial(
+            nn.Conv, padding="VALID", kernel_init=_kernel_init, dtype=self.dtype
+        )
         h = elu(conv(self.channels[0], (4,), (2,), name="conv_0")(h))  # length (L - 4) // 2 + 1
         h = elu(conv(self.channels[1], (2,), (1,), name="conv_1")(h))  # one shorter
         h = h.reshape(obs.shape[:-1] + (-1,))
-        return elu(nn.Dense(self.latent_size, kernel_init=_kernel_init, name="out")(h))
+        return elu(dense(self.latent_size, name="out")(h))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -248,9 +269,12 @@ def make_networks(cfg: NetworkConfig, layout: ObsLayout, action_size: int = 12) 
     if layout.history_len < 6:
         raise ValueError(f"history_len must be >= 6 for the two Conv1d layers, got {layout}")
     actor = _Actor(cfg, layout, action_size)
-    critic = _MLP(cfg.critic_hidden + (1,))
-    estimator = _MLP(cfg.estimator_hidden + (layout.n_priv_explicit,))
-    history = _HistoryEncoder(layout, cfg.history_step_size, cfg.history_channels, cfg.latent_size)
+    dtype = activation_dtype(cfg)
+    critic = _MLP(cfg.critic_hidden + (1,), dtype=dtype)
+    estimator = _MLP(cfg.estimator_hidden + (layout.n_priv_explicit,), dtype=dtype)
+    history = _HistoryEncoder(
+        layout, cfg.history_step_size, cfg.history_channels, cfg.latent_size, dtype
+    )
     num_gate_noise = cfg.num_experts if cfg.actor == "moe" and cfg.gate_noise != "none" else 0
 
     @jax.jit  # one compile instead of hundreds of eager initialiser ops
@@ -273,7 +297,8 @@ def make_networks(cfg: NetworkConfig, layout: ObsLayout, action_size: int = 12) 
 
     def apply(module, module_params, *args, **kwargs):
         with precision():
-            return module.apply({"params": module_params}, *args, **kwargs)
+            out = module.apply({"params": module_params}, *args, **kwargs)
+        return jax.tree.map(_to_float32, out)  # outputs are float32 whatever the activations
 
     def policy(params, obs, gate_noise=None, *, latent=None, priv_explicit=None):
         return apply(actor, params["actor"], obs, gate_noise, latent, priv_explicit)

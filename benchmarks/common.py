@@ -13,6 +13,8 @@ from pathlib import Path
 
 import jax
 
+from mjx_parkour import config
+
 
 def device_name() -> str:
     d = jax.devices()[0]
@@ -54,6 +56,13 @@ def row(name: str, **fields) -> dict:
         "jax": jax.__version__,
         **fields,
     }
+
+
+def load_config(name: str):
+    """The TrainConfig of ``name``: a config, optionally followed by ':key=value,key=value'
+    overrides (``baseline_modified:network.activation_dtype=bfloat16``)."""
+    name, _, overrides = name.partition(":")
+    return config.load([f"config={name}", *filter(None, overrides.split(","))])[0]
 
 
 def train_fields(name: str, cfg) -> dict:

@@ -26,13 +26,12 @@ import jax.numpy as jnp  # noqa: E402
 from agents import ppo  # noqa: E402
 from benchmarks import common, env_throughput  # noqa: E402
 from envs import parkour_env  # noqa: E402
-from mjx_parkour import config, rollout, train  # noqa: E402
+from mjx_parkour import rollout, train  # noqa: E402
 
 
 def _config(name: str, num_envs: int, iterations: int, rows: int, cols: int):
     """`name` is a config, optionally followed by ':key=value,key=value' overrides."""
-    name, _, overrides = name.partition(":")
-    cfg, _ = config.load([f"config={name}", *filter(None, overrides.split(","))])
+    cfg = common.load_config(name)
     return dataclasses.replace(
         cfg,
         env=dataclasses.replace(

@@ -2,6 +2,7 @@
 
 import functools
 import math
+import re
 
 import jax
 import jax.numpy as jnp
@@ -82,6 +83,10 @@ def test_default_architecture_shapes():
             dict(matmul_precision="bf16"),
             r"matmul_precision must be one of \('default', 'F32_F32_F32'",
         ),
+        (
+            dict(activation_dtype="float16"),
+            r"activation_dtype must be one of \('float32', 'bfloat16'\)",
+        ),
     ],
 )
 def test_network_config_rejects_bad_values(kwargs, match):
@@ -140,6 +145,41 @@ def test_matmul_precision_reaches_every_dot_forward_and_backward(tiny, actor):
     assert ops > 0 and text.count("precision=BF16_BF16_F32") == ops
     assert "BF16_BF16_F32" not in grad_jaxpr(ref)
     np.testing.assert_allclose(loss(bf16, params), loss(ref, params), rtol=2e-2, atol=2e-2)
+
+
+@pytest.mark.parametrize("actor", ["mlp", "moe"])
+def test_bfloat16_activations_reach_every_layer_and_outputs_stay_float32(tiny, actor):
+    """activation_dtype="bfloat16": every matmul and convolution, forward and backward,
+    yields bf16; the networks' outputs and the params' gradients are float32, and close to the
+    float32 networks' on the same params."""
+    ref = tiny.canonical(actor)
+    kwargs = {"mlp": dict(actor="mlp", init_std=0.7), "moe": dict(actor="moe", top_k=2)}[actor]
+    bf16 = tiny.net(**kwargs, activation_dtype="bfloat16")
+    params = tiny.params(actor)
+    obs = tiny.obs(jax.random.PRNGKey(1))
+    noise = nw.sample_gate_noise(jax.random.PRNGKey(2), obs.shape[0], ref)
+    proprio = obs[:, tiny.layout.proprio]
+
+    def outputs(net, p):
+        out = net.policy(p, obs, noise)
+        return (out.loc, out.scale, out.gate, out.log_weights, out.noisy_logits,
+                net.value(p, obs), net.history_latent(p, obs), net.priv_latent(p, obs),
+                net.estimate(p, proprio))  # fmt: skip
+
+    def loss(net, p):
+        return sum(jnp.mean(x) for x in outputs(net, p))
+
+    text = str(jax.make_jaxpr(jax.grad(functools.partial(loss, bf16)))(params))
+    lines = [ln.strip() for ln in text.splitlines() if re.search(r"= (dot|conv)_general", ln)]
+    assert lines and all(re.match(r"\w+:bf16\[", ln) for ln in lines), lines
+    for got, want in zip(outputs(bf16, params), outputs(ref, params), strict=True):
+        assert got.dtype == jnp.float32
+        np.testing.assert_allclose(got, want, rtol=3e-2, atol=3e-2)
+    grads = jax.grad(functools.partial(loss, bf16))(params)
+    want = jax.grad(functools.partial(loss, ref))(params)
+    for g, w in zip(jax.tree.leaves(grads), jax.tree.leaves(want), strict=True):
+        assert g.dtype == jnp.float32 and bool(jnp.all(jnp.isfinite(g)))
+        np.testing.assert_allclose(g, w, rtol=5e-2, atol=5e-2)
 
 
 def test_mixture_log_prob_matches_hand_computation(tiny):
