@@ -67,9 +67,9 @@ class NetworkConfig:
     ``gate_noise_floor`` is added to the softplus noise std, as in tensor2tensor (0.01).
     ``matmul_precision``: the dot algorithm of every network matmul and convolution, forward
     and backward (operand types and accumulator, see jax.lax.DotAlgorithmPreset); "default"
-    leaves JAX's choice (TF32 on Hopper GPUs, float32 on CPUs). Params, activations and the
-    losses stay float32 either way, and the simulator is not affected. TF32_TF32_F32 exists
-    on GPUs only.
+    leaves JAX's choice (TF32 on Hopper GPUs, float32 on CPUs). Params and losses stay
+    float32 either way, and so do activations unless ``activation_dtype`` says otherwise; the
+    simulator is not affected. TF32_TF32_F32 exists on GPUs only.
     ``activation_dtype``: the dtype that every layer computes in and hands to the next
     ("bfloat16" halves the activations that the backward pass keeps and reads). Params and
     their gradients stay float32; each network's outputs (action means, gate logits, values,
