@@ -43,6 +43,11 @@ def _canonical(actor: str) -> nw.Networks:
     return _net(**_CANONICAL[actor])
 
 
+def _variant(actor: str, **overrides) -> nw.Networks:
+    """The canonical network of ``actor`` with some settings changed (its params still fit)."""
+    return _net(**{**_CANONICAL[actor], **overrides})
+
+
 @functools.cache
 def _base_params(actor: str):
     return _canonical(actor).init(jax.random.PRNGKey(0))
@@ -67,12 +72,14 @@ def _obs(key: jax.Array, batch: int = 16) -> jax.Array:
 
 @pytest.fixture(scope="session")
 def tiny():
-    """Namespace: layout, actions, net(**cfg), canonical(actor), params(actor), act(net), obs()."""
+    """Namespace: layout, actions, net(**cfg), canonical(actor), variant(actor, **cfg),
+    params(actor), act(net), obs()."""
     return types.SimpleNamespace(
         layout=LAYOUT,
         actions=ACTIONS,
         net=_net,
         canonical=_canonical,
+        variant=_variant,
         params=_params,
         act=_act,
         obs=_obs,

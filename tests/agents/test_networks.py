@@ -124,8 +124,7 @@ def test_matmul_precision_reaches_every_dot_forward_and_backward(tiny, actor):
     """Every matmul and convolution of policy, value and history latent, and of their
     gradients, runs the configured algorithm; bf16 operands move the loss little."""
     ref = tiny.canonical(actor)
-    kwargs = {"mlp": dict(actor="mlp", init_std=0.7), "moe": dict(actor="moe", top_k=2)}[actor]
-    bf16 = tiny.net(**kwargs, matmul_precision="BF16_BF16_F32")
+    bf16 = tiny.variant(actor, matmul_precision="BF16_BF16_F32")
     params = tiny.params(actor)
     obs = tiny.obs(jax.random.PRNGKey(1))
     noise = nw.sample_gate_noise(jax.random.PRNGKey(2), obs.shape[0], ref)
@@ -153,8 +152,7 @@ def test_bfloat16_activations_reach_every_layer_and_outputs_stay_float32(tiny, a
     yields bf16; the networks' outputs and the params' gradients are float32, and close to the
     float32 networks' on the same params."""
     ref = tiny.canonical(actor)
-    kwargs = {"mlp": dict(actor="mlp", init_std=0.7), "moe": dict(actor="moe", top_k=2)}[actor]
-    bf16 = tiny.net(**kwargs, activation_dtype="bfloat16")
+    bf16 = tiny.variant(actor, activation_dtype="bfloat16")
     params = tiny.params(actor)
     obs = tiny.obs(jax.random.PRNGKey(1))
     noise = nw.sample_gate_noise(jax.random.PRNGKey(2), obs.shape[0], ref)
