@@ -164,7 +164,7 @@ class _Actor(nn.Module):
         scan_latent = self.scan_encoder(obs[..., lay.scan])
         x = jnp.concatenate([obs[..., lay.proprio], scan_latent, priv_explicit, latent], axis=-1)
         if self.cfg.actor == "mlp":
-            loc = self.backbone(x).astype(jnp.float32)[:, None, :]
+            loc = self.backbone(x)[:, None, :]
             ones = jnp.ones(loc.shape[:2], loc.dtype)
             zeros = jnp.zeros_like(ones)
             return PolicyOutput(
@@ -183,7 +183,7 @@ class _Actor(nn.Module):
         if gate_noise is not None and self.cfg.gate_noise != "none":
             noisy = clean + gate_noise * noise_std
         masked, mask = moe.keep_top_k(noisy, self.cfg.top_k)
-        loc = self.experts(x).astype(jnp.float32)
+        loc = self.experts(x)
         return PolicyOutput(
             loc=loc,
             scale=jnp.broadcast_to(jnp.exp(self.log_std), loc.shape),
@@ -298,7 +298,9 @@ def make_networks(cfg: NetworkConfig, layout: ObsLayout, action_size: int = 12) 
     def apply(module, module_params, *args, **kwargs):
         with precision():
             out = module.apply({"params": module_params}, *args, **kwargs)
-        return jax.tree.map(_to_float32, out)  # outputs are float32 whatever the activations
+        # Outputs are float32 whatever the activations (the gate casts its logits itself, as
+        # top-k and softmax run inside the module).
+        return jax.tree.map(_to_float32, out)
 
     def policy(params, obs, gate_noise=None, *, latent=None, priv_explicit=None):
         return apply(actor, params["actor"], obs, gate_noise, latent, priv_explicit)
