@@ -412,16 +412,18 @@ def update(
     do_dagger = use_history_latent(agent_state.num_updates, cfg)
 
     def step(state, xs):
-        return _minibatch_step(networks, cfg, priv_reg, do_dagger, state, xs)
+        rows, key_step = xs
+        minibatch = jax.tree.map(lambda x: x[rows], data)
+        return _minibatch_step(networks, cfg, priv_reg, do_dagger, state, (minibatch, key_step))
 
     def epoch(state, key_epoch):
         key_perm, key_steps = jax.random.split(key_epoch)
         perm = jax.random.permutation(key_perm, num_samples)
-        shuffled = jax.tree.map(
-            lambda x: x[perm].reshape((cfg.num_minibatches, minibatch_size) + x.shape[1:]), data
-        )
+        # Each step gathers its own rows: a shuffled copy of the whole batch per epoch would be
+        # written, then sliced (and copied again) minibatch by minibatch.
+        rows = perm.reshape((cfg.num_minibatches, minibatch_size))
         keys = jax.random.split(key_steps, cfg.num_minibatches)
-        return jax.lax.scan(step, state, (shuffled, keys))
+        return jax.lax.scan(step, state, (rows, keys))
 
     state, metrics = jax.lax.scan(epoch, agent_state, jax.random.split(key, cfg.num_epochs))
     metrics = {k: jnp.mean(v) for k, v in metrics.items()}
