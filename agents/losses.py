@@ -11,7 +11,7 @@ from flax import struct
 from agents import networks as networks_lib
 
 if TYPE_CHECKING:
-    from agents.ppo import PPOConfig
+    from agents.ppo_config import PPOConfig
 
 Metrics = dict[str, jax.Array]
 
