@@ -1,4 +1,4 @@
-"""Parkour terrain grid: config, assembly, edge mask, JAX height lookups, MuJoCo hfield, picture.
+"""Parkour terrain grid: config, assembly, edge mask, device height map, MuJoCo hfield, picture.
 
 Conventions (the env relies on these exactly):
 
@@ -10,8 +10,8 @@ Conventions (the env relies on these exactly):
 - The origin (spawn point) of tile (i, j) is world ``(i*L + 1.0, (j + 0.5)*W, 0)``; goals are
   stored in world xy.
 
-Host-side generation is numpy with ``np.random.Generator``; the lookups at the bottom are jnp
-functions for use under jit and vmap. Tile generators live in ``envs/tiles.py``.
+Host-side generation is numpy with ``np.random.Generator``; the jnp lookups for use under jit and
+vmap live in ``envs/heightmap.py`` (re-exported here). Tile generators live in ``envs/tiles.py``.
 
 CLI: ``python -m envs.terrain --out terrain.png [--rows N --cols M --seed S] [--rocky]``.
 """
@@ -22,12 +22,11 @@ import argparse
 import dataclasses
 from collections.abc import Sequence
 
-import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
 
 from envs import tiles
+from envs.heightmap import HeightMap, edge_at, height_at, scandot_heights  # noqa: F401
 
 TERRAIN_TYPES = ("tilt", "hurdle", "flat", "step", "gap")
 Tile = tiles.Tile
@@ -306,16 +305,6 @@ def rocky_field(
     return assemble(grid, cfg, col_types, difficulty=np.zeros(seeds.shape), field_extent_m=extents)
 
 
-@struct.dataclass
-class HeightMap:
-    """Device-side heightfield for lookups under jit/vmap."""
-
-    heights: jax.Array  # [nx, ny] float32 metres
-    edge_mask: jax.Array  # [nx, ny] bool
-    h: float = struct.field(pytree_node=False)  # horizontal scale, m
-    border_m: float = struct.field(pytree_node=False)
-
-
 def to_heightmap(grid: TerrainGrid) -> HeightMap:
     """Copies the grid's heights and edge mask to device arrays."""
     return HeightMap(
@@ -324,48 +313,6 @@ def to_heightmap(grid: TerrainGrid) -> HeightMap:
         h=float(grid.cfg.horizontal_scale_m),
         border_m=float(grid.cfg.border_m),
     )
-
-
-def _cells(hm: HeightMap, xy: jax.Array, op, hi_offset: int) -> tuple[jax.Array, jax.Array]:
-    idx = op((jnp.asarray(xy) + hm.border_m) / hm.h).astype(jnp.int32)
-    ix = jnp.clip(idx[..., 0], 0, hm.heights.shape[0] - 1 - hi_offset)
-    iy = jnp.clip(idx[..., 1], 0, hm.heights.shape[1] - 1 - hi_offset)
-    return ix, iy
-
-
-def height_at(hm: HeightMap, xy: jax.Array) -> jax.Array:
-    """Height of the nearest sample, indices clipped to the grid.
-
-    Args:
-        hm: height map.
-        xy: [..., 2] world xy.
-
-    Returns:
-        [...] heights in metres.
-    """
-    ix, iy = _cells(hm, xy, jnp.round, 0)
-    return hm.heights[ix, iy]
-
-
-def scandot_heights(hm: HeightMap, xy: jax.Array) -> jax.Array:
-    """Scandot terrain height of §8.3: floor index clipped to [0, size-2], min of 3 samples.
-
-    Args:
-        hm: height map.
-        xy: [..., 2] world xy.
-
-    Returns:
-        [...] min of heights at (ix, iy), (ix+1, iy), (ix, iy+1).
-    """
-    ix, iy = _cells(hm, xy, jnp.floor, 1)
-    h = hm.heights
-    return jnp.minimum(jnp.minimum(h[ix, iy], h[ix + 1, iy]), h[ix, iy + 1])
-
-
-def edge_at(hm: HeightMap, xy: jax.Array) -> jax.Array:
-    """Edge mask at the rounded cell (clipped), [..., 2] world xy -> [...] bool."""
-    ix, iy = _cells(hm, xy, jnp.round, 0)
-    return hm.edge_mask[ix, iy]
 
 
 def hfield_params(grid: TerrainGrid) -> dict:
