@@ -7,7 +7,7 @@ Layout of a run directory::
         state/                       the pytree, flattened to {"path.to.leaf": array}
         config/                      the config dict this step was saved with (if given)
 
-The state is stored flat, keyed by the dotted key path of each leaf
+The state is stored flat (``mjx_parkour.leaf_tree``), keyed by the dotted key path of each leaf
 (``jax.tree_util.keystr(path, simple=True, separator=".")``, e.g. ``params.actor.Dense_0.kernel``
 or ``opt_state.0.mu.w``), so the checkpoint does not depend on how orbax treats custom pytree nodes
 (``flax.struct`` dataclasses, optax NamedTuples) and a mismatch can be reported leaf by leaf.
@@ -34,11 +34,10 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
-from mjx_parkour import configlib
+from mjx_parkour import configlib, leaf_tree
 
 CHECKPOINT_DIR = "checkpoints"
 CONFIG_FILE = "config.json"
@@ -122,7 +121,7 @@ class Checkpointer:
                 f"cannot save step {step}: it is before the latest checkpoint {steps[-1]} in "
                 f"{str(self.checkpoint_dir)!r} (orbax only saves increasing steps)"
             )
-        items: dict[str, Any] = {STATE_ITEM: ocp.args.StandardSave(_to_storable(state))}
+        items: dict[str, Any] = {STATE_ITEM: ocp.args.StandardSave(leaf_tree.to_storable(state))}
         config_json = None if config_dict is None else configlib.to_dict(config_dict)
         if config_json is not None:
             items[CONFIG_ITEM] = ocp.args.JsonSave(config_json)
@@ -240,17 +239,17 @@ def restore(
             f"available steps: {', '.join(map(str, steps))}"
         )
     leaves, treedef = jax.tree_util.tree_flatten_with_path(target)
-    names = _leaf_names(leaves)
+    names = leaf_tree.leaf_names(leaves)
     abstract = {
-        name: _abstract(leaf)
+        name: leaf_tree.abstract(leaf)
         for name, (_, leaf) in zip(names, leaves, strict=True)
-        if not _is_empty(leaf)
+        if not leaf_tree.is_empty(leaf)
     }
     manager = _read_manager(run_dir / CHECKPOINT_DIR)
     try:
         metadata = manager.item_metadata(step)[STATE_ITEM]
         stored = getattr(metadata, "tree", metadata)
-        _check_matches(
+        leaf_tree.check_matches(
             stored, abstract, f"checkpoint step {step} in {str(run_dir)!r}", partial=partial
         )
         # Orbax restores whole trees: the leaves not asked for are read onto the host.
@@ -262,7 +261,9 @@ def restore(
     finally:
         manager.close()
     out = [
-        _empty_like(leaf) if _is_empty(leaf) else _from_stored(restored[name], leaf)
+        leaf_tree.empty_like(leaf)
+        if leaf_tree.is_empty(leaf)
+        else leaf_tree.from_stored(restored[name], leaf)
         for name, (_, leaf) in zip(names, leaves, strict=True)
     ]
     return step, jax.tree_util.tree_unflatten(treedef, out)
@@ -324,125 +325,3 @@ def _read_manager(directory: Path) -> ocp.CheckpointManager:
         options=ocp.CheckpointManagerOptions(create=False, enable_async_checkpointing=False),
         item_handlers=_item_handlers(),
     )
-
-
-def _is_key(x: Any) -> bool:
-    dtype = getattr(x, "dtype", None)
-    return dtype is not None and jax.dtypes.issubdtype(dtype, jax.dtypes.prng_key)
-
-
-def _leaf_names(leaves: list[tuple[Any, Any]]) -> list[str]:
-    names = [jax.tree_util.keystr(path, simple=True, separator=".") or "_" for path, _ in leaves]
-    if len(set(names)) != len(names):
-        dupes = sorted({n for n in names if names.count(n) > 1})
-        raise ValueError(f"pytree leaf paths collide when flattened: {', '.join(dupes)}")
-    return names
-
-
-def _is_empty(leaf: Any) -> bool:
-    """Zero-size arrays (orbax cannot store them) carry no data: they come from the target."""
-    shape = getattr(leaf, "shape", None)
-    return shape is not None and 0 in tuple(shape)
-
-
-def _empty_like(leaf: Any) -> Any:
-    if isinstance(leaf, jax.ShapeDtypeStruct):
-        return jnp.zeros(leaf.shape, leaf.dtype)
-    return leaf
-
-
-def _to_storable(state: PyTree) -> dict[str, Any]:
-    leaves, _ = jax.tree_util.tree_flatten_with_path(state)
-    names = _leaf_names(leaves)
-    flat = {}
-    for name, (_, leaf) in zip(names, leaves, strict=True):
-        if _is_empty(leaf):
-            continue
-        if _is_key(leaf):
-            leaf = jax.random.key_data(leaf)
-        elif isinstance(leaf, bool | int | float | np.generic):
-            leaf = np.asarray(leaf)
-        elif not isinstance(leaf, jax.Array | np.ndarray):
-            raise ValueError(f"cannot checkpoint leaf {name!r} of type {type(leaf).__name__}")
-        flat[name] = leaf
-    return flat
-
-
-def _abstract(leaf: Any) -> Any:
-    if isinstance(leaf, jax.ShapeDtypeStruct):
-        # Without a sharding Orbax would take the saved one, which names the saving machine's
-        # devices: a checkpoint written on a GPU would not restore on a CPU.
-        sharding = leaf.sharding or jax.sharding.SingleDeviceSharding(jax.devices()[0])
-        if _is_key(leaf):
-            data = jax.eval_shape(jax.random.key_data, leaf)
-            return jax.ShapeDtypeStruct(data.shape, data.dtype, sharding=sharding)
-        return jax.ShapeDtypeStruct(leaf.shape, leaf.dtype, sharding=sharding)
-    if isinstance(leaf, jax.Array):
-        data = jax.random.key_data(leaf) if _is_key(leaf) else leaf
-        return jax.ShapeDtypeStruct(data.shape, data.dtype, sharding=leaf.sharding)
-    if isinstance(leaf, bool | int | float | np.generic | np.ndarray):
-        return np.asarray(leaf)
-    raise ValueError(f"cannot restore into a target leaf of type {type(leaf).__name__}")
-
-
-def _from_stored(value: Any, leaf: Any) -> Any:
-    if _is_key(leaf):
-        # A ShapeDtypeStruct's key impl has no public accessor; a concrete key has key_impl().
-        impl = (
-            jax.random.key_impl(leaf) if isinstance(leaf, jax.Array) else leaf.dtype._impl  # type: ignore[attr-defined]  # private; see comment above
-        )
-        return jax.random.wrap_key_data(value, impl=impl)
-    if isinstance(leaf, bool | int | float):
-        return type(leaf)(np.asarray(value).item())
-    if isinstance(leaf, np.generic):
-        return np.asarray(value, dtype=leaf.dtype)[()]
-    return value
-
-
-def _check_matches(
-    stored: Mapping[str, Any], abstract: Mapping[str, Any], what: str, partial: bool = False
-) -> None:
-    problems = []
-    for name, want in abstract.items():
-        have = stored.get(name)
-        if have is None:
-            continue
-        have_shape, want_shape = tuple(have.shape), tuple(want.shape)
-        if have_shape != want_shape or _kind(have.dtype) != _kind(want.dtype):
-            problems.append(
-                f"leaf {name!r} is {have_shape} {np.dtype(have.dtype)} in the checkpoint but "
-                f"{want_shape} {np.dtype(want.dtype)} in the target"
-            )
-    missing = sorted(set(abstract) - set(stored))
-    unexpected = [] if partial else sorted(set(stored) - set(abstract))
-    if not (problems or missing or unexpected):
-        return
-    parts = problems[:3]
-    if len(problems) > 3:
-        parts.append(f"{len(problems) - 3} more leaves differ in shape or dtype")
-    if missing:
-        parts.append(f"leaves missing from the checkpoint: {_first(missing)}")
-    if unexpected:
-        parts.append(f"leaves in the checkpoint but not in the target: {_first(unexpected)}")
-    cause = "was it saved with a different network or config?"
-    if missing and not (problems or unexpected):
-        cause = (
-            "it holds only part of the state: a run saved by an older version, or an "
-            "agent-only export (mjx_parkour.export), which evaluates but cannot be resumed"
-        )
-    raise ValueError(
-        f"{what} does not match the target state built from the config ({cause}): "
-        + "; ".join(parts)
-    )
-
-
-def _kind(dtype: Any) -> str:
-    for kind in (jnp.bool_, jnp.unsignedinteger, jnp.signedinteger, jnp.floating):
-        if jnp.issubdtype(dtype, kind):
-            return kind.__name__
-    return str(np.dtype(dtype))
-
-
-def _first(names: list[str], n: int = 5) -> str:
-    more = f" (+{len(names) - n} more)" if len(names) > n else ""
-    return ", ".join(names[:n]) + more
