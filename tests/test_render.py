@@ -13,7 +13,7 @@ from PIL import Image
 
 from configs import smoke
 from envs import terrain
-from mjx_parkour import evaluate, render
+from mjx_parkour import course_picture, evaluate, render
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -30,7 +30,7 @@ def test_course_png_and_paths_break_at_resets(tmp_path):
     t = np.linspace(0.0, 1.0, 40)[:, None]
     xy = starts[None] + t[..., None] * (goals - starts)[None]  # [40, 2, 2] straight walks
     xy[20:, 1] = xy[:20, 1]  # robot 1 falls at step 20 and restarts from its start
-    paths = render._paths(xy)
+    paths = course_picture.broken_paths(xy)
     assert np.isnan(paths[:, 1, 0]).nonzero()[0].tolist() == [20]
     assert not np.isnan(paths[:, 0]).any()
     out = tmp_path / "course.png"
