@@ -14,7 +14,7 @@ class PPOConfig:
     its own (the report's separate critic optimizer). Adam's states are per parameter either way.
     ``dagger_every``: the history encoder is trained on updates where
     ``num_updates % dagger_every == 0`` (Extreme Parkour: every 20th iteration, and those
-    iterations' rollouts act with the history latent, see ``use_history_latent``).
+    iterations' rollouts act with the history latent, see ``ppo.use_history_latent``).
     """
 
     num_epochs: int = 5
