@@ -9,10 +9,10 @@
 #          apart). On an H100, 300 s covered the 8192-env rows only: give it TT_S=540, alone.
 #   prof:  the PPO update alone on a synthetic batch (update_profile.py: precisions; parts
 #          unless PARTS= ) and a Perfetto trace with the optimized HLO unless TRACE=
-#          ($OUT/perfetto_trace.json.gz, update_hlo.txt). PROF_AB=DIR then runs the rows again
-#          in a copy of the tree whose agents/ is DIR/agents, under the commit in DIR/COMMIT,
-#          into update_profile_ab.jsonl: an A/B of another commit's agents/ (here:
-#          git archive C agents | tar x -C DIR; echo C > DIR/COMMIT; carry DIR).
+#          ($OUT/perfetto_trace.json.gz, update_hlo.txt). PROF_AB="DIR ..." then runs the rows
+#          ($PROF_AB_CONFIGS, default $PROF_CONFIGS) again in a copy of the tree whose agents/ is
+#          DIR/agents, labelled with DIR/COMMIT, into update_profile_ab.jsonl: an A/B of other
+#          agents/ (here: git archive C agents | tar x -C DIR; echo C > DIR/COMMIT; carry DIR).
 #   learn: baseline_modified and moe_dense side by side for TRAIN_S seconds (stopped by SIGINT,
 #          checkpoint every 20 iterations).
 #          TAR=1 brings each run's latest params back: cat agents.tgz.part-* | tar xz.
@@ -41,18 +41,18 @@ if has tt; then
       --envs ${TT_ENVS:-8192 2048} --iterations 2 ${RAW---raw} ${BRAX---brax} ${SPLIT+--split} --out $OUT/train_throughput.jsonl 2>&1 | quiet > /tmp/tt.log
 fi
 if has prof; then
-  prof_args="--configs ${PROF_CONFIGS:-baseline_modified moe_dense} --envs ${PROF_ENVS:-8192} \
-      --precisions ${PROF_PRECISIONS:-default F32_F32_F32 BF16_BF16_F32}"
-  timeout ${PROF_S:-200} python3 benchmarks/update_profile.py $prof_args ${PARTS---parts} \
+  configs=${PROF_CONFIGS:-baseline_modified moe_dense}
+  prof_args="--envs ${PROF_ENVS:-8192} --precisions ${PROF_PRECISIONS:-default F32_F32_F32 BF16_BF16_F32}"
+  timeout ${PROF_S:-200} python3 benchmarks/update_profile.py --configs $configs $prof_args ${PARTS---parts} \
       ${TRACE---trace /tmp/trace} --out $OUT/update_profile.jsonl 2>&1 | quiet > /tmp/prof.log
   f=$(find /tmp/trace -name perfetto_trace.json.gz 2>/dev/null | head -n 1)
   [ -n "$f" ] && cp "$f" $OUT/ && gzip -c /tmp/trace/update_hlo.txt > $OUT/update_hlo.txt.gz
-  if [ -n "${PROF_AB:-}" ]; then  # the same rows under another commit's agents/ (an A/B)
-    mkdir -p /tmp/ab && cp -r benchmarks mjx_parkour envs configs /tmp/ab/ && cp -r $PROF_AB/agents /tmp/ab/
-    (cd /tmp/ab && MJX_PARKOUR_COMMIT=$(cat $OLDPWD/$PROF_AB/COMMIT) \
-      timeout ${PROF_AB_S:-120} python3 benchmarks/update_profile.py $prof_args \
-      --out $OUT/update_profile_ab.jsonl 2>&1 | quiet > /tmp/prof_ab.log)
-  fi
+  for d in ${PROF_AB:-}; do  # the same rows under another commit's agents/ (an A/B each)
+    rm -rf /tmp/ab && mkdir -p /tmp/ab && cp -r benchmarks mjx_parkour envs configs /tmp/ab/ && cp -r $d/agents /tmp/ab/
+    (cd /tmp/ab && MJX_PARKOUR_COMMIT=$(cat $OLDPWD/$d/COMMIT) \
+      timeout ${PROF_AB_S:-120} python3 benchmarks/update_profile.py --configs ${PROF_AB_CONFIGS:-$configs} $prof_args \
+      --out $OUT/update_profile_ab.jsonl 2>&1 | quiet >> /tmp/prof_ab.log)
+  done
 fi
 if has learn; then
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45
