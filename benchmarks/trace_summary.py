@@ -3,10 +3,15 @@
 
 Each kernel event is matched to its HLO instruction (the event's `hlo_op` argument, else its
 name); the instruction's op_name metadata names the Flax module and primitive it came from.
-Prints JSON rows: the total, the top `--top` sources, the split by instruction kind (GEMM,
-fusion, ...) and the top instructions with their shapes.
+Inside a CUDA graph (XLA's command buffers) `hlo_op` names the graph, so a fusion's kernel is
+matched by its own name (`gemm_fusion_dot_60` is `gemm_fusion_dot.60`); a library kernel there
+(cuBLAS, cutlass, cuDNN) names no instruction and is counted by its kernel family instead.
+Prints JSON rows: the total with the device's busy and idle time over the traced span, the top
+`--top` sources, the split by instruction kind (GEMM, fusion, ...) and the top instructions
+with their shapes.
 
-  python benchmarks/trace_summary.py perfetto_trace.json.gz update_hlo.txt.gz --top 25
+  python benchmarks/trace_summary.py perfetto_trace.json.gz update_hlo.txt.gz --top 25 \
+      --device "gpu:NVIDIA H100 80GB HBM3 x1" --commit C   # the traced run's, not this machine's
 """
 
 from __future__ import annotations
@@ -83,18 +88,34 @@ def summarize(trace_path: str, hlo_path: str, top: int) -> list[dict]:
     device_pids = {p for p, n in procs.items() if "/device:" in n}
     by_source, by_kind, by_instr = (collections.Counter() for _ in range(3))
     total = 0.0
+    spans = []
     for e in events:
         if e.get("ph") != "X" or (device_pids and e.get("pid") not in device_pids):
             continue
-        op = (e.get("args") or {}).get("hlo_op", e["name"])
-        if op not in instrs:
-            continue  # host-side or runtime events
+        op = _instruction(e, instrs)
+        if op is None and not device_pids:
+            continue  # host-side or runtime events of a trace without device processes
         dur = float(e.get("dur", 0.0))
+        spans.append((float(e["ts"]), float(e["ts"]) + dur))
         total += dur
+        if op is None:
+            family = _kernel_family(e["name"])
+            by_source["(library kernel in a CUDA graph)"] += dur
+            by_kind["library:" + family] += dur
+            continue
         by_source[instrs[op]["source"]] += dur
         by_kind[instrs[op]["kind"]] += dur
         by_instr[op] += dur
-    rows = [common.row("trace_total", device_kernels_ms=round(total / 1e3, 3))]
+    busy, span = _busy(spans)
+    rows = [
+        common.row(
+            "trace_total",
+            device_kernels_ms=round(total / 1e3, 3),
+            device_busy_ms=round(busy / 1e3, 3),
+            traced_span_ms=round(span / 1e3, 3),
+            device_idle_share=round(1.0 - busy / max(span, 1e-9), 4),
+        )
+    ]
     for name, dur in by_source.most_common(top):
         rows.append(common.row("trace_by_source", source=name, **_share(dur, total)))
     for name, dur in by_kind.most_common(12):
@@ -108,6 +129,48 @@ def summarize(trace_path: str, hlo_path: str, top: int) -> list[dict]:
     return rows
 
 
+def _instruction(event: dict, instrs: dict) -> str | None:
+    """The HLO instruction a device event ran, or None (a library kernel in a CUDA graph)."""
+    name = event["name"]
+    for candidate in (
+        (event.get("args") or {}).get("hlo_op"),
+        name,
+        re.sub(r"_(\d+)$", r".\1", name),
+    ):
+        if candidate in instrs:
+            return candidate
+    return None
+
+
+def _kernel_family(name: str) -> str:
+    """'void cutlass::Kernel2<cutlass_80_tensorop_s1688gemm_256x128_...>(...)' -> 'cutlass
+    s1688gemm'; 'sm90_xmma_gemm_f32f32_tf32f32_f32_nn_...' -> 'sm90_xmma_gemm_f32f32_tf32f32'."""
+    m = re.search(r"cutlass_\w*?_(s\w*?gemm|h\w*?gemm|bf16\w*?gemm)", name)
+    if m:
+        return "cutlass " + m.group(1)
+    m = re.match(r"(sm\d+_xmma_\w+?)_(?:nn|nt|tn|tt)_", name)
+    if m:
+        return m.group(1)
+    m = re.search(r"cudnn::[\w:]*?(\w+)_kernel", name)
+    if m:
+        return "cudnn " + m.group(1)
+    return re.split(r"[<(]", name.removeprefix("void "), maxsplit=1)[0][:60]
+
+
+def _busy(spans: list[tuple[float, float]]) -> tuple[float, float]:
+    """(time with at least one kernel running, first start to last end) of [(start, end)]."""
+    if not spans:
+        return 0.0, 0.0
+    spans.sort()
+    busy, (start, end) = 0.0, spans[0]
+    for a, b in spans[1:]:
+        if a > end:
+            busy, start, end = busy + end - start, a, b
+        else:
+            end = max(end, b)
+    return busy + end - start, end - spans[0][0]
+
+
 def _share(dur: float, total: float) -> dict:
     return dict(ms=round(dur / 1e3, 3), share=round(dur / max(total, 1e-9), 4))
 
@@ -117,12 +180,17 @@ def main() -> None:
     p.add_argument("trace")
     p.add_argument("hlo")
     p.add_argument("--top", type=int, default=25)
+    p.add_argument(
+        "--device", default=None, help="the traced machine's device (rows name this one's)"
+    )
+    p.add_argument("--commit", default=None, help="the traced code's commit")
     p.add_argument("--note", default=None)
     p.add_argument("--out", default=None)
     args = p.parse_args()
     for r in summarize(args.trace, args.hlo, args.top):
-        if args.note:
-            r["note"] = args.note
+        for key in ("device", "commit", "note"):
+            if getattr(args, key):
+                r[key] = getattr(args, key)
         common.emit(r, args.out)
 
 
