@@ -4,7 +4,7 @@ Modules (ELU everywhere, PyTorch-default kernel init U(+-1/sqrt(fan_in)), zero b
 
 - scan encoder 132 -> 128 -> 64 -> 32 (Tanh), priv encoder 29 -> 64 -> 20 (ELU),
 - history encoder: per step Linear 53 -> 30, Conv1d 30 -> 20 (k4, s2), Conv1d 20 -> 10 (k2, s1),
-  flatten 30 -> 20,
+  flatten 30 -> 20 (each Conv1d one matmul over its stacked windows, with nn.Conv's params),
 - actor on 114 = proprio 53 + scan latent 32 + priv_explicit 9 + latent 20,
 - critic on the full 753 observation, estimator 53 -> 128 -> 64 -> 9.
 
@@ -198,6 +198,34 @@ class _Actor(nn.Module):
         )
 
 
+class _Conv1d(nn.Module):
+    """nn.Conv(features, (k,), (s,), padding="VALID") on [..., L, C] as one matmul over
+    stacked windows, with nn.Conv's params (kernel [k, C, features], bias [features]) and
+    initial values.
+
+    On an H100 (update_profile.jsonl, bd383d0's A/B) cuDNN ran these tiny convolutions with
+    layout conversions around them; as a matmul the MLP's update took 0.1141 s against
+    0.1174 s and its peak memory fell from 3.86 to 2.47 GB.
+    """
+
+    features: int
+    kernel_size: tuple[int]
+    strides: tuple[int]
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        (k,), (s,) = self.kernel_size, self.strides
+        length, channels = x.shape[-2:]
+        kernel = self.param("kernel", _kernel_init, (k, channels, self.features))
+        bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        starts = range(0, length - k + 1, s)
+        windows = jnp.stack([x[..., i : i + k, :] for i in starts], axis=-3)  # [..., P, k, C]
+        windows = windows.reshape(windows.shape[:-2] + (k * channels,)).astype(self.dtype)
+        w = kernel.reshape(k * channels, self.features).astype(self.dtype)
+        return windows @ w + bias.astype(self.dtype)
+
+
 class _HistoryEncoder(nn.Module):
     """Per-step Linear, two valid Conv1d layers over time, flatten, Linear; all ELU."""
 
@@ -213,9 +241,7 @@ class _HistoryEncoder(nn.Module):
         h = obs[..., lay.history].reshape(obs.shape[:-1] + (lay.history_len, lay.n_proprio))
         dense = functools.partial(nn.Dense, kernel_init=_kernel_init, dtype=self.dtype)
         h = elu(dense(self.step_size, name="step")(h))
-        conv = functools.partial(
-            nn.Conv, padding="VALID", kernel_init=_kernel_init, dtype=self.dtype
-        )
+        conv = functools.partial(_Conv1d, dtype=self.dtype)
         h = elu(conv(self.channels[0], (4,), (2,), name="conv_0")(h))  # length (L - 4) // 2 + 1
         h = elu(conv(self.channels[1], (2,), (1,), name="conv_1")(h))  # one shorter
         h = h.reshape(obs.shape[:-1] + (-1,))

@@ -4,6 +4,7 @@ import functools
 import math
 import re
 
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -117,6 +118,26 @@ def test_elu_matches_jax_elu_in_value_and_gradient():
         jax.grad(functools.partial(loss, jax.nn.elu))(w),
         rtol=1e-5,
     )
+
+
+@pytest.mark.parametrize(("k", "s", "length"), [(4, 2, 10), (2, 1, 4), (3, 2, 8)])
+def test_conv1d_as_one_matmul_is_flax_conv(k, s, length):
+    """The history encoder's Conv1d (one matmul over stacked windows) has nn.Conv's params,
+    initial values, outputs and gradients, with leading batch axes."""
+    x = jax.random.normal(jax.random.PRNGKey(0), (2, 3, length, 6))
+    ref = nn.Conv(5, (k,), (s,), padding="VALID", kernel_init=nw._kernel_init)
+    ours = nw._Conv1d(5, (k,), (s,))
+    params = ref.init(jax.random.PRNGKey(1), x)
+    jax.tree.map(np.testing.assert_array_equal, ours.init(jax.random.PRNGKey(1), x), params)
+    params = jax.tree.map(lambda p: p + 0.1, params)  # a non-zero bias
+
+    def loss(module, p, x):
+        return jnp.sum(jnp.sin(module.apply(p, x)))
+
+    np.testing.assert_allclose(ours.apply(params, x), ref.apply(params, x), rtol=1e-5, atol=1e-6)
+    got = jax.grad(functools.partial(loss, ours), argnums=(0, 1))(params, x)
+    want = jax.grad(functools.partial(loss, ref), argnums=(0, 1))(params, x)
+    jax.tree.map(lambda g, w: np.testing.assert_allclose(g, w, rtol=1e-5, atol=1e-5), got, want)
 
 
 @pytest.mark.parametrize("actor", ["mlp", "moe"])
