@@ -14,7 +14,8 @@
 #          DIR/agents, labelled with DIR/COMMIT, into update_profile_ab.jsonl: an A/B of other
 #          agents/ (here: git archive C agents | tar x -C DIR; echo C > DIR/COMMIT; carry DIR).
 #   learn: baseline_modified and moe_dense side by side for TRAIN_S seconds (stopped by SIGINT,
-#          checkpoint every 20 iterations).
+#          checkpoint every 20 iterations; TRAIN_ARGS adds overrides to both, e.g.
+#          TRAIN_ARGS=network.activation_dtype=bfloat16).
 #          TAR=1 brings each run's latest params back: cat agents.tgz.part-* | tar xz.
 #   eval:  rocky field of each final checkpoint: statistical (1024 robots x 75 s, timed, one at
 #          a time, EVAL_S each), then the report protocol for both side by side (REPORT_S;
@@ -58,7 +59,7 @@ if has learn; then
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45
   for c in baseline_modified moe_dense; do
     timeout -s INT ${TRAIN_S:-300} python3 -m mjx_parkour.train config=$c run_dir=/tmp/runs/$c \
-        checkpoint_every=20 num_iterations=100000 > /tmp/train_$c.log 2>&1 &
+        checkpoint_every=20 num_iterations=100000 ${TRAIN_ARGS:-} > /tmp/train_$c.log 2>&1 &
   done
   wait
   for c in baseline_modified moe_dense; do cp /tmp/runs/$c/metrics.jsonl $OUT/${c}_metrics.jsonl; done
@@ -69,7 +70,7 @@ if has learn; then
     tar czf - -C /tmp/export . | split -b 15M - $OUT/agents.tgz.part-
   fi
   python3 benchmarks/learning_summary.py /tmp/runs/baseline_modified /tmp/runs/moe_dense \
-      --note "TRAIN_S=${TRAIN_S:-300}, both runs side by side on one GPU" --out $OUT/learning.jsonl > /dev/null 2>&1
+      --note "TRAIN_S=${TRAIN_S:-300} ${TRAIN_ARGS:-}, both runs side by side on one GPU" --out $OUT/learning.jsonl > /dev/null 2>&1
 fi
 if has eval; then
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.3
