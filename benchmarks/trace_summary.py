@@ -144,7 +144,8 @@ def _instruction(event: dict, instrs: dict) -> str | None:
 
 def _kernel_family(name: str) -> str:
     """'void cutlass::Kernel2<cutlass_80_tensorop_s1688gemm_256x128_...>(...)' -> 'cutlass
-    s1688gemm'; 'sm90_xmma_gemm_f32f32_tf32f32_f32_nn_...' -> 'sm90_xmma_gemm_f32f32_tf32f32'."""
+    s1688gemm'; 'sm90_xmma_gemm_f32f32_tf32f32_f32_nn_...' -> 'sm90_xmma_gemm_f32f32_tf32f32_f32'.
+    """
     m = re.search(r"cutlass_\w*?_(s\w*?gemm|h\w*?gemm|bf16\w*?gemm)", name)
     if m:
         return "cutlass " + m.group(1)
