@@ -28,6 +28,7 @@ class Minibatch:
     advantage: jax.Array  # [M]
     target: jax.Array  # [M] GAE returns
     ref_topk: jax.Array  # [M, E] bool top-k sets at the update's starting params
+    hist_latent: jax.Array  # [M, L] history latent at the update's starting params (no grad)
 
 
 def clipped_surrogate(
@@ -73,7 +74,8 @@ def ppo_loss(
     """Actor-critic loss: surrogate + value - entropy + importance + load + priv-reg.
 
     Gradients reach only the actor (encoders included) and critic; the history latent in the
-    priv-reg term is stop-gradient.
+    priv-reg term is the batch's ``hist_latent``, a constant: as in Extreme Parkour, whose
+    DAgger update comes after the PPO update, the history encoder does not move during it.
 
     Args:
         networks, params: the agent.
@@ -101,8 +103,7 @@ def ppo_loss(
     importance = networks_lib.importance_loss(out, ncfg)
     load = networks_lib.load_loss(out, ncfg)
     z_priv = networks.priv_latent(params, batch.obs)
-    z_hist = jax.lax.stop_gradient(networks.history_latent(params, batch.obs))
-    priv_distance = jnp.mean(safe_norm(z_priv - z_hist))
+    priv_distance = jnp.mean(safe_norm(z_priv - jax.lax.stop_gradient(batch.hist_latent)))
 
     loss = (
         surrogate
@@ -139,8 +140,10 @@ def estimator_loss(estimator_params, networks, params, obs):
     return jnp.mean((pred - obs[..., lay.priv_explicit]) ** 2)
 
 
-def history_loss(history_params, networks, params, obs):
-    """DAgger loss mean ||stopgrad(z_priv) - z_hist||; differentiate w.r.t. history_params."""
-    z_priv = jax.lax.stop_gradient(networks.priv_latent(params, obs))
+def history_loss(history_params, networks, params, obs, z_priv):
+    """DAgger loss mean ||stopgrad(z_priv) - z_hist||; differentiate w.r.t. history_params.
+
+    ``z_priv`` [M, L] is the priv encoder's latent of ``obs`` (``networks.priv_latent``).
+    """
     z_hist = networks.history_latent({**params, "history_encoder": history_params}, obs)
-    return jnp.mean(safe_norm(z_priv - z_hist))
+    return jnp.mean(safe_norm(jax.lax.stop_gradient(z_priv) - z_hist))

@@ -62,13 +62,15 @@ elu.defvjp(_elu_fwd, _elu_bwd)
 
 
 def activation_dtype(cfg: NetworkConfig) -> Any:
-    """The jnp dtype of ``cfg.activation_dtype``."""
-    return jnp.bfloat16 if cfg.activation_dtype == "bfloat16" else jnp.float32
+    """The layers' compute dtype: bfloat16, or None for that of the inputs and params (float32;
+    float64 under jax's x64 mode, as the gradient checks run)."""
+    return jnp.bfloat16 if cfg.activation_dtype == "bfloat16" else None
 
 
-def _to_float32(x: Any) -> Any:
-    floating = isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jnp.floating)
-    return x.astype(jnp.float32) if floating else x
+def _at_least_float32(x: Any) -> Any:
+    """bfloat16 (or float16) arrays as float32; other values unchanged."""
+    narrow = isinstance(x, jax.Array) and x.dtype in (jnp.bfloat16, jnp.float16)
+    return x.astype(jnp.float32) if narrow else x
 
 
 class _MLP(nn.Module):
@@ -76,7 +78,7 @@ class _MLP(nn.Module):
 
     features: tuple[int, ...]
     final: str = "none"
-    dtype: Any = jnp.float32
+    dtype: Any = None
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -96,16 +98,16 @@ class _Gate(nn.Module):
     hidden: tuple[int, ...]
     noise: str
     noise_floor: float
-    dtype: Any = jnp.float32
+    dtype: Any = None
 
     @nn.compact
     def __call__(self, x: jax.Array) -> tuple[jax.Array, jax.Array]:
         h = _MLP(self.hidden, final="elu", dtype=self.dtype, name="hidden")(x)
         zeros = nn.initializers.zeros
         head = functools.partial(nn.Dense, self.num_experts, kernel_init=zeros, dtype=self.dtype)
-        logits = head(name="logits")(h).astype(jnp.float32)  # top-k and softmax in float32
+        logits = _at_least_float32(head(name="logits")(h))  # top-k and softmax in float32
         if self.noise == "linear":
-            raw = head(name="noise")(h).astype(jnp.float32)
+            raw = _at_least_float32(head(name="noise")(h))
         elif self.noise == "param":
             raw = jnp.broadcast_to(self.param("noise", zeros, (self.num_experts,)), logits.shape)
         else:
@@ -211,7 +213,7 @@ class _Conv1d(nn.Module):
     features: int
     kernel_size: tuple[int]
     strides: tuple[int]
-    dtype: Any = jnp.float32
+    dtype: Any = None
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -221,9 +223,11 @@ class _Conv1d(nn.Module):
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
         starts = range(0, length - k + 1, s)
         windows = jnp.stack([x[..., i : i + k, :] for i in starts], axis=-3)  # [..., P, k, C]
-        windows = windows.reshape(windows.shape[:-2] + (k * channels,)).astype(self.dtype)
-        w = kernel.reshape(k * channels, self.features).astype(self.dtype)
-        return windows @ w + bias.astype(self.dtype)
+        windows = windows.reshape(windows.shape[:-2] + (k * channels,))
+        w = kernel.reshape(k * channels, self.features)
+        if self.dtype is not None:
+            windows, w, bias = (a.astype(self.dtype) for a in (windows, w, bias))
+        return windows @ w + bias
 
 
 class _HistoryEncoder(nn.Module):
@@ -233,7 +237,7 @@ class _HistoryEncoder(nn.Module):
     step_size: int
     channels: tuple[int, int]
     latent_size: int
-    dtype: Any = jnp.float32
+    dtype: Any = None
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
@@ -326,7 +330,7 @@ def make_networks(cfg: NetworkConfig, layout: ObsLayout, action_size: int = 12) 
             out = module.apply({"params": module_params}, *args, **kwargs)
         # Outputs are float32 whatever the activations (the gate casts its logits itself, as
         # top-k and softmax run inside the module).
-        return jax.tree.map(_to_float32, out)
+        return jax.tree.map(_at_least_float32, out)
 
     def policy(params, obs, gate_noise=None, *, latent=None, priv_explicit=None):
         return apply(actor, params["actor"], obs, gate_noise, latent, priv_explicit)

@@ -195,8 +195,8 @@ def _adapt_lr(lr: jax.Array, kl: jax.Array, cfg: PPOConfig) -> jax.Array:
     return lr.astype(jnp.float32)
 
 
-def _minibatch_step(networks, cfg, priv_reg, do_dagger, state, xs):
-    """One gradient step of each optimizer on one minibatch."""
+def _minibatch_step(networks, cfg, priv_reg, state, xs):
+    """One gradient step of the actor-critic and the estimator on one minibatch."""
     batch, key = xs
     params = state.params
     tx = _optimizer(cfg)
@@ -221,45 +221,50 @@ def _minibatch_step(networks, cfg, priv_reg, do_dagger, state, xs):
     estimator, est_opt = _apply(
         tx, est_grads, state.estimator_opt_state, params["estimator"], cfg.estimator_learning_rate
     )
-
-    # Only DAgger iterations move the history encoder (and its Adam state); the others skip
-    # its backward pass and only report the loss.
-    def dagger(_):
-        loss, grads = jax.value_and_grad(losses.history_loss)(
-            params["history_encoder"], networks, params, batch.obs
-        )
-        new, opt = _apply(
-            tx,
-            grads,
-            state.history_opt_state,
-            params["history_encoder"],
-            cfg.history_learning_rate,
-        )
-        return loss, new, opt
-
-    def skip(_):
-        # The DAgger loss at these params is the PPO loss's priv-reg distance, already computed.
-        loss = metrics["priv_reg"]
-        return loss, params["history_encoder"], state.history_opt_state
-
-    hist_loss, history, hist_opt = jax.lax.cond(do_dagger, dagger, skip, None)
-
     state = state.replace(
-        params={
-            "actor": actor,
-            "critic": critic,
-            "estimator": estimator,
-            "history_encoder": history,
-        },
+        params={**params, "actor": actor, "critic": critic, "estimator": estimator},
         actor_opt_state=actor_opt,
         critic_opt_state=critic_opt,
         estimator_opt_state=est_opt,
-        history_opt_state=hist_opt,
         learning_rate=lr,
     )
     metrics["estimator_loss"] = est_loss.astype(jnp.float32)
-    metrics["history_loss"] = hist_loss.astype(jnp.float32)
     return state, metrics
+
+
+def _minibatch_rows(key: jax.Array, num_samples: int, cfg: PPOConfig) -> jax.Array:
+    """[epochs, minibatches, size] sample indices: one permutation per epoch."""
+
+    def epoch_rows(k):
+        perm = jax.random.permutation(k, num_samples)
+        return perm.reshape((cfg.num_minibatches, num_samples // cfg.num_minibatches))
+
+    return jax.vmap(epoch_rows)(jax.random.split(key, cfg.num_epochs))
+
+
+def _dagger_update(networks, cfg, state, obs, key):
+    """Extreme Parkour's DAgger update, after the PPO update: epochs x minibatches steps of the
+    history encoder towards the (fixed) priv latent of the updated actor.
+
+    Returns (history params, their Adam state, mean loss over the steps).
+    """
+    tx = _optimizer(cfg)
+    params = state.params
+    z_priv = jax.lax.stop_gradient(networks.priv_latent(params, obs))
+
+    def step(carry, rows):
+        history, opt = carry
+        loss, grads = jax.value_and_grad(losses.history_loss)(
+            history, networks, params, obs[rows], z_priv[rows]
+        )
+        history, opt = _apply(tx, grads, opt, history, cfg.history_learning_rate)
+        return (history, opt), loss
+
+    rows = _minibatch_rows(key, obs.shape[0], cfg)
+    rows = rows.reshape((-1, rows.shape[-1]))
+    carry = (params["history_encoder"], state.history_opt_state)
+    (history, opt), loss = jax.lax.scan(step, carry, rows)
+    return history, opt, jnp.mean(loss).astype(jnp.float32)
 
 
 def _flatten_batch(networks, params, batch, cfg):
@@ -284,6 +289,9 @@ def _flatten_batch(networks, params, batch, cfg):
     obs, gate_noise = flat(batch.obs), flat(batch.gate_noise)
     ref = None
     ref_topk = jnp.ones((t * b, 1), bool)
+    # The history encoder does not move during the PPO update (its DAgger update comes after),
+    # so the priv-reg term's latent is computed once here, not in every minibatch step.
+    hist_latent = jax.lax.stop_gradient(networks.history_latent(params, obs))
     if networks.cfg.actor == "moe":
         # Gate at the starting params with the stored noise: the rollout's gate whenever the
         # rollout acted with these params and the true actor inputs.
@@ -298,6 +306,7 @@ def _flatten_batch(networks, params, batch, cfg):
         advantage=advantages,
         target=flat(returns),
         ref_topk=ref_topk,
+        hist_latent=hist_latent,
     )
     return data, ref
 
@@ -311,9 +320,11 @@ def update(
 ) -> tuple[AgentState, Metrics]:
     """One PPO iteration: epochs x minibatches over the flattened T*B samples.
 
-    Each minibatch takes one step of the actor and critic (PPO loss), the estimator (MSE on the
-    true priv_explicit) and, on DAgger iterations, the history encoder
-    (mean ||stopgrad(z_priv) - z_hist||). Jit with networks and cfg static.
+    Each minibatch takes one step of the actor and critic (PPO loss) and of the estimator (MSE
+    on the true priv_explicit). Then, on DAgger iterations, as in Extreme Parkour, the history
+    encoder takes its own epochs x minibatches steps on the same batch
+    (mean ||stopgrad(z_priv) - z_hist||, z_priv from the updated actor). Jit with networks and
+    cfg static.
 
     Args:
         networks: the agent's pure functions.
@@ -324,7 +335,8 @@ def update(
 
     Returns:
         (new agent_state with num_updates + 1, metrics of float32 scalars: means over all
-        minibatch steps, except ``lr`` (final rate) and ``gate/*`` usage metrics, which
+        minibatch steps (``history_loss``: over the DAgger steps, else the priv-reg distance),
+        except ``lr`` (final rate) and ``gate/*`` usage metrics, which
         describe the rollout batch at the starting params with the stored noise;
         ``gate/topk_changed`` is the mean over steps of the fraction of samples whose top-k set
         differs from the starting one).
@@ -341,22 +353,33 @@ def update(
     priv_reg = losses.priv_reg_weight(agent_state.num_updates, cfg)
     do_dagger = use_history_latent(agent_state.num_updates, cfg)
 
+    key_ppo, key_dagger = jax.random.split(key)
+
     def step(state, xs):
         rows, key_step = xs
         minibatch = jax.tree.map(lambda x: x[rows], data)
-        return _minibatch_step(networks, cfg, priv_reg, do_dagger, state, (minibatch, key_step))
+        return _minibatch_step(networks, cfg, priv_reg, state, (minibatch, key_step))
 
-    def epoch(state, key_epoch):
-        key_perm, key_steps = jax.random.split(key_epoch)
-        perm = jax.random.permutation(key_perm, num_samples)
-        # Each step gathers its own rows: a shuffled copy of the whole batch per epoch would be
-        # written, then sliced (and copied again) minibatch by minibatch.
-        rows = perm.reshape((cfg.num_minibatches, minibatch_size))
-        keys = jax.random.split(key_steps, cfg.num_minibatches)
-        return jax.lax.scan(step, state, (rows, keys))
-
-    state, metrics = jax.lax.scan(epoch, agent_state, jax.random.split(key, cfg.num_epochs))
+    # Each step gathers its own rows: a shuffled copy of the whole batch per epoch would be
+    # written, then sliced (and copied again) minibatch by minibatch.
+    key_rows, key_steps = jax.random.split(key_ppo)
+    rows = _minibatch_rows(key_rows, num_samples, cfg)
+    rows = rows.reshape((-1, minibatch_size))
+    keys = jax.random.split(key_steps, rows.shape[0])
+    state, metrics = jax.lax.scan(step, agent_state, (rows, keys))
     metrics = {k: jnp.mean(v) for k, v in metrics.items()}
+
+    def dagger(state):
+        return _dagger_update(networks, cfg, state, data.obs, key_dagger)
+
+    def skip(state):
+        # The DAgger loss at these params is the PPO loss's priv-reg distance, already computed.
+        return state.params["history_encoder"], state.history_opt_state, metrics["priv_reg"]
+
+    history, history_opt, metrics["history_loss"] = jax.lax.cond(do_dagger, dagger, skip, state)
+    state = state.replace(
+        params={**state.params, "history_encoder": history}, history_opt_state=history_opt
+    )
     metrics["lr"] = state.learning_rate
     metrics["priv_reg_weight"] = priv_reg
     metrics["dagger"] = do_dagger.astype(jnp.float32)

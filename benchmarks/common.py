@@ -54,6 +54,8 @@ def row(name: str, **fields) -> dict:
         "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d"),
         "command": " ".join(["python", *sys.argv]),
         "jax": jax.__version__,
+        # XLA_FLAGS change the compiled code (an A/B of flags reads them here); unset: no key.
+        **({"xla_flags": os.environ["XLA_FLAGS"]} if os.environ.get("XLA_FLAGS") else {}),
         **fields,
     }
 

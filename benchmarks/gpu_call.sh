@@ -7,12 +7,15 @@
 #          the raw env at the same sizes (RAW= skips it), and Brax PPO on Go1 rough (BRAX=
 #          skips it; TT_CONFIGS= RAW= runs it alone; SPLIT=1 adds rollout and update timed
 #          apart). On an H100, 300 s covered the 8192-env rows only: give it TT_S=540, alone.
+#          TT_XLA="F1;F2" runs it again (no Brax) under each XLA_FLAGS value F, TT_XLA_S each.
 #   prof:  the PPO update alone on a synthetic batch (update_profile.py: precisions; parts
 #          unless PARTS= ) and a Perfetto trace with the optimized HLO unless TRACE=
 #          ($OUT/perfetto_trace.json.gz, update_hlo.txt). PROF_AB="DIR ..." then runs the rows
 #          ($PROF_AB_CONFIGS, default $PROF_CONFIGS) again in a copy of the tree whose agents/ is
 #          DIR/agents, labelled with DIR/COMMIT, into update_profile_ab.jsonl: an A/B of other
 #          agents/ (here: git archive C agents | tar x -C DIR; echo C > DIR/COMMIT; carry DIR).
+#          XLA_AB="F1;F2" runs the rows again under each XLA_FLAGS value F, into
+#          update_profile_xla.jsonl. The A/B rows skip the FLOP count (--no-flops).
 #   learn: baseline_modified and moe_dense side by side for TRAIN_S seconds (stopped by SIGINT,
 #          checkpoint every 20 iterations; TRAIN_ARGS adds overrides to both, e.g.
 #          TRAIN_ARGS=network.activation_dtype=bfloat16).
@@ -40,6 +43,11 @@ fi
 if has tt; then
   timeout ${TT_S:-540} python3 benchmarks/train_throughput.py --configs ${TT_CONFIGS-baseline_modified moe_dense} \
       --envs ${TT_ENVS:-8192 2048} --iterations 2 ${RAW---raw} ${BRAX---brax} ${SPLIT+--split} --out $OUT/train_throughput.jsonl 2>&1 | quiet > /tmp/tt.log
+  IFS=';' read -ra xla_sets <<< "${TT_XLA:-}"
+  for f in "${xla_sets[@]}"; do
+    XLA_FLAGS="$f" timeout ${TT_XLA_S:-240} python3 benchmarks/train_throughput.py --configs ${TT_CONFIGS-baseline_modified moe_dense} \
+        --envs ${TT_ENVS:-8192 2048} --iterations 2 ${RAW---raw} --out $OUT/train_throughput_xla.jsonl 2>&1 | quiet >> /tmp/tt.log
+  done
 fi
 if has prof; then
   configs=${PROF_CONFIGS:-baseline_modified moe_dense}
@@ -48,11 +56,16 @@ if has prof; then
       ${TRACE---trace /tmp/trace} --out $OUT/update_profile.jsonl 2>&1 | quiet > /tmp/prof.log
   f=$(find /tmp/trace -name perfetto_trace.json.gz 2>/dev/null | head -n 1)
   [ -n "$f" ] && cp "$f" $OUT/ && gzip -c /tmp/trace/update_hlo.txt > $OUT/update_hlo.txt.gz
+  IFS=';' read -ra xla_sets <<< "${XLA_AB:-}"
+  for f in "${xla_sets[@]}"; do  # the same rows under other XLA flags
+    XLA_FLAGS="$f" timeout ${PROF_AB_S:-120} python3 benchmarks/update_profile.py --configs ${PROF_AB_CONFIGS:-$configs} \
+        $prof_args --no-flops --out $OUT/update_profile_xla.jsonl 2>&1 | quiet >> /tmp/prof_ab.log
+  done
   for d in ${PROF_AB:-}; do  # the same rows under another commit's agents/ (an A/B each)
     rm -rf /tmp/ab && mkdir -p /tmp/ab && cp -r benchmarks mjx_parkour envs configs /tmp/ab/ && cp -r $d/agents /tmp/ab/
     (cd /tmp/ab && MJX_PARKOUR_COMMIT=$(cat $OLDPWD/$d/COMMIT) \
       timeout ${PROF_AB_S:-120} python3 benchmarks/update_profile.py --configs ${PROF_AB_CONFIGS:-$configs} $prof_args \
-      --out $OUT/update_profile_ab.jsonl 2>&1 | quiet >> /tmp/prof_ab.log)
+      --no-flops --out $OUT/update_profile_ab.jsonl 2>&1 | quiet >> /tmp/prof_ab.log)
   done
 fi
 if has learn; then

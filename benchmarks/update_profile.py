@@ -10,8 +10,9 @@ observation, random values), so no MJX model is built and the script runs in sec
 - `ppo_update_part` (with --parts): epochs x minibatches repeats, in one lax.scan, of a
   single piece of a minibatch step on one minibatch: the actor-critic loss's value and grad,
   the actor's log-prob and the critic's value loss apart (their gradients), the estimator's
-  value and grad, the forward history latent (the priv-reg target), and the whole minibatch
-  step (`ppo._minibatch_step`, DAgger off) for reference.
+  value and grad, the forward history latent (the priv-reg target: once per update, on the
+  whole batch, in `ppo.update`), and the whole minibatch step (`ppo._minibatch_step`: the
+  actor-critic and estimator steps; DAgger is a pass of its own) for reference.
 - `ppo_update_flops`: XLA's FLOP count and bytes accessed of one minibatch step and of the
   whole update; `ppo_update_part_flops` the same for each of those pieces (with --parts or
   --flops-only).
@@ -72,14 +73,14 @@ def _head(name: str, cfg) -> dict:
 
 def _first_minibatch(cfg, networks, agent, batch):
     """(minibatch, its size, the full priv-reg weight, a one-minibatch step fn(state, key) ->
-    (state, metrics) with DAgger off under it): what the parts and the FLOP count run."""
+    (state, metrics)): what the parts and the FLOP count run."""
     data, _ = ppo._flatten_batch(networks, agent.params, batch, cfg.ppo)
     size = data.obs.shape[0] // cfg.ppo.num_minibatches
     mb = jax.tree.map(lambda x: x[:size], data)
     priv_reg = jnp.asarray(cfg.ppo.priv_reg_coef, jnp.float32)
 
     def step(state, key):
-        return ppo._minibatch_step(networks, cfg.ppo, priv_reg, jnp.array(False), state, (mb, key))
+        return ppo._minibatch_step(networks, cfg.ppo, priv_reg, state, (mb, key))
 
     return mb, size, priv_reg, step
 
@@ -259,6 +260,7 @@ def main() -> None:
     p.add_argument(
         "--flops-only", action="store_true", help="only XLA's FLOP count per config (no timing)"
     )
+    p.add_argument("--no-flops", action="store_true", help="skip the FLOP count (A/B runs)")
     p.add_argument("--trace", default=None, help="write a Perfetto trace of the first config here")
     p.add_argument("--out", default=None)
     args = p.parse_args()
@@ -269,8 +271,9 @@ def main() -> None:
             print(f"trace failed: {type(e).__name__}: {e}", file=sys.stderr)
     for n in args.envs:
         for name in args.configs:
-            for r in count_flops(name, n, parts=args.parts or args.flops_only):
-                common.emit(r, args.out)
+            if not args.no_flops:
+                for r in count_flops(name, n, parts=args.parts or args.flops_only):
+                    common.emit(r, args.out)
             if args.flops_only:
                 continue
             for precision in args.precisions:

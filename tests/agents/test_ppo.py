@@ -38,6 +38,7 @@ def _minibatch(tiny, actor, key, batch=32, log_prob_shift=0.1):
         advantage=jax.random.normal(key_adv, (batch,)),
         target=info.value + 1.0,
         ref_topk=jax.jit(net.policy)(params, obs, info.gate_noise).topk_mask,
+        hist_latent=jax.jit(net.history_latent)(params, obs),
     )
 
 
@@ -135,7 +136,7 @@ def test_ppo_loss_gradient_matches_finite_differences(tiny):
         # lies in [0.905, 1.105]: at least 0.09 away from the clip edges 0.8 and 1.2.
         shift = jax.random.uniform(jax.random.PRNGKey(2), mb.log_prob.shape, jnp.float64, -0.1, 0.1)
         log_prob = jax.jit(net.policy)(params, mb.obs, mb.gate_noise).log_prob(mb.action)
-        mb = mb.replace(log_prob=log_prob - shift)
+        mb = mb.replace(log_prob=log_prob - shift, hist_latent=net.history_latent(params, mb.obs))
         trainable = {"actor": params["actor"], "critic": params["critic"]}
 
         @jax.jit
@@ -258,10 +259,54 @@ def test_history_loss_is_reported_on_iterations_without_dagger(tiny):
         net, state, batch, jax.random.PRNGKey(17), cfg
     )
     obs = batch.obs.reshape((-1, batch.obs.shape[-1]))
-    want = losses.history_loss(state.params["history_encoder"], net, state.params, obs)
+    z_priv = net.priv_latent(state.params, obs)
+    want = losses.history_loss(state.params["history_encoder"], net, state.params, obs, z_priv)
     assert float(want) > 0.0
     np.testing.assert_allclose(metrics["history_loss"], want, rtol=1e-5)
     assert float(metrics["dagger"]) == 0.0
+
+
+def test_dagger_update_follows_the_ppo_update(tiny):
+    """As in Extreme Parkour, the DAgger update comes after the PPO update: the PPO steps are
+    the same with or without it, and the history encoder then steps towards the priv latent of
+    the updated actor."""
+    net = tiny.canonical("mlp")
+    cfgs = [ppo.PPOConfig(num_epochs=1, num_minibatches=1, dagger_every=d) for d in (1, 2)]
+    state = ppo.init_agent(net, jax.random.PRNGKey(18), cfgs[0])
+    state = state.replace(num_updates=jnp.ones((), jnp.int32))  # DAgger under 1, not under 2
+    batch = _rollout(tiny, net, state.params, jax.random.PRNGKey(19))
+    update = jax.jit(ppo.update, static_argnums=(0, 4))
+    (with_dagger, m1), (without, m2) = (
+        update(net, state, batch, jax.random.PRNGKey(20), c) for c in cfgs
+    )
+    assert float(m1["dagger"]) == 1.0 and float(m2["dagger"]) == 0.0
+    for part in ("actor", "critic", "estimator"):
+        jax.tree.map(np.testing.assert_array_equal, with_dagger.params[part], without.params[part])
+    jax.tree.map(
+        np.testing.assert_array_equal,
+        without.params["history_encoder"],
+        state.params["history_encoder"],
+    )
+
+    # One DAgger step on the whole batch (one minibatch: a permutation, the loss a mean).
+    obs = batch.obs.reshape((-1, batch.obs.shape[-1]))
+    z_priv = net.priv_latent(without.params, obs)
+    loss, grads = jax.value_and_grad(losses.history_loss)(
+        state.params["history_encoder"], net, without.params, obs, z_priv
+    )
+    want, _ = ppo._apply(
+        ppo._optimizer(cfgs[0]),
+        grads,
+        state.history_opt_state,
+        state.params["history_encoder"],
+        cfgs[0].history_learning_rate,
+    )
+    jax.tree.map(
+        functools.partial(np.testing.assert_allclose, rtol=1e-5, atol=1e-7),
+        with_dagger.params["history_encoder"],
+        want,
+    )
+    np.testing.assert_allclose(m1["history_loss"], loss, rtol=1e-5)
 
 
 def test_adaptive_rate_shrinks_when_kl_exceeds_target(tiny):
