@@ -213,5 +213,8 @@ def test_a_contact_cap_above_the_active_count_changes_nothing(compiled_env):
     for e in (env, capped):
         b, b_now, b_active = settle(e)
         np.testing.assert_array_equal(a_active, b_active)
-        np.testing.assert_allclose(a.qpos, b.qpos, atol=1e-4)
+        # Summation orders differ with the slot count (and XLA's CPU reductions with the
+        # machine's vector width): 1.9e-4 was seen on an AMD EPYC after the 0.5 s settle. A
+        # dropped active contact would move the robot by centimetres.
+        np.testing.assert_allclose(a.qpos, b.qpos, atol=1e-3)
         np.testing.assert_array_equal(a_now, b_now)
