@@ -233,13 +233,10 @@ def _minibatch_step(networks, cfg, priv_reg, state, xs):
 
 
 def _minibatch_rows(key: jax.Array, num_samples: int, cfg: PPOConfig) -> jax.Array:
-    """[epochs, minibatches, size] sample indices: one permutation per epoch."""
-
-    def epoch_rows(k):
-        perm = jax.random.permutation(k, num_samples)
-        return perm.reshape((cfg.num_minibatches, num_samples // cfg.num_minibatches))
-
-    return jax.vmap(epoch_rows)(jax.random.split(key, cfg.num_epochs))
+    """[epochs * minibatches, size] sample indices, step by step: one permutation per epoch."""
+    keys = jax.random.split(key, cfg.num_epochs)
+    perms = jax.vmap(lambda k: jax.random.permutation(k, num_samples))(keys)
+    return perms.reshape((cfg.num_epochs * cfg.num_minibatches, -1))
 
 
 def _dagger_update(networks, cfg, state, obs, key):
@@ -261,7 +258,6 @@ def _dagger_update(networks, cfg, state, obs, key):
         return (history, opt), loss
 
     rows = _minibatch_rows(key, obs.shape[0], cfg)
-    rows = rows.reshape((-1, rows.shape[-1]))
     carry = (params["history_encoder"], state.history_opt_state)
     (history, opt), loss = jax.lax.scan(step, carry, rows)
     return history, opt, jnp.mean(loss).astype(jnp.float32)
@@ -348,7 +344,6 @@ def update(
         raise ValueError(
             f"T*B = {num_samples} must be divisible by num_minibatches = {cfg.num_minibatches}"
         )
-    minibatch_size = num_samples // cfg.num_minibatches
     data, ref = _flatten_batch(networks, agent_state.params, batch, cfg)
     priv_reg = losses.priv_reg_weight(agent_state.num_updates, cfg)
     do_dagger = use_history_latent(agent_state.num_updates, cfg)
@@ -364,7 +359,6 @@ def update(
     # written, then sliced (and copied again) minibatch by minibatch.
     key_rows, key_steps = jax.random.split(key_ppo)
     rows = _minibatch_rows(key_rows, num_samples, cfg)
-    rows = rows.reshape((-1, minibatch_size))
     keys = jax.random.split(key_steps, rows.shape[0])
     state, metrics = jax.lax.scan(step, agent_state, (rows, keys))
     metrics = {k: jnp.mean(v) for k, v in metrics.items()}
