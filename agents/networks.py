@@ -67,23 +67,31 @@ def activation_dtype(cfg: NetworkConfig) -> Any:
     return jnp.bfloat16 if cfg.activation_dtype == "bfloat16" else None
 
 
-def _at_least_float32(x: Any) -> Any:
-    """bfloat16 (or float16) arrays as float32; other values unchanged."""
-    narrow = isinstance(x, jax.Array) and x.dtype in (jnp.bfloat16, jnp.float16)
-    return x.astype(jnp.float32) if narrow else x
+def _output_dtype(dtype: Any) -> Any:
+    """A network's output layer computes in float32 under bf16 activations. bf16 keeps 8
+    significant bits: a value near 1.6 (a mean step reward of 0.016, as in the H100/H200 runs,
+    over gamma = 0.99's horizon) rounds by up to 0.004, a quarter of that reward, and an action
+    mean, a gate logit or a latent would be rounded alike. These layers are narrow, so float32
+    costs little there."""
+    return None if dtype is None else jnp.float32
 
 
 class _MLP(nn.Module):
-    """Dense stack with ELU between layers; ``final`` is 'none', 'elu' or 'tanh'."""
+    """Dense stack with ELU between layers; ``final`` is 'none', 'elu' or 'tanh'. The last
+    layer computes in float32 under bf16 activations unless ``hidden_out`` (its output feeds
+    more layers of the same network)."""
 
     features: tuple[int, ...]
     final: str = "none"
     dtype: Any = None
+    hidden_out: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
+        last = len(self.features) - 1
         for i, size in enumerate(self.features):
-            x = nn.Dense(size, kernel_init=_kernel_init, dtype=self.dtype, name=f"dense_{i}")(x)
+            dtype = self.dtype if i < last or self.hidden_out else _output_dtype(self.dtype)
+            x = nn.Dense(size, kernel_init=_kernel_init, dtype=dtype, name=f"dense_{i}")(x)
             if i < len(self.features) - 1 or self.final == "elu":
                 x = elu(x)
             elif self.final == "tanh":
@@ -102,12 +110,13 @@ class _Gate(nn.Module):
 
     @nn.compact
     def __call__(self, x: jax.Array) -> tuple[jax.Array, jax.Array]:
-        h = _MLP(self.hidden, final="elu", dtype=self.dtype, name="hidden")(x)
+        h = _MLP(self.hidden, final="elu", dtype=self.dtype, hidden_out=True, name="hidden")(x)
         zeros = nn.initializers.zeros
-        head = functools.partial(nn.Dense, self.num_experts, kernel_init=zeros, dtype=self.dtype)
-        logits = _at_least_float32(head(name="logits")(h))  # top-k and softmax in float32
+        dtype = _output_dtype(self.dtype)  # the logits, top-k and softmax in float32
+        head = functools.partial(nn.Dense, self.num_experts, kernel_init=zeros, dtype=dtype)
+        logits = head(name="logits")(h)
         if self.noise == "linear":
-            raw = _at_least_float32(head(name="noise")(h))
+            raw = head(name="noise")(h)
         elif self.noise == "param":
             raw = jnp.broadcast_to(self.param("noise", zeros, (self.num_experts,)), logits.shape)
         else:
@@ -249,7 +258,10 @@ class _HistoryEncoder(nn.Module):
         h = elu(conv(self.channels[0], (4,), (2,), name="conv_0")(h))  # length (L - 4) // 2 + 1
         h = elu(conv(self.channels[1], (2,), (1,), name="conv_1")(h))  # one shorter
         h = h.reshape(obs.shape[:-1] + (-1,))
-        return elu(dense(self.latent_size, name="out")(h))
+        out = nn.Dense(
+            self.latent_size, kernel_init=_kernel_init, dtype=_output_dtype(self.dtype), name="out"
+        )
+        return elu(out(h))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -326,11 +338,8 @@ def make_networks(cfg: NetworkConfig, layout: ObsLayout, action_size: int = 12) 
         return jax.default_matmul_precision(cfg.matmul_precision)
 
     def apply(module, module_params, *args, **kwargs):
-        with precision():
-            out = module.apply({"params": module_params}, *args, **kwargs)
-        # Outputs are float32 whatever the activations (the gate casts its logits itself, as
-        # top-k and softmax run inside the module).
-        return jax.tree.map(_at_least_float32, out)
+        with precision():  # outputs are float32 whatever the activations (_output_dtype)
+            return module.apply({"params": module_params}, *args, **kwargs)
 
     def policy(params, obs, gate_noise=None, *, latent=None, priv_explicit=None):
         return apply(actor, params["actor"], obs, gate_noise, latent, priv_explicit)

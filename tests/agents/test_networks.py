@@ -168,10 +168,11 @@ def test_matmul_precision_reaches_every_dot_forward_and_backward(tiny, actor):
 
 
 @pytest.mark.parametrize("actor", ["mlp", "moe"])
-def test_bfloat16_activations_reach_every_layer_and_outputs_stay_float32(tiny, actor):
-    """activation_dtype="bfloat16": every matmul and convolution, forward and backward,
-    yields bf16; the networks' outputs and the params' gradients are float32, and close to the
-    float32 networks' on the same params."""
+def test_bfloat16_activations_reach_hidden_layers_and_output_layers_stay_float32(tiny, actor):
+    """activation_dtype="bfloat16": the hidden layers' matmuls and convolutions, forward and
+    backward, yield bf16 and the output layers' float32. So the networks' outputs are float32
+    and not rounded to bf16 (most values lie off its grid); they and the params' gradients
+    are close to the float32 networks' on the same params."""
     ref = tiny.canonical(actor)
     bf16 = tiny.variant(actor, activation_dtype="bfloat16")
     params = tiny.params(actor)
@@ -188,12 +189,30 @@ def test_bfloat16_activations_reach_every_layer_and_outputs_stay_float32(tiny, a
     def loss(net, p):
         return sum(jnp.mean(x) for x in outputs(net, p))
 
-    text = str(jax.make_jaxpr(jax.grad(functools.partial(loss, bf16)))(params))
-    lines = [ln.strip() for ln in text.splitlines() if re.search(r"= (dot|conv)_general", ln)]
-    assert lines and all(re.match(r"\w+:bf16\[", ln) for ln in lines), lines
+    def dot_dtypes(fn, *args):  # the result dtype of each matmul and convolution, in order
+        text = str(jax.make_jaxpr(fn)(*args))
+        lines = [ln.strip() for ln in text.splitlines() if re.search(r"= (dot|conv)_general", ln)]
+        return [re.match(r"\w+:(\w+)\[", ln).group(1) for ln in lines]
+
+    # Forward, each tiny net has one hidden layer (the history encoder three) and its output
+    # layer; the MoE gate's hidden layer feeds two heads (logits, noise).
+    pair = ["bf16", "f32"]
+    actor = pair * 3 if actor == "mlp" else pair * 2 + ["bf16", "f32", "f32"] + pair
+    assert dot_dtypes(bf16.policy, params, obs, noise) == actor
+    assert dot_dtypes(bf16.value, params, obs) == pair
+    assert dot_dtypes(bf16.estimate, params, proprio) == pair
+    assert dot_dtypes(bf16.history_latent, params, obs) == ["bf16"] * 3 + ["f32"]
+    backward = dot_dtypes(jax.grad(functools.partial(loss, bf16)), params)
+    assert set(backward) == {"bf16", "f32"}, backward
     for got, want in zip(outputs(bf16, params), outputs(ref, params), strict=True):
         assert got.dtype == jnp.float32
         np.testing.assert_allclose(got, want, rtol=3e-2, atol=3e-2)
+    # (the gate's logit heads start at zero, so their outputs say nothing here)
+    heads = (bf16.policy(params, obs, noise).loc, bf16.value(params, obs),
+             bf16.estimate(params, proprio), bf16.history_latent(params, obs))  # fmt: skip
+    for got in heads:
+        on_grid = got == got.astype(jnp.bfloat16).astype(jnp.float32)
+        assert float(jnp.mean(on_grid)) < 0.5, got
     grads = jax.grad(functools.partial(loss, bf16))(params)
     want = jax.grad(functools.partial(loss, ref))(params)
     for g, w in zip(jax.tree.leaves(grads), jax.tree.leaves(want), strict=True):
