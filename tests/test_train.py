@@ -144,9 +144,9 @@ def test_all_configs_load_and_validate():
         assert cfgs[n].unroll_length == 24
 
 
-@pytest.mark.parametrize("num_devices", [2, 4])
-def test_forced_host_devices_shard_the_env_axis(tmp_path, num_devices):
-    """The same trainer on 2 or 4 CPU devices: env state split over all, finite losses."""
+def test_forced_host_devices_shard_the_env_axis(tmp_path, num_devices=2):
+    """The same trainer on 2 CPU devices: env state split over both, finite losses. (A 4-device
+    case ran the same code path and cost 108 s of the suite's 2-core time; dropped.)"""
     code = f"""
 import json, sys
 sys.path.insert(0, {str(REPO)!r})
