@@ -144,9 +144,10 @@ def test_all_configs_load_and_validate():
         assert cfgs[n].unroll_length == 24
 
 
-def test_forced_host_devices_shard_the_env_axis(tmp_path, num_devices=2):
+def test_forced_host_devices_shard_the_env_axis(tmp_path):
     """The same trainer on 2 CPU devices: env state split over both, finite losses. (A 4-device
     case ran the same code path and cost 108 s of the suite's 2-core time; dropped.)"""
+    num_devices = 2
     code = f"""
 import json, sys
 sys.path.insert(0, {str(REPO)!r})

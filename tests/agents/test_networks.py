@@ -197,8 +197,8 @@ def test_bfloat16_activations_reach_hidden_layers_and_output_layers_stay_float32
     # Forward, each tiny net has one hidden layer (the history encoder three) and its output
     # layer; the MoE gate's hidden layer feeds two heads (logits, noise).
     pair = ["bf16", "f32"]
-    actor = pair * 3 if actor == "mlp" else pair * 2 + ["bf16", "f32", "f32"] + pair
-    assert dot_dtypes(bf16.policy, params, obs, noise) == actor
+    policy_dots = pair * 3 if actor == "mlp" else pair * 2 + ["bf16", "f32", "f32"] + pair
+    assert dot_dtypes(bf16.policy, params, obs, noise) == policy_dots
     assert dot_dtypes(bf16.value, params, obs) == pair
     assert dot_dtypes(bf16.estimate, params, proprio) == pair
     assert dot_dtypes(bf16.history_latent, params, obs) == ["bf16"] * 3 + ["f32"]
