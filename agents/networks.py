@@ -92,7 +92,7 @@ class _MLP(nn.Module):
         for i, size in enumerate(self.features):
             dtype = self.dtype if i < last or self.hidden_out else _output_dtype(self.dtype)
             x = nn.Dense(size, kernel_init=_kernel_init, dtype=dtype, name=f"dense_{i}")(x)
-            if i < len(self.features) - 1 or self.final == "elu":
+            if i < last or self.final == "elu":
                 x = elu(x)
             elif self.final == "tanh":
                 x = jnp.tanh(x)
@@ -258,10 +258,7 @@ class _HistoryEncoder(nn.Module):
         h = elu(conv(self.channels[0], (4,), (2,), name="conv_0")(h))  # length (L - 4) // 2 + 1
         h = elu(conv(self.channels[1], (2,), (1,), name="conv_1")(h))  # one shorter
         h = h.reshape(obs.shape[:-1] + (-1,))
-        out = nn.Dense(
-            self.latent_size, kernel_init=_kernel_init, dtype=_output_dtype(self.dtype), name="out"
-        )
-        return elu(out(h))
+        return elu(dense(self.latent_size, dtype=_output_dtype(self.dtype), name="out")(h))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
