@@ -1,11 +1,34 @@
-"""Shared fixtures: one tiny A1 parkour env compiled once per test session."""
+"""Shared fixtures: one tiny A1 parkour env compiled once per test session.
 
+Speed knobs for a suite that is compile-bound on a 2-core CPU, each only where the environment
+does not set it already, and inherited by the subprocesses and notebook kernels of the tests:
+- XLA_FLAGS: the CPU backend's LLVM optimisation off (FAST_XLA_CPU). It changes no float
+  semantics (XLA CPU keeps fast-math off either way); it shortens compiles more than it slows
+  the tiny runs.
+- JAX_COMPILATION_CACHE_DIR: a persistent compilation cache in a fresh temporary directory,
+  removed at exit, so tests and subprocesses that compile the same program (the trainer's
+  chunk for one config, say) compile it once a session. Traces still count: ``_cache_size``
+  checks of compile-once are unaffected.
+"""
+
+import atexit
 import dataclasses
+import os
+import shutil
+import tempfile
 
-import jax
-import pytest
+FAST_XLA_CPU = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+os.environ.setdefault("XLA_FLAGS", FAST_XLA_CPU)
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="mjx_parkour_jax_cache_")
+    atexit.register(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], True)
 
-from envs import parkour_env, terrain, wrappers
+import jax  # noqa: E402  (after the environment above)
+import pytest  # noqa: E402
+
+from envs import parkour_env, terrain, wrappers  # noqa: E402
+
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 
 NUM_ENVS = 5
 

@@ -5,9 +5,8 @@ into one temporary MJX_PARKOUR_WORKDIR shared by the three (notebook 03 evaluate
 checkpoint when it finds one, else trains its own). A failing cell fails the test with the
 cell's traceback. The committed notebooks must have their outputs cleared.
 
-Speed knobs for the kernels, each only when not already set in the environment: XLA CPU
-backend optimisation off (the tiny runs are compile-bound; this roughly halves compile time)
-and a persistent compilation cache shared by the notebooks. NOTEBOOK_CELL_TIMEOUT_S sets the
+The kernels inherit tests/conftest.py's speed knobs (XLA CPU backend optimisation off, the
+session's persistent compilation cache). NOTEBOOK_CELL_TIMEOUT_S sets the
 per-cell timeout (default 600 s); NOTEBOOK_EXECUTED_DIR, if set, receives the executed
 notebooks (outputs included), e.g. as CI artifacts.
 """
@@ -26,7 +25,6 @@ nbclient = pytest.importorskip("nbclient")
 REPO = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((REPO / "notebooks").glob("*.ipynb"))
 CELL_TIMEOUT_S = int(os.environ.get("NOTEBOOK_CELL_TIMEOUT_S", "600"))
-FAST_XLA_CPU = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
 
 
 @pytest.fixture(scope="module")
@@ -36,14 +34,11 @@ def workdir(tmp_path_factory) -> Path:
 
 @pytest.fixture
 def kernel_env(workdir, monkeypatch):
-    """Environment the kernel inherits: tiny settings, the shared workdir, fast CPU compiles."""
+    """Environment the kernel inherits: tiny settings, the shared workdir, the CPU."""
     monkeypatch.setenv("MJX_PARKOUR_TINY", "1")
     monkeypatch.setenv("MJX_PARKOUR_WORKDIR", str(workdir))
     monkeypatch.delenv("MJX_PARKOUR_CHECKPOINT", raising=False)
     monkeypatch.setenv("JAX_PLATFORMS", os.environ.get("JAX_PLATFORMS", "cpu"))
-    monkeypatch.setenv("XLA_FLAGS", os.environ.get("XLA_FLAGS", FAST_XLA_CPU))
-    cache = os.environ.get("JAX_COMPILATION_CACHE_DIR", str(workdir / "jax_cache"))
-    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", cache)
     return workdir
 
 

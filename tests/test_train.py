@@ -169,7 +169,8 @@ print(json.dumps({{"devices": len(leaf.sharding.device_set), "shape": list(leaf.
 """
     env = dict(
         os.environ,
-        XLA_FLAGS=f"--xla_force_host_platform_device_count={num_devices}",
+        XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} "
+        f"--xla_force_host_platform_device_count={num_devices}",
         JAX_PLATFORMS="cpu",
     )
     out = subprocess.run(
