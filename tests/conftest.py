@@ -2,9 +2,9 @@
 
 Speed knobs for a suite that is compile-bound on a 2-core CPU, each only where the environment
 does not set it already, and inherited by the subprocesses and notebook kernels of the tests:
-- XLA_FLAGS: the CPU backend's LLVM optimisation off (FAST_XLA_CPU). It changes no float
-  semantics (XLA CPU keeps fast-math off either way); it shortens compiles more than it slows
-  the tiny runs.
+- XLA_FLAGS: the CPU backend's LLVM optimisation off (FAST_XLA_CPU). It shortens compiles
+  more than it slows the tiny runs. Fast-math stays off (XLA's CPU default), and every
+  bitwise check compares two runs under the same flags.
 - JAX_COMPILATION_CACHE_DIR: a persistent compilation cache in a fresh temporary directory,
   removed at exit, so tests and subprocesses that compile the same program (the trainer's
   chunk for one config, say) compile it once a session. Traces still count: ``_cache_size``
