@@ -365,16 +365,9 @@ def parse_kv(argv: Sequence[str], keys: dict[str, type]) -> dict[str, Any]:
     return args
 
 
-def setup_cli_logging() -> None:
-    """Our progress lines only: the root may already have a handler (importing orbax adds one),
-    and INFO there would let orbax's own chatter through."""
-    logging.basicConfig(level=logging.WARNING, format="%(message)s")
-    logging.getLogger("mjx_parkour").setLevel(logging.INFO)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI entry point; returns the exit code (2 for bad arguments or checkpoints)."""
-    setup_cli_logging()
+    train.setup_cli_logging()
     argv = sys.argv[1:] if argv is None else list(argv)
     if any(a in ("-h", "--help") for a in argv):
         print(__doc__)

@@ -36,7 +36,7 @@ import mujoco
 import numpy as np
 
 from envs import a1, terrain
-from mjx_parkour import evaluate
+from mjx_parkour import evaluate, train
 from mjx_parkour.course import Course, Outcome
 from mjx_parkour.course_picture import course_png, robot_colors  # render.course_png: notebooks
 
@@ -297,7 +297,7 @@ def parse_args(argv: Sequence[str]) -> dict[str, Any]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI entry point; returns the exit code (2 for bad arguments, checkpoints or no GL)."""
-    evaluate.setup_cli_logging()
+    train.setup_cli_logging()
     argv = sys.argv[1:] if argv is None else list(argv)
     if any(a in ("-h", "--help") for a in argv):
         print(__doc__)

@@ -247,9 +247,16 @@ def train(
     return carry
 
 
+def setup_cli_logging() -> None:
+    """Our own progress lines on the terminal, and only other libraries' warnings: the root logger
+    at WARNING (at INFO, orbax logs some fifty lines per checkpoint), ``mjx_parkour`` at INFO.
+    force: importing orbax installs a root handler, which would make basicConfig a no-op."""
+    logging.basicConfig(level=logging.WARNING, format="%(message)s", force=True)
+    logging.getLogger("mjx_parkour").setLevel(logging.INFO)
+
+
 def main(argv: list[str] | None = None) -> int:
-    # force: importing orbax installs a root handler, which would make basicConfig a no-op.
-    logging.basicConfig(level=logging.INFO, format="%(message)s", force=True)
+    setup_cli_logging()
     argv = sys.argv[1:] if argv is None else argv
     if any(a in ("-h", "--help") for a in argv):
         print(__doc__)

@@ -11,6 +11,8 @@ import pytest
 
 from mjx_parkour import metrics, plot
 
+REPO = Path(__file__).resolve().parents[1]
+
 
 def _fake_run(run_dir: Path, name: str | None, scale: float, iterations: int = 5) -> None:
     sink = metrics.JsonlSink(run_dir / plot.METRICS_FILE)
@@ -117,3 +119,25 @@ def test_plot_cli_missing_run_dir_exits_2(tmp_path: Path):
         )
         assert result.returncode == 2
         assert message in result.stderr and str(tmp_path / bad) in result.stderr
+
+
+def test_cli_logging_shows_our_info_lines_and_only_warnings_of_other_libraries():
+    """The CLIs' terminal: orbax logs (through absl) some fifty INFO lines per checkpoint, and
+    the root handler it installs on import must not let them through; our progress lines pass."""
+    code = """
+import logging
+from absl import logging as absl_logging
+from mjx_parkour import train  # imports orbax, which installs a root handler
+train.setup_cli_logging()
+absl_logging.info("orbax-style chatter")
+logging.getLogger("jax").info("jax chatter")
+absl_logging.warning("a library warning")
+logging.getLogger("mjx_parkour.train").info("our progress line")
+"""
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=REPO
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    lines = out.stderr.splitlines()
+    assert "our progress line" in lines and "a library warning" in lines  # bare, no prefix
+    assert "chatter" not in out.stderr
