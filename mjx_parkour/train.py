@@ -249,7 +249,8 @@ def train(
 
 def setup_cli_logging() -> None:
     """Our own progress lines on the terminal, and only other libraries' warnings: the root logger
-    at WARNING (at INFO, orbax logs some fifty lines per checkpoint), ``mjx_parkour`` at INFO.
+    at WARNING (at INFO, orbax printed 96 lines around the smoke run's two checkpoints),
+    ``mjx_parkour`` at INFO.
     force: importing orbax installs a root handler, which would make basicConfig a no-op."""
     logging.basicConfig(level=logging.WARNING, format="%(message)s", force=True)
     logging.getLogger("mjx_parkour").setLevel(logging.INFO)

@@ -122,8 +122,9 @@ def test_plot_cli_missing_run_dir_exits_2(tmp_path: Path):
 
 
 def test_cli_logging_shows_our_info_lines_and_only_warnings_of_other_libraries():
-    """The CLIs' terminal: orbax logs (through absl) some fifty INFO lines per checkpoint, and
-    the root handler it installs on import must not let them through; our progress lines pass."""
+    """The CLIs' terminal: orbax logs INFO lines through absl (96 around the smoke run's two
+    checkpoints), and the root handler it installs on import must not let them through; our
+    progress lines pass."""
     code = """
 import logging
 from absl import logging as absl_logging
