@@ -1,4 +1,4 @@
-"""Tests for mjx_parkour.metrics sinks and the mjx_parkour.plot CLI."""
+"""Tests for mjx_parkour.metrics sinks, the mjx_parkour.plot CLI and the CLIs' terminal logging."""
 
 import io
 import json
