@@ -115,7 +115,7 @@ def test_plot_cli_missing_run_dir_exits_2(tmp_path: Path):
             [sys.executable, "-m", "mjx_parkour.plot", str(tmp_path / bad)],
             capture_output=True,
             text=True,
-            cwd=Path(__file__).resolve().parents[1],
+            cwd=REPO,
         )
         assert result.returncode == 2
         assert message in result.stderr and str(tmp_path / bad) in result.stderr
