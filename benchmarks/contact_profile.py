@@ -1,8 +1,8 @@
 """Contacts per geom-heightfield pair in the A1 parkour env: what the solver is given.
 
-MJX gives every sphere-heightfield pair 4 contact slots, every step, whether touching or not.
+MJX gives every geom-heightfield pair 4 contact slots, every step, whether touching or not.
 This script rolls the env out (random actions, or a checkpoint's deterministic policy) and
-counts, after each control step, per pair class (foot, trunk sphere): how often the pair
+counts, after each control step, per pair class (foot, trunk, thigh, calf): how often the pair
 touches, how many of its 4 slots are then active (dist < 0), and how many of those are
 distinct points (> 1 mm apart). Counts are physics, not speed: any device gives the same.
 
@@ -21,11 +21,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
+import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from agents import ppo  # noqa: E402
 from benchmarks import common  # noqa: E402
-from envs import parkour_env, wrappers  # noqa: E402
+from envs import a1, parkour_env, wrappers  # noqa: E402
 from mjx_parkour import evaluate, train  # noqa: E402
 
 
@@ -51,10 +52,26 @@ def pair_stats(dist: jax.Array, pos: jax.Array, idx: np.ndarray) -> dict[str, ja
     }
 
 
+def _slot_geoms(env, num_envs: int) -> np.ndarray:
+    """The robot geom of each contact slot [C] (fixed while every slot is kept)."""
+    state = jax.jit(lambda k: wrappers.reset(env, k, num_envs))(jax.random.key(0))
+    state, _ = jax.jit(lambda s: wrappers.step(env, s, jnp.zeros((num_envs, 12))))(state)
+    return np.asarray(state.data._impl.contact.geom)[0].max(axis=1)  # the floor is the lower id
+
+
 def profile(env, num_envs: int, steps: int, policy=None, seed: int = 0) -> dict:
-    trunk = env.penalised_geoms[: env.num_trunk_geoms]
-    classes = {"foot": list(env.foot_geoms), "trunk": list(trunk)}
-    idx = np.stack([np.flatnonzero(env.slot_geoms == g) for c in classes.values() for g in c])
+    geom = lambda names: [env._name(mujoco.mjtObj.mjOBJ_GEOM, n) for n in names]  # noqa: E731
+    classes = {
+        "foot": list(env.foot_geoms),
+        "trunk": list(env.trunk_geoms),
+        "thigh": geom(a1.THIGH_GEOMS),
+        "calf": geom(a1.CALF_GEOMS),
+    }
+    classes = {k: [g for g in v if g >= 0] for k, v in classes.items()}
+    slot_geoms = _slot_geoms(env, num_envs)
+    classes = {k: [g for g in v if np.any(slot_geoms == g)] for k, v in classes.items()}
+    classes = {k: v for k, v in classes.items() if v}  # legs that do not collide have no slots
+    idx = np.stack([np.flatnonzero(slot_geoms == g) for c in classes.values() for g in c])
 
     def body(carry, key):
         state = carry
@@ -97,7 +114,9 @@ def profile(env, num_envs: int, steps: int, policy=None, seed: int = 0) -> dict:
     row["active_contacts_p99"] = float(np.percentile(total, 99))
     row["active_contacts_max"] = int(total.max())
     row["distinct_contacts_max"] = int(distinct.max())
-    row["env_steps_over"] = {str(n): float((total > n).mean()) for n in (4, 6, 8, 12, 16)}
+    row["env_steps_over"] = {
+        str(n): float((total > n).mean()) for n in (4, 6, 8, 12, 16, 20, 24, 32)
+    }
     row["terminations_per_env_step"] = float(out["terminated"].mean())
     return row
 
@@ -135,7 +154,7 @@ def main() -> None:
             num_envs=args.envs,
             steps=args.steps,
             grid=[args.rows, args.cols],
-            sphere_collider=cfg.robot.sphere_collider,
+            terrain_collider=cfg.robot.terrain_collider,
             **row,
         ),
         args.out,

@@ -7,15 +7,8 @@ after warm-up (first call compiles, two more warm up, the next is timed). Prints
   python benchmarks/env_throughput.py --envs 1024 4096 8192 --peer \
       --out benchmarks/results/env_throughput.jsonl
 
-Variants (--variants) change the physics to profile the cost: default, mjx_spheres (MJX's own
-sphere-heightfield collider instead of envs.hfield_contact's triangles), box (URDF trunk box
-instead of four spheres), legs (thigh/calf capsules collide), iter2 (2 Newton iterations, 6 line
-search steps: the default until the H100 rows of commit 9c1d6a2, where the rows named iter1
-measured today's 1 and 5), feet (trunk does not collide: Go1 rough's collision set), trunk_r05
-(trunk spheres of 0.05 m: 3 x 3 terrain cells each instead of 4 x 4), all_slots/max12/max8
-(robot.max_contacts: all 32 contact slots reach the solver, or the 12 or 8 deepest, instead of
-the default 16), physics (the default env's physics substeps alone, so the rest of the step's
-cost shows as the difference). Only `default` is the env that trains; the others profile it.
+Variants (--variants) change the physics to profile the cost; each is commented in VARIANTS.
+Only `default` is the env that trains; the others profile it.
 """
 
 from __future__ import annotations
@@ -37,15 +30,15 @@ from benchmarks import common  # noqa: E402
 from envs import a1, parkour_env, terrain, wrappers  # noqa: E402
 
 VARIANTS = {
-    "default": {},
-    "mjx_spheres": {"sphere_collider": "mjx"},  # MJX's prism-by-prism sphere-hfield test
-    "box": {"trunk_shape": "box"},
-    "legs": {"leg_collisions": True},
+    "default": {},  # the original's collision set: trunk box, leg boxes, foot spheres
+    "feet_trunk": a1.FEET_AND_TRUNK,  # the robot of earlier runs: feet and four trunk spheres
+    "no_legs": {"leg_collisions": False},  # trunk box and feet
+    "trunk_spheres": {"trunk_shape": "spheres"},  # leg boxes, feet, four trunk spheres
+    "feet": {**a1.FEET_AND_TRUNK, "trunk_collisions": False},  # feet alone, as Playground's Go1
+    "mjx_collider": {"terrain_collider": "mjx"},  # MJX's prism-by-prism tests
     "iter2": {"solver_iterations": 2, "ls_iterations": 6},
-    "feet": {"trunk_collisions": False},
-    "trunk_r05": {"trunk_sphere_radius": 0.05},  # 3 x 3 terrain cells per trunk sphere, not 4 x 4
-    "all_slots": {"max_contacts": 0},  # all 32 slots go to the solver, not the 16 deepest
-    "max12": {"max_contacts": 12},
+    "all_slots": {"max_contacts": 0},  # every slot goes to the solver, not the deepest few
+    "max24": {"max_contacts": 24},
     "max8": {"max_contacts": 8},
     "physics": {},  # the default model's PD + mjx.step substeps alone: no obs, reward, reset
 }

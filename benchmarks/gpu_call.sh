@@ -38,7 +38,7 @@ quiet() { grep -v -i "import warp\|mujoco_warp"; }
 has() { [[ " ${PHASES:-env tt} " == *" $1 "* ]]; }
 if has env; then
   timeout ${ENV_S:-240} python3 benchmarks/env_throughput.py --envs ${ENV_SIZES:-8192} ${PEER---peer} \
-      --variants default ${VARIANTS-all_slots max8 feet iter2 mjx_spheres physics trunk_r05 box legs} \
+      --variants default ${VARIANTS-feet_trunk no_legs trunk_spheres feet all_slots max24 physics} \
       --out $OUT/env_throughput.jsonl 2>&1 | quiet > /tmp/env.log
 fi
 if has tt; then

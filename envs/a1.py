@@ -1,8 +1,10 @@
 """Unitree A1 constants and an MJCF written from the robot's physical parameters.
 
 Masses, inertias, joint origins, axes and limits come from Extreme Parkour's a1.urdf
-(shared/reference/extreme_parkour.md §2). Collision geometry is primitive only: a trunk box,
-four foot spheres and, optionally, thigh and calf capsules.
+(shared/reference/extreme_parkour.md §2). Collision geometry is the original's (§2.3): a trunk
+box, a box on each thigh and calf, four foot spheres, no self-collision. The cheaper
+feet-and-trunk robot of earlier runs (four trunk spheres, legs that pass through the terrain)
+stays available as ``FEET_AND_TRUNK``.
 
 The legs are listed FR, FL, RR, RL in the MJCF, which is the Unitree hardware (policy) order, so
 MuJoCo's joint order equals the policy order and no permutation is needed anywhere. Everything
@@ -19,8 +21,8 @@ LEGS = ("FR", "FL", "RR", "RL")
 JOINT_NAMES = tuple(f"{leg}_{part}_joint" for leg in LEGS for part in ("hip", "thigh", "calf"))
 FOOT_GEOMS = tuple(f"{leg}_foot" for leg in LEGS)
 TRUNK_GEOM = "trunk"
-# The trunk box as four spheres of its half-height: box-heightfield collisions (SAT against
-# 2 x 10 x 10 prisms) made the whole physics step about 30x slower in MJX-JAX on CPU.
+# The feet-and-trunk variant's trunk: four spheres of the box's half-height, which leave the
+# middle of the belly (x from 0.024 to 0.176 m) open.
 TRUNK_SPHERES = tuple(
     (f"trunk_{i}", (x, y, 0.0))
     for i, (x, y) in enumerate([(-0.033, -0.04), (-0.033, 0.04), (0.233, -0.04), (0.233, 0.04)])
@@ -28,6 +30,9 @@ TRUNK_SPHERES = tuple(
 TRUNK_SPHERE_RADIUS = 0.057
 THIGH_GEOMS = tuple(f"{leg}_thigh" for leg in LEGS)
 CALF_GEOMS = tuple(f"{leg}_calf" for leg in LEGS)
+# Leg boxes of the URDF in the link frame (half sizes x, y, z), centred 0.1 m down the link.
+THIGH_HALF_SIZE = (0.017, 0.01225, 0.1)
+CALF_HALF_SIZE = (0.008, 0.008, 0.1)
 FLOOR_GEOM = "floor"
 TRUNK_BODY = "trunk"
 
@@ -52,29 +57,24 @@ class RobotConfig:
 
     Attributes:
         sim_dt: physics step in seconds.
-        trunk_shape: "spheres" (four spheres spanning the URDF box, the fast default) or
-            "box" (the URDF's 0.38 x 0.194 x 0.114 m box).
-        leg_collisions: add thigh and calf capsules that collide with the terrain (they cost
-            50 prisms per capsule-hfield pair in MJX; the feet always collide).
+        trunk_shape: "box" (the URDF's 0.38 x 0.194 x 0.114 m box, the default) or "spheres"
+            (four spheres of its half-height, the feet-and-trunk variant).
+        leg_collisions: the thigh and calf boxes collide with the terrain (the default); off,
+            the legs pass through it and only feet and trunk collide.
         trunk_collisions: the trunk collides with the terrain (off only to profile the cost:
             Playground's Go1 rough collides with its feet alone).
-        trunk_sphere_radius: radius of the four trunk spheres (the box's half-height). MJX
-            collides a sphere with a (ceil(2 r / 0.05) + 1)^2 cell subgrid of the terrain:
-            4 x 4 cells (32 triangles or prisms) at 0.057 m, 3 x 3 (18) at <= 0.05 m.
-        sphere_collider: how spheres (feet, trunk) collide with the terrain: "triangles"
-            (envs.hfield_contact: each sphere against the surface's triangles, the default)
-            or "mjx" (MJX's own prism-by-prism test, kept to compare against).
+        trunk_sphere_radius: radius of the four trunk spheres of trunk_shape="spheres".
+        terrain_collider: how the robot's spheres and boxes collide with the terrain:
+            "triangles" (envs.hfield_contact: spheres against the surface's triangles, boxes by
+            points on their edges and terrain samples inside them, the default) or "mjx"
+            (MJX's own prism-by-prism tests, kept to compare against).
         max_contacts: keep at most this many robot-terrain contacts per physics step, the
-            deepest ones (MJX's max_contact_points; 0 keeps every slot: 4 per sphere-terrain
-            pair, 32 with the trunk spheres). The solver's cost grows with the slots, and most
-            are inactive: benchmarks/contact_profile.py found at most 13 of the 32 active
-            under a trained policy and 14 under random actions (results/contact_profile.jsonl),
-            so the default 16 drops none it saw.
+            deepest ones (MJX's max_contact_points; 0 keeps every slot, 4 per geom-terrain
+            pair). The solver's cost grows with the slots, and most are inactive:
+            benchmarks/contact_profile.py counts the active ones (results/contact_profile.jsonl).
         solver_iterations, ls_iterations: Newton solver budget per physics step; the default
-            1 and 5 are Playground's Go1 budget. Under vmap the solver loop runs until the
-            slowest env converges, so on an H100 2 iterations ran 1.46x slower than 1
-            (results/env_throughput.jsonl), for a smaller drift from an 8-iteration solve
-            (results/solver_check.jsonl).
+            1 and 5 are Playground's Go1 budget (results/solver_check.jsonl: the drift from an
+            8-iteration solve).
         armature: rotor inertia added to each leg joint (0 in the URDF).
         foot_friction: the feet's tangential friction with DR off. A contact takes the
             terrain's friction (the floor has priority), so the env gives the terrain the
@@ -83,11 +83,11 @@ class RobotConfig:
     """
 
     sim_dt: float = 0.005
-    trunk_shape: str = "spheres"
-    leg_collisions: bool = False
+    trunk_shape: str = "box"
+    leg_collisions: bool = True
     trunk_collisions: bool = True
     trunk_sphere_radius: float = TRUNK_SPHERE_RADIUS
-    sphere_collider: str = "triangles"
+    terrain_collider: str = "triangles"
     max_contacts: int = 16
     solver_iterations: int = 1
     ls_iterations: int = 5
@@ -105,9 +105,10 @@ class RobotConfig:
             raise ValueError(
                 f"robot.trunk_sphere_radius must be in (0, 0.1] m, got {self.trunk_sphere_radius}"
             )
-        if self.sphere_collider not in ("triangles", "mjx"):
+        if self.terrain_collider not in ("triangles", "mjx"):
             raise ValueError(
-                f"robot.sphere_collider must be 'triangles' or 'mjx', got {self.sphere_collider!r}"
+                "robot.terrain_collider must be 'triangles' or 'mjx', "
+                f"got {self.terrain_collider!r}"
             )
         if self.max_contacts < 0:
             raise ValueError(
@@ -188,12 +189,12 @@ def _leg(leg: str, cfg: RobotConfig) -> str:
         <body name="{leg}_thigh" pos="{_vec(thigh_pos)}">
           {_inertial(thigh)}
           <joint name="{leg}_thigh_joint" axis="0 1 0" range="{_vec(THIGH_RANGE)}"/>
-          <geom name="{leg}_thigh" type="capsule" fromto="0 0 -0.02 0 0 -0.18" size="0.017"
+          <geom name="{leg}_thigh" type="box" pos="0 0 -0.1" size="{_vec(THIGH_HALF_SIZE)}"
                 conaffinity="{leg_aff}"/>
           <body name="{leg}_calf" pos="0 0 -0.2">
             {_inertial(_CALF)}
             <joint name="{leg}_calf_joint" axis="0 1 0" range="{_vec(CALF_RANGE)}"/>
-            <geom name="{leg}_calf" type="capsule" fromto="0 0 -0.02 0 0 -0.17" size="0.01"
+            <geom name="{leg}_calf" type="box" pos="0 0 -0.1" size="{_vec(CALF_HALF_SIZE)}"
                   conaffinity="{leg_aff}"/>
             <body name="{leg}_foot" pos="0 0 -0.2">
               {_inertial(_FOOT)}
@@ -202,6 +203,10 @@ def _leg(leg: str, cfg: RobotConfig) -> str:
           </body>
         </body>
       </body>"""
+
+
+# The robot of earlier runs: feet and four trunk spheres collide, the legs pass through.
+FEET_AND_TRUNK = {"trunk_shape": "spheres", "leg_collisions": False}
 
 
 def trunk_geom_names(cfg: RobotConfig) -> tuple[str, ...]:

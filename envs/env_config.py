@@ -30,9 +30,12 @@ class EnvConfig:
     reach_goal_steps: int = 5
     max_init_level: int = 5
     joint_reset_noise: tuple[float, float] = (0.0, 0.9)
+    joint_reset_clip: bool = False  # clip reset joints to their ranges (the original does not)
+    obs_hold_steps: int = 5  # scandots and delta yaws sampled every this many steps (10 Hz)
     max_tilt_rad: float = 1.5
     fall_height_m: float = -0.25
     curriculum: bool = True
+    promote_on_finish: bool = False  # the curriculum also promotes on reaching the last goal
 
     @property
     def ctrl_dt(self) -> float:
@@ -63,6 +66,8 @@ class EnvConfig:
             raise ValueError(
                 f"env.v_cmd_range must satisfy 0 < low <= high, got {self.v_cmd_range}"
             )
+        if self.obs_hold_steps < 1:
+            raise ValueError(f"env.obs_hold_steps must be >= 1, got {self.obs_hold_steps}")
         if self.max_init_level < 0:
             raise ValueError(f"env.max_init_level must be >= 0, got {self.max_init_level}")
         for name, seconds in (

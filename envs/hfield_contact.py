@@ -23,6 +23,8 @@ import contextlib
 
 import jax
 import jax.numpy as jnp
+import mujoco
+import numpy as np
 from mujoco.mjx._src import collision_convex, collision_driver, math
 from mujoco.mjx._src.types import GeomType
 
@@ -72,7 +74,7 @@ def _triangles(h, center: jax.Array, radius: jax.Array, subgrid_size: tuple[int,
     if nx + 1 > h.ncol or ny + 1 > h.nrow:
         raise ValueError(
             f"heightfield of {h.nrow} x {h.ncol} samples is smaller than a sphere's "
-            f"{ny + 1} x {nx + 1} block; use robot.sphere_collider='mjx' for it"
+            f"{ny + 1} x {nx + 1} block; use robot.terrain_collider='mjx' for it"
         )
     dx = 2.0 * h.size[0] / (h.ncol - 1)
     dy = 2.0 * h.size[1] / (h.nrow - 1)
@@ -127,7 +129,167 @@ def _hfield_sphere(h, s, subgrid_size: tuple[int, int]):
     center = h.mat.T @ (s.pos - h.pos)
     radius = s.size[0]
     dist, pos, n = sphere_contacts(h, center, radius, subgrid_size)
-    n_mean = jnp.mean(n, axis=0)
+    return _manifold(h, dist, pos, n, jnp.mean(n, axis=0))
+
+
+def _block(h, center: jax.Array, rbound: jax.Array, subgrid_size: tuple[int, int], pad: int):
+    """The samples of the block under a shape of bounding radius rbound, `pad` extra on each side.
+
+    Returns (z [nx + 1 + 2 pad, ny + 1 + 2 pad], x0, y0, dx, dy): heights in the hfield frame and
+    the position of the block's first sample.
+    """
+    nx, ny = subgrid_size[0] + 2 * pad, subgrid_size[1] + 2 * pad
+    if nx + 1 > h.ncol or ny + 1 > h.nrow:
+        raise ValueError(
+            f"heightfield of {h.nrow} x {h.ncol} samples is smaller than a box's "
+            f"{ny + 1} x {nx + 1} block; use a larger terrain"
+        )
+    dx = 2.0 * h.size[0] / (h.ncol - 1)
+    dy = 2.0 * h.size[1] / (h.nrow - 1)
+    cmin = jnp.floor((center[0] - rbound + h.size[0]) / dx).astype(jnp.int32) - pad
+    rmin = jnp.floor((center[1] - rbound + h.size[1]) / dy).astype(jnp.int32) - pad
+    c0 = jnp.clip(cmin, 0, h.ncol - 1 - nx)
+    r0 = jnp.clip(rmin, 0, h.nrow - 1 - ny)
+    z = jax.lax.dynamic_slice(h.data, (c0, r0), (nx + 1, ny + 1)) * h.size[2]
+    return z, dx * c0 - h.size[0], dy * r0 - h.size[1], dx, dy
+
+
+def edge_points(samples: tuple[int, int, int]) -> jax.Array:
+    """Points on a box's 12 edges in units of its half sizes [P, 3]: samples[k] evenly spaced
+    points on each edge along axis k, ends included, each corner once."""
+    signs = jnp.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]])
+    points = []
+    for axis in range(3):
+        t = jnp.linspace(-1.0, 1.0, max(samples[axis], 2))
+        along = t if axis == 0 else t[1:-1]  # the corners come with the x edges
+        others = [k for k in range(3) if k != axis]
+        for sa, sb in signs:
+            p = jnp.zeros((along.shape[0], 3)).at[:, axis].set(along)
+            points.append(p.at[:, others[0]].set(sa).at[:, others[1]].set(sb))
+    return jnp.concatenate(points)
+
+
+def _surface_under(z, x0, y0, dx, dy, p: jax.Array):
+    """Height and upward unit normal of the triangle under each point p [P, 3] (block frame)."""
+    nx, ny = z.shape[0] - 1, z.shape[1] - 1
+    u, v = (p[:, 0] - x0) / dx, (p[:, 1] - y0) / dy
+    i = jnp.clip(jnp.floor(u).astype(jnp.int32), 0, nx - 1)
+    j = jnp.clip(jnp.floor(v).astype(jnp.int32), 0, ny - 1)
+    fu, fv = u - i, v - j
+    z00, z10, z01, z11 = z[i, j], z[i + 1, j], z[i, j + 1], z[i + 1, j + 1]
+    # MuJoCo's split along the (p00, p11) diagonal: (p00, p10, p11) where fu >= fv, else
+    # (p00, p11, p01).
+    lower = fu >= fv
+    gx = jnp.where(lower, z10 - z00, z11 - z01) / dx  # dz/dx of the triangle
+    gy = jnp.where(lower, z11 - z10, z01 - z00) / dy
+    height = z00 + gx * (fu * dx) + gy * (fv * dy)
+    n, _ = _normalize(jnp.stack([-gx, -gy, jnp.ones_like(gx)], axis=-1))
+    return height, n
+
+
+def box_contacts(h, center: jax.Array, rot: jax.Array, half: jax.Array, subgrid_size, samples):
+    """Contact candidates of a box against the heightfield surface (hfield frame).
+
+    Two kinds, which together find the deepest penetration of a box into a triangulated
+    heightfield to within the edge sampling: points on the box's edges below the surface
+    (depth along the normal of the triangle under the point), and terrain samples inside the
+    box (depth: how far the box must move along the terrain's normal at the sample to free it,
+    so that a box resting on flat ground is pushed up, one hitting a riser's edge back).
+
+    Args:
+        h: MJX heightfield info (data, size, ncol, nrow).
+        center: [3] box centre; rot: [3, 3] box axes as columns; half: [3] half sizes.
+        subgrid_size: (nx, ny) cells that MJX assigns to the pair (covers the bounding sphere).
+        samples: points per edge along each box axis, corners included.
+    Returns:
+        dist [N], pos [N, 3], n [N, 3] with n from the terrain to the box; dist < 0 penetrates.
+    """
+    rbound = jnp.linalg.norm(half)
+    z, x0, y0, dx, dy = _block(h, center, rbound, subgrid_size, pad=1)
+
+    # Box edge points against the triangle under them.
+    p = center + (edge_points(samples) * half) @ rot.T  # [P, 3]
+    height, n_tri = _surface_under(z, x0, y0, dx, dy, p)
+    s = (p[:, 2] - height) * n_tri[:, 2]  # signed distance to the triangle's plane
+    pos_a = p - 0.5 * s[:, None] * n_tri
+
+    # Terrain samples (the inner block, with a one-sample rim for the vertex normals).
+    gx = (z[2:, 1:-1] - z[:-2, 1:-1]) / (2 * dx)
+    gy = (z[1:-1, 2:] - z[1:-1, :-2]) / (2 * dy)
+    n_v, _ = _normalize(jnp.stack([-gx, -gy, jnp.ones_like(gx)], axis=-1).reshape(-1, 3))
+    xs = x0 + dx * jnp.arange(1, z.shape[0] - 1)
+    ys = y0 + dy * jnp.arange(1, z.shape[1] - 1)
+    xx, yy = jnp.meshgrid(xs, ys, indexing="ij")
+    v = jnp.stack([xx, yy, z[1:-1, 1:-1]], axis=-1).reshape(-1, 3)  # [V, 3]
+    q = (v - center) @ rot  # box frame
+    inside = jnp.all(jnp.abs(q) < half, axis=-1)
+    # Moving the box along n_v moves v along -n_v in the box: the depth is that ray's exit time.
+    d = -(n_v @ rot)  # [V, 3] the ray's direction in the box frame
+    bound = jnp.where(d > 0, half, -half)
+    t_exit = jnp.where(jnp.abs(d) > 1e-9, (bound - q) / jnp.where(d == 0, 1.0, d), jnp.inf)
+    depth = jnp.min(t_exit, axis=-1)
+    dist_b = jnp.where(inside, -depth, 1.0)
+    pos_b = v - 0.5 * jnp.where(inside, depth, 0.0)[:, None] * n_v
+    n_b = n_v
+
+    dist = jnp.concatenate([s, dist_b])
+    pos = jnp.concatenate([pos_a, pos_b])
+    n = jnp.concatenate([n_tri, n_b])
+    return dist, pos, n
+
+
+EDGE_SPACING_M = 0.02  # at most this far between the points sampled on a box edge
+_box_samples: dict[tuple[int, int], tuple[int, int, int]] = {}
+
+
+def box_edge_samples(m: mujoco.MjModel) -> dict[tuple[int, int], tuple[int, int, int]]:
+    """Points per edge along each box axis, for each of MJX's box-heightfield pair groups.
+
+    MJX groups the pairs by the terrain block that covers a box's bounding sphere; the counts
+    must be static, so each group gets the most that any of its boxes needs for EDGE_SPACING_M.
+    """
+    out: dict[tuple[int, int], tuple[int, int, int]] = {}
+    hfields = np.flatnonzero(m.geom_type == mujoco.mjtGeom.mjGEOM_HFIELD)
+    boxes = np.flatnonzero(m.geom_type == mujoco.mjtGeom.mjGEOM_BOX)
+    for hf in hfields:
+        hid = m.geom_dataid[hf]
+        nrow, ncol = m.hfield_nrow[hid], m.hfield_ncol[hid]
+        xtick, ytick = (
+            2 * m.hfield_size[hid][0] / (ncol - 1),
+            2 * m.hfield_size[hid][1] / (nrow - 1),
+        )
+        for b in boxes:
+            rbound = m.geom_rbound[b]  # as collision_driver._geom_groups keys the pair
+            key = (
+                min(int(np.ceil(2 * rbound / xtick)) + 1, ncol),
+                min(int(np.ceil(2 * rbound / ytick)) + 1, nrow),
+            )
+            need = tuple(int(np.ceil(2 * e / EDGE_SPACING_M)) + 1 for e in m.geom_size[b])
+            have = out.get(key, (2, 2, 2))
+            out[key] = tuple(max(a, c) for a, c in zip(have, need, strict=True))
+    return out
+
+
+def _edge_samples(subgrid_size: tuple[int, int]) -> tuple[int, int, int]:
+    if subgrid_size in _box_samples:
+        return _box_samples[subgrid_size]
+    n = 2 * max(subgrid_size) - 1  # a box of unknown size: two points per cell of its diameter
+    return (n, n, n)
+
+
+def _hfield_box(h, b, subgrid_size: tuple[int, int]):
+    """Box-heightfield contacts in MJX's slots: 4 per pair, chosen as MJX chooses them."""
+    center = h.mat.T @ (b.pos - h.pos)
+    rot = h.mat.T @ b.mat
+    samples = _edge_samples(tuple(subgrid_size))
+    dist, pos, n = box_contacts(h, center, rot, b.size, subgrid_size, samples)
+    penetrating = (dist < 0)[:, None]
+    return _manifold(h, dist, pos, n, jnp.sum(jnp.where(penetrating, n, 0.0), axis=0))
+
+
+def _manifold(h, dist, pos, n, n_mean):
+    """MJX's rule: the candidates within 1 mm of the deepest, reduced to 4 spread points (the
+    pair's 4 slots), duplicates masked; returned in the world frame."""
     mask = dist < jnp.minimum(0, dist.min() + 1e-3)
     idx = collision_convex._manifold_points(pos, mask, n_mean)
     dist, pos, n = dist[idx], pos[idx], n[idx]
@@ -139,21 +301,31 @@ def _hfield_sphere(h, s, subgrid_size: tuple[int, int]):
 
 
 hfield_sphere = collision_convex.collider(ncon=4)(_hfield_sphere)
-_KEY = (GeomType.HFIELD, GeomType.SPHERE)
+hfield_box = collision_convex.collider(ncon=4)(_hfield_box)
+_KEYS = {
+    (GeomType.HFIELD, GeomType.SPHERE): hfield_sphere,
+    (GeomType.HFIELD, GeomType.BOX): hfield_box,
+}
 
 
 @contextlib.contextmanager
-def patched(enabled: bool = True):
-    """While tracing inside this context, MJX collides spheres with heightfields by this module.
+def patched(enabled: bool = True, box_samples: dict | None = None):
+    """While tracing inside this context, MJX collides spheres and boxes with heightfields by
+    this module, boxes sampled as `box_samples` says (``box_edge_samples`` of the model).
 
     MJX picks collision functions when it traces, from a module-level table; the patch swaps
-    one entry for the duration of the trace and puts MJX's back after (also on an error).
+    two entries for the duration of the trace and puts MJX's back after (also on an error).
     """
     table = collision_driver._COLLISION_FUNC
-    old = table[_KEY]
+    old = {key: table[key] for key in _KEYS}
+    old_samples = dict(_box_samples)
     if enabled:
-        table[_KEY] = hfield_sphere
+        table.update(_KEYS)
+        _box_samples.clear()
+        _box_samples.update(box_samples or {})
     try:
         yield
     finally:
-        table[_KEY] = old
+        table.update(old)
+        _box_samples.clear()
+        _box_samples.update(old_samples)

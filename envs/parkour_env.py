@@ -48,7 +48,10 @@ class EnvState:
     com_shift: jax.Array  # [3] m
     kp_factor: jax.Array  # [12]
     kd_factor: jax.Array  # [12]
-    dr_on: jax.Array  # [] float32, 0 or 1; the trainer flips it without recompiling
+    dr_on: jax.Array  # [] float32, 0 or 1: physics DR and pushes; the trainer flips it
+    delay_on: jax.Array  # [] float32, 0 or 1: the one-step action delay (if env.dr.action_delay)
+    held_scan: jax.Array  # [132] scandots as last sampled (every obs_hold_steps control steps)
+    held_yaw: jax.Array  # [2] delta yaws to the current and next goal, held likewise
     episode_return: jax.Array  # []
     key: jax.Array
     metrics: dict[str, jax.Array]
@@ -73,6 +76,31 @@ def wrap_angle(a: jax.Array) -> jax.Array:
     return jnp.arctan2(jnp.sin(a), jnp.cos(a))
 
 
+# Extreme Parkour's terrain mesh turns every rise steeper than 1.5 (0.075 m over a 0.05 m cell)
+# into a vertical wall; a triangle whose normal is tilted further than this is such a wall.
+WALL_NORMAL_Z = 1.0 / np.sqrt(1.0 + 1.5**2)
+
+
+def wall_frame_force(force: jax.Array, normal: jax.Array) -> jax.Array:
+    """Contact forces [C, 3] as they would act against the original's vertical walls.
+
+    Where a contact's normal [C, 3] (unit, from the terrain) is steeper than WALL_NORMAL_Z, the
+    force is rotated with the surface until the normal is horizontal: the normal force becomes
+    horizontal, the up-slope friction vertical, the along-edge friction stays. Elsewhere the force
+    is unchanged. feet_stumble (|F_xy| > 4 |F_z|) then fires against a heightfield's one-cell
+    ramps as it does against the mesh's walls.
+    """
+    up = jnp.array([0.0, 0.0, 1.0])
+    slope = up - normal[:, 2:3] * normal  # up-slope tangent, unnormalised
+    t = slope / jnp.maximum(jnp.linalg.norm(slope, axis=-1, keepdims=True), 1e-9)
+    e = jnp.cross(normal, t)  # horizontal, along the edge
+    horizontal = normal.at[:, 2].set(0.0)
+    horizontal = horizontal / jnp.maximum(jnp.linalg.norm(horizontal, axis=-1, keepdims=True), 1e-9)
+    f_n, f_t, f_e = (jnp.sum(force * v, axis=-1, keepdims=True) for v in (normal, t, e))
+    rotated = f_n * horizontal + f_t * up + f_e * e
+    return jnp.where((normal[:, 2] < WALL_NORMAL_Z)[:, None], rotated, force)
+
+
 class ParkourEnv:
     """A1 parkour on one heightfield grid shared by all envs."""
 
@@ -95,24 +123,20 @@ class ParkourEnv:
         self.floor_geom = self._name(g, a1.FLOOR_GEOM)
         self.trunk_body = self._name(mujoco.mjtObj.mjOBJ_BODY, a1.TRUNK_BODY)
         self.foot_geoms = np.array([self._name(g, n) for n in a1.FOOT_GEOMS])
-        self.penalised_geoms = np.array(
-            [
-                self._name(g, n)
-                for n in (*a1.trunk_geom_names(cfg.robot), *a1.THIGH_GEOMS, *a1.CALF_GEOMS)
-            ]
-        )
-        self.num_trunk_geoms = len(a1.trunk_geom_names(cfg.robot))
+        # The penalised bodies of §9: the base, then each thigh and calf.
+        self.trunk_geoms = np.array([self._name(g, n) for n in a1.trunk_geom_names(cfg.robot)])
+        bodies = [self.trunk_geoms] + [
+            np.array([self._name(g, n)]) for n in (*a1.THIGH_GEOMS, *a1.CALF_GEOMS)
+        ]
+        self.num_penalised_bodies = len(bodies)
+        self.geom_penalised_body = np.full(self.mj_model.ngeom, -1, np.int32)
+        for i, geoms in enumerate(bodies):
+            self.geom_penalised_body[geoms] = i
+        self._box_samples = hfield_contact.box_edge_samples(self.mj_model)
         self._template = mjx.make_data(self.mj_model, impl="jax")
-        self._contact_maps()
+        self.num_contacts = self._template._impl.contact.dist.shape[0]  # slots after the cap
         self.default_pose = jnp.asarray(a1.DEFAULT_POSE)
         self.torque_limits = jnp.asarray(a1.TORQUE_LIMITS)
-
-    def _contact_maps(self) -> None:
-        """The contact slots' robot geoms at the template (fixed when every slot is kept)."""
-        d = jax.jit(mjx.forward)(self.model, self._template)
-        geoms = np.asarray(d._impl.contact.geom)  # [ncon, 2]
-        self.num_contacts = geoms.shape[0]
-        self.slot_geoms = geoms.max(axis=1)  # [ncon] robot geom; the floor is the lower id
 
     @property
     def observation_size(self) -> int:
@@ -130,9 +154,15 @@ class ParkourEnv:
         return self.reset_to(key, level, col)
 
     def reset_to(
-        self, key: jax.Array, level: jax.Array, col: jax.Array, dr_on: jax.Array | float = 0.0
+        self,
+        key: jax.Array,
+        level: jax.Array,
+        col: jax.Array,
+        dr_on: jax.Array | float = 0.0,
+        delay_on: jax.Array | float | None = None,
     ) -> EnvState:
-        """Starts an episode at the origin of tile (level, col), DR switched by dr_on (0 or 1)."""
+        """Starts an episode at the origin of tile (level, col); physics DR and pushes switched by
+        dr_on (0 or 1), the action delay by delay_on (dr_on when None)."""
         cfg = self.cfg
         key, key_q, key_cmd, key_dr = jax.random.split(key, 4)
         level = jnp.asarray(level, jnp.int32)
@@ -141,7 +171,8 @@ class ParkourEnv:
         z = terrain.height_at(self.heightmap, origin[:2]) + a1.SPAWN_HEIGHT_M
         lo, hi = cfg.joint_reset_noise
         q = self.default_pose + jax.random.uniform(key_q, (12,), minval=lo, maxval=hi)
-        q = jnp.clip(q, a1.JOINT_LOWER, a1.JOINT_UPPER)
+        if cfg.joint_reset_clip:
+            q = jnp.clip(q, a1.JOINT_LOWER, a1.JOINT_UPPER)
         qpos = jnp.concatenate([origin[:2], z[None], jnp.array([1.0, 0, 0, 0]), q])
         data = self._template.replace(qpos=qpos, qvel=jnp.zeros(18), ctrl=jnp.zeros(12))
         dr = domain_rand.sample(key_dr, cfg.dr)
@@ -168,12 +199,15 @@ class ParkourEnv:
             last_contact=jnp.zeros(4, bool),
             history=jnp.zeros((observation.HISTORY_LEN, observation.N_PROPRIO)),
             dr_on=jnp.asarray(dr_on, jnp.float32),
+            delay_on=jnp.asarray(dr_on if delay_on is None else delay_on, jnp.float32),
+            held_scan=jnp.zeros(observation.N_SCAN),
+            held_yaw=jnp.zeros(2),
             episode_return=jnp.zeros(()),
             key=key,
             metrics=self._zero_metrics(),
             **dr,
         )
-        proprio, obs = self._observe(state, data, jnp.zeros(4, bool))
+        state, proprio, obs = self._observe(state, data, jnp.zeros(4, bool))
         history = observation.fill_history(proprio)
         obs = obs.at[observation.SLICES["history"]].set(history.reshape(-1))
         return state.replace(obs=obs, history=history)
@@ -224,7 +258,7 @@ class ParkourEnv:
         dr = self.effective_dr(state)
         clipped = jnp.clip(action, -cfg.clip_actions, cfg.clip_actions)
         delayed = jnp.clip(state.last_action, -cfg.clip_actions, cfg.clip_actions)
-        delay_on = (state.dr_on > 0) & cfg.dr.action_delay
+        delay_on = (state.delay_on > 0) & cfg.dr.action_delay
         applied = jnp.where(delay_on, delayed, clipped)
         target = self.default_pose + cfg.action_scale * applied
         model = self._model_for(dr)
@@ -274,7 +308,9 @@ class ParkourEnv:
         inputs = self._reward_inputs(state, data, applied, taus[-1], contact)
         reward, terms = rewards.compute(inputs, cfg.rewards)
         reward = jnp.where(finite, reward, 0.0)
-        proprio, obs = self._observe(state.replace(last_action=action), data, contact["filtered"])
+        observed, proprio, obs = self._observe(
+            state.replace(last_action=action), data, contact["filtered"]
+        )
         obs = jnp.where(finite, obs, 0.0)
         metrics = {f"reward/{k}": jnp.where(finite, v, 0.0) for k, v in terms.items()}
         metrics["env/nan_resets"] = (~finite).astype(jnp.float32)
@@ -289,6 +325,8 @@ class ParkourEnv:
             last_torques=taus[-1],
             last_contact=contact["now"],
             history=observation.push_history(state.history, proprio),
+            held_scan=observed.held_scan,
+            held_yaw=observed.held_yaw,
             episode_return=state.episode_return + reward,
             metrics=metrics,
         )
@@ -299,12 +337,12 @@ class ParkourEnv:
         Returns the advanced data and each substep's clipped torques [decimation, 12].
         """
 
-        triangles = self.cfg.robot.sphere_collider == "triangles"
+        triangles = self.cfg.robot.terrain_collider == "triangles"
 
         def substep(data, _):
             q, qd = data.qpos[7:], data.qvel[6:]
             tau = jnp.clip(kp * (target - q) - kd * qd, -self.torque_limits, self.torque_limits)
-            with hfield_contact.patched(triangles):
+            with hfield_contact.patched(triangles, self._box_samples):
                 return mjx.step(model, data.replace(ctrl=tau)), tau
 
         return jax.lax.scan(substep, data, None, length=self.cfg.decimation)
@@ -313,27 +351,27 @@ class ParkourEnv:
         # Every robot-floor contact has condim 3, so this returns all slots in order.
         local, _ = support.contact_force_dim(model, data, 3)
         frame = data._impl.contact.frame  # [ncon, 3, 3], rows are the contact axes
-        force = jnp.einsum("ci,cij->cj", local[:, :3], frame)  # world frame
-        force = jnp.where((data._impl.contact.dist < 0.0)[:, None], force, 0.0)
+        active = (data._impl.contact.dist < 0.0)[:, None]
+        force = jnp.where(active, jnp.einsum("ci,cij->cj", local[:, :3], frame), 0.0)  # world
         # Read each slot's geom from the data: under robot.max_contacts, MJX keeps the deepest
         # contacts, so a slot's geom changes from step to step.
-        robot = jnp.max(data._impl.contact.geom, axis=1)[None, :]  # the floor is the lower id
-        foot_slots = (robot == jnp.asarray(self.foot_geoms)[:, None]).astype(force.dtype)
-        penalised_slots = robot == jnp.asarray(self.penalised_geoms)[:, None]
+        robot = jnp.max(data._impl.contact.geom, axis=1)  # the floor is the lower id
+        foot_slots = (robot[None, :] == jnp.asarray(self.foot_geoms)[:, None]).astype(force.dtype)
         foot_force = foot_slots @ force  # [4, 3]
         now = jnp.linalg.norm(foot_force, axis=-1) > 2.0
-        stumble = jnp.linalg.norm(foot_force[:, :2], axis=-1) > 4.0 * jnp.abs(foot_force[:, 2])
-        slot_force = jnp.linalg.norm(force, axis=-1) > 0.1
-        penalised = jnp.any(penalised_slots & slot_force[None, :], axis=1)
-        trunk = penalised[: self.num_trunk_geoms]
-        # Bodies, not geoms, are counted: the trunk is one body whatever its shape.
-        num_collisions = jnp.any(trunk).astype(jnp.int32) + jnp.sum(
-            penalised[self.num_trunk_geoms :]
+        wall = foot_slots @ jnp.where(active, wall_frame_force(force, frame[:, 0]), 0.0)
+        stumble = jnp.linalg.norm(wall[:, :2], axis=-1) > 4.0 * jnp.abs(wall[:, 2])
+        # Bodies, not geoms, are counted (the trunk is one body whatever its shape): the base and
+        # each thigh and calf whose summed contact force exceeds 0.1 N (§9).
+        body = jnp.asarray(self.geom_penalised_body)[robot]  # [ncon], -1 for other geoms
+        body_slots = (body[None, :] == jnp.arange(self.num_penalised_bodies)[:, None]).astype(
+            force.dtype
         )
+        body_force = jnp.linalg.norm(body_slots @ force, axis=-1)  # [bodies]
         return {
             "now": now,
             "stumble": jnp.any(stumble & now),
-            "num_collisions": num_collisions,
+            "num_collisions": jnp.sum(body_force > 0.1).astype(jnp.int32),
             "foot_xy": data.geom_xpos[self.foot_geoms, :2],
         }
 
@@ -368,6 +406,11 @@ class ParkourEnv:
         )
 
     def _observe(self, state: EnvState, data: mjx.Data, contact_filt: jax.Array):
+        """(state with the held scandots and yaws, proprioception [53], observation [753]).
+
+        Scandots and delta yaws are sampled every obs_hold_steps control steps (Extreme
+        Parkour's 10 Hz) and held in between; the episode's first step samples them.
+        """
         quat = data.qpos[3:7]
         base = data.qpos[:3]
         rpy = _euler(quat)
@@ -376,11 +419,20 @@ class ParkourEnv:
         rel = goals[idx] - base[:2]
         rel_next = goals[jnp.minimum(idx + 1, self.num_goals - 1)] - base[:2]
         yaw_to = lambda r: wrap_angle(jnp.arctan2(r[1], r[0]) - rpy[2])  # noqa: E731
+        points = observation.scan_points_world(base[:2], rpy[2])
+        scan = jnp.clip(base[2] - 0.3 - terrain.scandot_heights(self.heightmap, points), -1.0, 1.0)
+        yaw = jnp.stack([yaw_to(rel), yaw_to(rel_next)])
+        # episode_steps counts the control steps taken (0 at reset, 1 after the first step).
+        sample = state.episode_steps % self.cfg.obs_hold_steps == 0
+        state = state.replace(
+            held_scan=jnp.where(sample, scan, state.held_scan),
+            held_yaw=jnp.where(sample, yaw, state.held_yaw),
+        )
         is_flat = self.col_is_flat[state.col].astype(jnp.float32)
         proprio = observation.proprio(
             ang_vel=data.qvel[3:6],
             roll_pitch=rpy[:2],
-            delta_yaw=jnp.stack([yaw_to(rel), yaw_to(rel_next)]),
+            delta_yaw=state.held_yaw,
             v_cmd=state.v_cmd,
             is_flat=is_flat,
             dof_pos_error=data.qpos[7:] - self.default_pose,
@@ -388,8 +440,7 @@ class ParkourEnv:
             last_action=state.last_action,
             contact_filt=contact_filt,
         )
-        points = observation.scan_points_world(base[:2], rpy[2])
-        scan = jnp.clip(base[2] - 0.3 - terrain.scandot_heights(self.heightmap, points), -1.0, 1.0)
+        scan = state.held_scan
         dr = self.effective_dr(state)
         priv_explicit = jnp.concatenate([2.0 * _quat_rotate_inv(quat, data.qvel[:3]), jnp.zeros(6)])
         priv_latent = jnp.concatenate(
@@ -404,4 +455,4 @@ class ParkourEnv:
         obs = jnp.concatenate(
             [proprio, scan, priv_explicit, priv_latent, state.history.reshape(-1)]
         )
-        return proprio, jnp.clip(obs, -100.0, 100.0)
+        return state, proprio, jnp.clip(obs, -100.0, 100.0)

@@ -2,10 +2,11 @@
 
 What auto-reset does, per env, when a step ends an episode (terminated or truncated):
 - the curriculum moves the env's level from the episode just ended (§6): up when the robot got
-  further than 0.8 * v_cmd * episode_length_s from its origin or reached the last waypoint, down
-  when it got less than 0.4 * v_cmd * episode_length_s; past the top level a random level;
-- a fresh episode starts at the origin of the new tile; the column, the DR switch `dr_on` and
-  the NaN counter survive;
+  further than 0.8 * v_cmd * episode_length_s from its origin (or, with env.promote_on_finish,
+  reached the last waypoint), down when it got less than 0.4 * v_cmd * episode_length_s; past
+  the top level a random level;
+- a fresh episode starts at the origin of the new tile; the column, the DR switches `dr_on` and
+  `delay_on`, and the NaN counter survive;
 - the state's `reward`, `terminated` and `truncated` stay those of the step just taken, and
   `terminal_obs` (returned beside the state) is the observation that step produced, before the
   reset, so PPO can bootstrap from V(terminal_obs) on truncation.
@@ -38,7 +39,7 @@ def next_level(env: ParkourEnv, state: EnvState, key: jax.Array) -> jax.Array:
     origin = env.origins[state.level, state.col, :2]
     dist = jnp.linalg.norm(state.data.qpos[:2] - origin)
     threshold = state.v_cmd * cfg.episode_length_s
-    finished = state.goal_idx >= env.num_goals
+    finished = (state.goal_idx >= env.num_goals) & cfg.promote_on_finish
     up = (dist > 0.8 * threshold) | finished
     down = (dist < 0.4 * threshold) & ~finished
     level = state.level + up.astype(jnp.int32) - down.astype(jnp.int32)
@@ -53,7 +54,7 @@ def _step_one(env: ParkourEnv, state: EnvState, action: jax.Array):
     stepped = stepped.replace(key=key)
     level = next_level(env, stepped, key_level)
     # The fresh episode's first observation (privileged latent) already sees the DR in force.
-    fresh = env.reset_to(key_reset, level, stepped.col, stepped.dr_on)
+    fresh = env.reset_to(key_reset, level, stepped.col, stepped.dr_on, stepped.delay_on)
     fresh = fresh.replace(
         reward=stepped.reward,
         terminated=stepped.terminated,
@@ -93,9 +94,17 @@ def reset(
     return state
 
 
-def set_domain_randomization(state: EnvState, on: jax.Array) -> EnvState:
-    """Switches DR on or off for every env; traced, so it never recompiles."""
-    return state.replace(dr_on=jnp.broadcast_to(jnp.asarray(on, jnp.float32), state.dr_on.shape))
+def set_domain_randomization(
+    state: EnvState, on: jax.Array, delay_on: jax.Array | None = None
+) -> EnvState:
+    """Switches physics DR and pushes (`on`) and the action delay (`delay_on`, `on` when None)
+    for every env; traced, so it never recompiles."""
+    delay_on = on if delay_on is None else delay_on
+    shape = state.dr_on.shape
+    return state.replace(
+        dr_on=jnp.broadcast_to(jnp.asarray(on, jnp.float32), shape),
+        delay_on=jnp.broadcast_to(jnp.asarray(delay_on, jnp.float32), shape),
+    )
 
 
 def terrain_level(state: EnvState) -> jax.Array:

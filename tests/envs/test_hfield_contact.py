@@ -170,7 +170,7 @@ def test_robot_settles_alike_under_both_colliders(compiled_env):
     """The A1 dropped at its reset pose on the tiny grid's tiles (rough, all five types), held at
     the default pose for 0.5 s: base and feet end where they end under MJX's collider."""
     tri_env = compiled_env.env
-    mjx_robot = dataclasses.replace(tri_env.cfg.robot, sphere_collider="mjx")
+    mjx_robot = dataclasses.replace(tri_env.cfg.robot, terrain_collider="mjx")
     mjx_env = parkour_env.ParkourEnv(tiny_env_config(robot=mjx_robot), grid=tri_env.grid)
     data = compiled_env.reset(jax.random.key(11)).data
 

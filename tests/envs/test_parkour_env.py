@@ -192,7 +192,7 @@ def test_bad_config_values_raise_clear_errors():
     with pytest.raises(ValueError, match="trunk_sphere_radius"):
         tiny_env_config(robot=a1.RobotConfig(trunk_sphere_radius=-0.05)).validate()
     with pytest.raises(ValueError, match="'triangles' or 'mjx', got 'prisms'"):
-        tiny_env_config(robot=a1.RobotConfig(sphere_collider="prisms")).validate()
+        tiny_env_config(robot=a1.RobotConfig(terrain_collider="prisms")).validate()
     with pytest.raises(ValueError, match="max_contacts must be >= 0"):
         tiny_env_config(robot=a1.RobotConfig(max_contacts=-1)).validate()
     with pytest.raises(ValueError, match=r"robot.foot_friction > 0"):
