@@ -36,6 +36,7 @@ VARIANTS = {
     "trunk_spheres": {"trunk_shape": "spheres"},  # leg boxes, feet, four trunk spheres
     "feet": {**a1.FEET_AND_TRUNK, "trunk_collisions": False},  # feet alone, as Playground's Go1
     "mjx_collider": {"terrain_collider": "mjx"},  # MJX's prism-by-prism tests
+    "onehot": {"box_lookup": "onehot"},  # box edge points read the terrain by one-hot products
     "iter2": {"solver_iterations": 2, "ls_iterations": 6},
     "all_slots": {"max_contacts": 0},  # every slot goes to the solver, not the deepest few
     "max24": {"max_contacts": 24},

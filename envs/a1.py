@@ -68,6 +68,8 @@ class RobotConfig:
             "triangles" (envs.hfield_contact: spheres against the surface's triangles, boxes by
             points on their edges and terrain samples inside them, the default) or "mjx"
             (MJX's own prism-by-prism tests, kept to compare against).
+        box_lookup: how the triangle collider reads the terrain under a box's edge points:
+            "gather" or "onehot" (exact one-hot products; the same contacts).
         max_contacts: keep at most this many robot-terrain contacts per physics step, the
             deepest ones (MJX's max_contact_points; 0 keeps every slot, 4 per geom-terrain
             pair). The solver's cost grows with the slots, and most are inactive:
@@ -88,6 +90,7 @@ class RobotConfig:
     trunk_collisions: bool = True
     trunk_sphere_radius: float = TRUNK_SPHERE_RADIUS
     terrain_collider: str = "triangles"
+    box_lookup: str = "gather"
     max_contacts: int = 16
     solver_iterations: int = 1
     ls_iterations: int = 5
@@ -109,6 +112,10 @@ class RobotConfig:
             raise ValueError(
                 "robot.terrain_collider must be 'triangles' or 'mjx', "
                 f"got {self.terrain_collider!r}"
+            )
+        if self.box_lookup not in ("gather", "onehot"):
+            raise ValueError(
+                f"robot.box_lookup must be 'gather' or 'onehot', got {self.box_lookup!r}"
             )
         if self.max_contacts < 0:
             raise ValueError(

@@ -20,6 +20,7 @@ MJX models in the process (the Playground peer in benchmarks) keep MJX's collide
 from __future__ import annotations
 
 import contextlib
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -169,14 +170,37 @@ def edge_points(samples: tuple[int, int, int]) -> jax.Array:
     return jnp.concatenate(points)
 
 
-def _surface_under(z, x0, y0, dx, dy, p: jax.Array):
+def _cell_corners(z: jax.Array, i: jax.Array, j: jax.Array, lookup: str):
+    """Heights at the four corners of cells (i, j) [P] of the block z: z00, z10, z01, z11.
+
+    "gather" indexes z; "onehot" selects rows and columns by exact one-hot products, which a GPU
+    may run faster than per-point gathers (the same values either way).
+    """
+    if lookup == "gather":
+        return z[i, j], z[i + 1, j], z[i, j + 1], z[i + 1, j + 1]
+    hi = jax.lax.Precision.HIGHEST
+    rows = jnp.arange(z.shape[0])
+    cols = jnp.arange(z.shape[1])
+    r0 = jnp.einsum("pu,uv->pv", (rows == i[:, None]).astype(z.dtype), z, precision=hi)
+    r1 = jnp.einsum("pu,uv->pv", (rows == i[:, None] + 1).astype(z.dtype), z, precision=hi)
+    c0 = (cols == j[:, None]).astype(z.dtype)
+    c1 = (cols == j[:, None] + 1).astype(z.dtype)
+    return (
+        jnp.sum(r0 * c0, -1),
+        jnp.sum(r1 * c0, -1),
+        jnp.sum(r0 * c1, -1),
+        jnp.sum(r1 * c1, -1),
+    )
+
+
+def _surface_under(z, x0, y0, dx, dy, p: jax.Array, lookup: str = "gather"):
     """Height and upward unit normal of the triangle under each point p [P, 3] (block frame)."""
     nx, ny = z.shape[0] - 1, z.shape[1] - 1
     u, v = (p[:, 0] - x0) / dx, (p[:, 1] - y0) / dy
     i = jnp.clip(jnp.floor(u).astype(jnp.int32), 0, nx - 1)
     j = jnp.clip(jnp.floor(v).astype(jnp.int32), 0, ny - 1)
     fu, fv = u - i, v - j
-    z00, z10, z01, z11 = z[i, j], z[i + 1, j], z[i, j + 1], z[i + 1, j + 1]
+    z00, z10, z01, z11 = _cell_corners(z, i, j, lookup)
     # MuJoCo's split along the (p00, p11) diagonal: (p00, p10, p11) where fu >= fv, else
     # (p00, p11, p01).
     lower = fu >= fv
@@ -187,7 +211,9 @@ def _surface_under(z, x0, y0, dx, dy, p: jax.Array):
     return height, n
 
 
-def box_contacts(h, center: jax.Array, rot: jax.Array, half: jax.Array, subgrid_size, samples):
+def box_contacts(
+    h, center: jax.Array, rot: jax.Array, half: jax.Array, subgrid_size, samples, lookup="gather"
+):
     """Contact candidates of a box against the heightfield surface (hfield frame).
 
     Two kinds, which together find the deepest penetration of a box into a triangulated
@@ -201,6 +227,7 @@ def box_contacts(h, center: jax.Array, rot: jax.Array, half: jax.Array, subgrid_
         center: [3] box centre; rot: [3, 3] box axes as columns; half: [3] half sizes.
         subgrid_size: (nx, ny) cells that MJX assigns to the pair (covers the bounding sphere).
         samples: points per edge along each box axis, corners included.
+        lookup: how the heights under the edge points are read ("gather" or "onehot").
     Returns:
         dist [N], pos [N, 3], n [N, 3] with n from the terrain to the box; dist < 0 penetrates.
     """
@@ -209,7 +236,7 @@ def box_contacts(h, center: jax.Array, rot: jax.Array, half: jax.Array, subgrid_
 
     # Box edge points against the triangle under them.
     p = center + (edge_points(samples) * half) @ rot.T  # [P, 3]
-    height, n_tri = _surface_under(z, x0, y0, dx, dy, p)
+    height, n_tri = _surface_under(z, x0, y0, dx, dy, p, lookup)
     s = (p[:, 2] - height) * n_tri[:, 2]  # signed distance to the triangle's plane
     pos_a = p - 0.5 * s[:, None] * n_tri
 
@@ -239,7 +266,6 @@ def box_contacts(h, center: jax.Array, rot: jax.Array, half: jax.Array, subgrid_
 
 
 EDGE_SPACING_M = 0.02  # at most this far between the points sampled on a box edge
-_box_samples: dict[tuple[int, int], tuple[int, int, int]] = {}
 
 
 def box_edge_samples(m: mujoco.MjModel) -> dict[tuple[int, int], tuple[int, int, int]]:
@@ -270,19 +296,19 @@ def box_edge_samples(m: mujoco.MjModel) -> dict[tuple[int, int], tuple[int, int,
     return out
 
 
-def _edge_samples(subgrid_size: tuple[int, int]) -> tuple[int, int, int]:
-    if subgrid_size in _box_samples:
-        return _box_samples[subgrid_size]
+def _edge_samples(table: dict, subgrid_size: tuple[int, int]) -> tuple[int, int, int]:
+    if subgrid_size in table:
+        return table[subgrid_size]
     n = 2 * max(subgrid_size) - 1  # a box of unknown size: two points per cell of its diameter
     return (n, n, n)
 
 
-def _hfield_box(h, b, subgrid_size: tuple[int, int]):
+def _hfield_box(h, b, subgrid_size: tuple[int, int], samples: dict, lookup: str):
     """Box-heightfield contacts in MJX's slots: 4 per pair, chosen as MJX chooses them."""
     center = h.mat.T @ (b.pos - h.pos)
     rot = h.mat.T @ b.mat
-    samples = _edge_samples(tuple(subgrid_size))
-    dist, pos, n = box_contacts(h, center, rot, b.size, subgrid_size, samples)
+    per_axis = _edge_samples(samples, tuple(subgrid_size))
+    dist, pos, n = box_contacts(h, center, rot, b.size, subgrid_size, per_axis, lookup)
     penetrating = (dist < 0)[:, None]
     return _manifold(h, dist, pos, n, jnp.sum(jnp.where(penetrating, n, 0.0), axis=0))
 
@@ -301,15 +327,20 @@ def _manifold(h, dist, pos, n, n_mean):
 
 
 hfield_sphere = collision_convex.collider(ncon=4)(_hfield_sphere)
-hfield_box = collision_convex.collider(ncon=4)(_hfield_box)
-_KEYS = {
-    (GeomType.HFIELD, GeomType.SPHERE): hfield_sphere,
-    (GeomType.HFIELD, GeomType.BOX): hfield_box,
-}
+
+
+def hfield_box(samples: dict | None = None, lookup: str = "gather"):
+    """The box-heightfield collider for MJX's table, boxes sampled per ``box_edge_samples``."""
+    fn = functools.partial(_hfield_box, samples=samples or {}, lookup=lookup)
+    return collision_convex.collider(ncon=4)(fn)
+
+
+_SPHERE = (GeomType.HFIELD, GeomType.SPHERE)
+_BOX = (GeomType.HFIELD, GeomType.BOX)
 
 
 @contextlib.contextmanager
-def patched(enabled: bool = True, box_samples: dict | None = None):
+def patched(enabled: bool = True, box_samples: dict | None = None, lookup: str = "gather"):
     """While tracing inside this context, MJX collides spheres and boxes with heightfields by
     this module, boxes sampled as `box_samples` says (``box_edge_samples`` of the model).
 
@@ -317,15 +348,11 @@ def patched(enabled: bool = True, box_samples: dict | None = None):
     two entries for the duration of the trace and puts MJX's back after (also on an error).
     """
     table = collision_driver._COLLISION_FUNC
-    old = {key: table[key] for key in _KEYS}
-    old_samples = dict(_box_samples)
+    old = {key: table[key] for key in (_SPHERE, _BOX)}
     if enabled:
-        table.update(_KEYS)
-        _box_samples.clear()
-        _box_samples.update(box_samples or {})
+        table[_SPHERE] = hfield_sphere
+        table[_BOX] = hfield_box(box_samples, lookup)
     try:
         yield
     finally:
         table.update(old)
-        _box_samples.clear()
-        _box_samples.update(old_samples)

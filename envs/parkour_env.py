@@ -337,12 +337,13 @@ class ParkourEnv:
         Returns the advanced data and each substep's clipped torques [decimation, 12].
         """
 
-        triangles = self.cfg.robot.terrain_collider == "triangles"
+        robot = self.cfg.robot
+        triangles = robot.terrain_collider == "triangles"
 
         def substep(data, _):
             q, qd = data.qpos[7:], data.qvel[6:]
             tau = jnp.clip(kp * (target - q) - kd * qd, -self.torque_limits, self.torque_limits)
-            with hfield_contact.patched(triangles, self._box_samples):
+            with hfield_contact.patched(triangles, self._box_samples, robot.box_lookup):
                 return mjx.step(model, data.replace(ctrl=tau)), tau
 
         return jax.lax.scan(substep, data, None, length=self.cfg.decimation)
