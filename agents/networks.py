@@ -25,15 +25,11 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from agents import moe
-from agents.network_config import NetworkConfig, ObsLayout  # configs build them from here
+from agents import moe, network_config
 
 Params = dict[str, Any]
 
 _kernel_init = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform")
-
-
-PolicyOutput = moe.PolicyOutput  # re-exported: networks.policy returns it
 
 
 @jax.custom_vjp
@@ -61,7 +57,7 @@ def _elu_bwd(y: jax.Array, g: jax.Array) -> tuple[jax.Array]:
 elu.defvjp(_elu_fwd, _elu_bwd)
 
 
-def activation_dtype(cfg: NetworkConfig) -> Any:
+def activation_dtype(cfg: network_config.NetworkConfig) -> Any:
     """The layers' compute dtype: bfloat16, or None for that of the inputs and params (float32;
     float64 under jax's x64 mode, as the gradient checks run)."""
     return jnp.bfloat16 if cfg.activation_dtype == "bfloat16" else None
@@ -127,8 +123,8 @@ class _Gate(nn.Module):
 class _Actor(nn.Module):
     """Scan and priv encoders plus an MLP backbone or a gated set of stacked experts."""
 
-    cfg: NetworkConfig
-    layout: ObsLayout
+    cfg: network_config.NetworkConfig
+    layout: network_config.ObsLayout
     action_size: int
 
     def setup(self):
@@ -166,7 +162,7 @@ class _Actor(nn.Module):
         gate_noise: jax.Array | None,
         latent: jax.Array | None,
         priv_explicit: jax.Array | None,
-    ) -> PolicyOutput:
+    ) -> moe.PolicyOutput:
         lay = self.layout
         if latent is None:
             latent = self.encode_priv(obs)
@@ -178,7 +174,7 @@ class _Actor(nn.Module):
             loc = self.backbone(x)[:, None, :]
             ones = jnp.ones(loc.shape[:2], loc.dtype)
             zeros = jnp.zeros_like(ones)
-            return PolicyOutput(
+            return moe.PolicyOutput(
                 loc=loc,
                 scale=jnp.broadcast_to(jnp.exp(self.log_std), loc.shape),
                 log_weights=zeros,
@@ -195,7 +191,7 @@ class _Actor(nn.Module):
             noisy = clean + gate_noise * noise_std
         masked, mask = moe.keep_top_k(noisy, self.cfg.top_k)
         loc = self.experts(x)
-        return PolicyOutput(
+        return moe.PolicyOutput(
             loc=loc,
             scale=jnp.broadcast_to(jnp.exp(self.log_std), loc.shape),
             log_weights=jax.nn.log_softmax(masked, axis=-1),
@@ -242,7 +238,7 @@ class _Conv1d(nn.Module):
 class _HistoryEncoder(nn.Module):
     """Per-step Linear, two valid Conv1d layers over time, flatten, Linear; all ELU."""
 
-    layout: ObsLayout
+    layout: network_config.ObsLayout
     step_size: int
     channels: tuple[int, int]
     latent_size: int
@@ -270,7 +266,7 @@ class Networks:
     Attributes:
         init: key -> params.
         policy: (params, obs [B, O], gate_noise [B, N] | None, *, latent [B, L] | None,
-            priv_explicit [B, 9] | None) -> PolicyOutput. ``latent`` replaces the priv-encoder
+            priv_explicit [B, 9] | None) -> moe.PolicyOutput. ``latent`` replaces the priv-encoder
             latent (e.g. with ``history_latent``), ``priv_explicit`` the observed slice (e.g. with
             ``estimate``). gate_noise None means eps = 0.
         value: (params, obs [B, O]) -> [B].
@@ -280,12 +276,12 @@ class Networks:
         num_gate_noise: N for a MoE actor with gate noise, else 0.
     """
 
-    cfg: NetworkConfig
-    layout: ObsLayout
+    cfg: network_config.NetworkConfig
+    layout: network_config.ObsLayout
     action_size: int
     num_gate_noise: int
     init: Callable[[jax.Array], Params]
-    policy: Callable[..., PolicyOutput]
+    policy: Callable[..., moe.PolicyOutput]
     value: Callable[[Params, jax.Array], jax.Array]
     estimate: Callable[[Params, jax.Array], jax.Array]
     history_latent: Callable[[Params, jax.Array], jax.Array]
@@ -293,7 +289,9 @@ class Networks:
     deterministic_action: Callable[..., jax.Array]
 
 
-def make_networks(cfg: NetworkConfig, layout: ObsLayout, action_size: int = 12) -> Networks:
+def make_networks(
+    cfg: network_config.NetworkConfig, layout: network_config.ObsLayout, action_size: int = 12
+) -> Networks:
     """Builds the actor, critic, estimator and history encoder as pure functions.
 
     Args:
@@ -377,19 +375,19 @@ def sample_gate_noise(key: jax.Array, batch: int, networks: Networks) -> jax.Arr
     return jax.random.normal(key, (batch, networks.num_gate_noise), jnp.float32)
 
 
-def entropy(out: PolicyOutput, key: jax.Array) -> jax.Array:
+def entropy(out: moe.PolicyOutput, key: jax.Array) -> jax.Array:
     """Per-state policy entropy [B]: exact for the MLP, unbiased estimate for the MoE."""
     return out.entropy(key)
 
 
-def importance_loss(out: PolicyOutput, cfg: NetworkConfig) -> jax.Array:
+def importance_loss(out: moe.PolicyOutput, cfg: network_config.NetworkConfig) -> jax.Array:
     """w_importance * CV(sum_batch G)^2 with ``cfg.importance_ddof``; zero for the MLP."""
     if not out.is_mixture:
         return jnp.zeros((), jnp.float32)
     return cfg.importance_coef * moe.importance_cv2(out.gate, cfg.importance_ddof)
 
 
-def load_loss(out: PolicyOutput, cfg: NetworkConfig) -> jax.Array:
+def load_loss(out: moe.PolicyOutput, cfg: network_config.NetworkConfig) -> jax.Array:
     """w_load * CV(sum_batch P(x, i))^2 (smooth estimator); zero when dense, noiseless or MLP."""
     if not cfg.has_load_loss or cfg.load_coef == 0:
         return jnp.zeros((), jnp.float32)
@@ -400,7 +398,7 @@ def load_loss(out: PolicyOutput, cfg: NetworkConfig) -> jax.Array:
     return cfg.load_coef * moe.cv_squared(jnp.sum(load, axis=0), cfg.importance_ddof)
 
 
-def gate_metrics(out: PolicyOutput, cfg: NetworkConfig) -> dict[str, jax.Array]:
+def gate_metrics(out: moe.PolicyOutput, cfg: network_config.NetworkConfig) -> dict[str, jax.Array]:
     """Expert-usage metrics of a batch (see ``moe.gate_metrics``); empty for the MLP."""
     if not out.is_mixture:
         return {}

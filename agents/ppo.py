@@ -12,9 +12,8 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from agents import losses
+from agents import losses, ppo_config
 from agents import networks as networks_lib
-from agents.ppo_config import PPOConfig  # configs build it from here
 
 Metrics = dict[str, jax.Array]
 
@@ -63,12 +62,14 @@ class ActInfo:
     gate: jax.Array  # [B, E] gate weights (ones [B, 1] for the MLP)
 
 
-def _optimizer(cfg: PPOConfig) -> optax.GradientTransformation:
+def _optimizer(cfg: ppo_config.PPOConfig) -> optax.GradientTransformation:
     """Clip then Adam direction; the caller scales by -lr so the rate can be data."""
     return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.scale_by_adam(eps=1e-8))
 
 
-def init_agent(networks: networks_lib.Networks, key: jax.Array, cfg: PPOConfig) -> AgentState:
+def init_agent(
+    networks: networks_lib.Networks, key: jax.Array, cfg: ppo_config.PPOConfig
+) -> AgentState:
     """Initial params and optimizer states; learning_rate starts at ``cfg.learning_rate``."""
     cfg.validate()
     params = networks.init(key)
@@ -127,7 +128,7 @@ def act_deterministic(
     return networks.deterministic_action(params, obs, **overrides)
 
 
-def use_history_latent(num_updates: jax.Array, cfg: PPOConfig) -> jax.Array:
+def use_history_latent(num_updates: jax.Array, cfg: ppo_config.PPOConfig) -> jax.Array:
     """True on DAgger iterations, where Extreme Parkour's rollout acts with the history latent."""
     return num_updates % cfg.dagger_every == 0
 
@@ -176,7 +177,9 @@ def _apply(tx, grads, opt_state, params, lr):
     return params, opt_state
 
 
-def step_actor_critic(cfg: PPOConfig, grads, actor_opt, critic_opt, params, lr, critic_lr):
+def step_actor_critic(
+    cfg: ppo_config.PPOConfig, grads, actor_opt, critic_opt, params, lr, critic_lr
+):
     """One clipped Adam step of the actor and the critic: (actor, critic, both opt states)."""
     tx = _optimizer(cfg)
     if cfg.joint_grad_clip:  # the per-part clips in tx then change nothing
@@ -186,7 +189,7 @@ def step_actor_critic(cfg: PPOConfig, grads, actor_opt, critic_opt, params, lr, 
     return actor, critic, actor_opt, critic_opt
 
 
-def _adapt_lr(lr: jax.Array, kl: jax.Array, cfg: PPOConfig) -> jax.Array:
+def _adapt_lr(lr: jax.Array, kl: jax.Array, cfg: ppo_config.PPOConfig) -> jax.Array:
     """rsl_rl rule: KL > 2d -> lr / 1.5 (floor 1e-5); 0 < KL < d / 2 -> lr * 1.5 (cap 1e-2)."""
     if cfg.schedule != "adaptive":
         return lr
@@ -232,7 +235,7 @@ def _minibatch_step(networks, cfg, priv_reg, state, xs):
     return state, metrics
 
 
-def _minibatch_rows(key: jax.Array, num_samples: int, cfg: PPOConfig) -> jax.Array:
+def _minibatch_rows(key: jax.Array, num_samples: int, cfg: ppo_config.PPOConfig) -> jax.Array:
     """[epochs * minibatches, size] sample indices, step by step: one permutation per epoch."""
     keys = jax.random.split(key, cfg.num_epochs)
     perms = jax.vmap(lambda k: jax.random.permutation(k, num_samples))(keys)
@@ -312,7 +315,7 @@ def update(
     agent_state: AgentState,
     batch: Transition,
     key: jax.Array,
-    cfg: PPOConfig,
+    cfg: ppo_config.PPOConfig,
 ) -> tuple[AgentState, Metrics]:
     """One PPO iteration: epochs x minibatches over the flattened T*B samples.
 

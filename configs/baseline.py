@@ -3,7 +3,7 @@ value loss and one gradient clip over actor and critic. Domain randomisation sta
 dr_start_iteration (8000, the report's reading), after these 6000 iterations; Extreme Parkour's
 code randomises the physics from the start: add dr_start_iteration=0 for that."""
 
-from agents import networks, ppo
+from agents import network_config, ppo_config
 from envs import parkour_env
 from mjx_parkour import config
 
@@ -12,8 +12,8 @@ def get_config() -> config.TrainConfig:
     return config.TrainConfig(
         name="baseline",
         env=parkour_env.EnvConfig(num_envs=6144),
-        network=networks.NetworkConfig(actor="mlp"),
-        ppo=ppo.PPOConfig(
+        network=network_config.NetworkConfig(actor="mlp"),
+        ppo=ppo_config.PPOConfig(
             num_epochs=5,
             num_minibatches=4,
             schedule="adaptive",

@@ -1,7 +1,7 @@
 """The report's modified baseline: MLP actor, 2048 envs, 8 epochs x 4 minibatches, fixed learning
 rate (no adaptive KL) and no value clipping, so that it compares directly with the MoE runs."""
 
-from agents import networks, ppo
+from agents import network_config, ppo_config
 from envs import parkour_env
 from mjx_parkour import config
 
@@ -10,8 +10,8 @@ def get_config() -> config.TrainConfig:
     return config.TrainConfig(
         name="baseline_modified",
         env=parkour_env.EnvConfig(num_envs=2048),
-        network=networks.NetworkConfig(actor="mlp"),
-        ppo=ppo.PPOConfig(
+        network=network_config.NetworkConfig(actor="mlp"),
+        ppo=ppo_config.PPOConfig(
             num_epochs=8,
             num_minibatches=4,
             schedule="fixed",

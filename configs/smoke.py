@@ -1,6 +1,6 @@
 """A CPU-sized run that finishes in minutes: a 2 x 5 tile grid, 32 envs, a small dense MoE."""
 
-from agents import networks, ppo
+from agents import network_config, ppo_config
 from envs import parkour_env, terrain
 from mjx_parkour import config
 
@@ -11,14 +11,14 @@ def get_config() -> config.TrainConfig:
         env=parkour_env.EnvConfig(
             num_envs=32, terrain=terrain.TerrainConfig(num_rows=2, num_cols=5)
         ),
-        network=networks.NetworkConfig(
+        network=network_config.NetworkConfig(
             actor="moe",
             num_experts=3,
             actor_hidden=(64, 64),
             critic_hidden=(64, 64),
             gate_hidden=(32,),
         ),
-        ppo=ppo.PPOConfig(num_epochs=2, num_minibatches=2),
+        ppo=ppo_config.PPOConfig(num_epochs=2, num_minibatches=2),
         unroll_length=24,
         num_iterations=20,
         iterations_per_chunk=5,

@@ -10,7 +10,7 @@ import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
 
-from agents import networks, ppo
+from agents import network_config, ppo_config
 from envs import parkour_env
 from mjx_parkour import configlib
 
@@ -36,8 +36,8 @@ class TrainConfig:
     name: str = "run"
     seed: int = 1
     env: parkour_env.EnvConfig = parkour_env.EnvConfig()
-    network: networks.NetworkConfig = networks.NetworkConfig()
-    ppo: ppo.PPOConfig = ppo.PPOConfig()
+    network: network_config.NetworkConfig = network_config.NetworkConfig()
+    ppo: ppo_config.PPOConfig = ppo_config.PPOConfig()
     unroll_length: int = 24
     num_iterations: int = 6000
     iterations_per_chunk: int = 10

@@ -27,8 +27,8 @@ import numpy as np
 from flax import struct
 from jax.sharding import NamedSharding, PartitionSpec
 
+from agents import network_config, ppo
 from agents import networks as networks_lib
-from agents import ppo
 from envs import observation, parkour_env, wrappers
 from mjx_parkour import checkpoint, configlib, metrics, rollout
 from mjx_parkour.config import TrainConfig, load
@@ -74,7 +74,7 @@ class Carry:
 
 
 def make_networks(cfg: TrainConfig) -> networks_lib.Networks:
-    layout = networks_lib.ObsLayout(
+    layout = network_config.ObsLayout(
         n_proprio=observation.N_PROPRIO,
         n_scan=observation.N_SCAN,
         n_priv_explicit=observation.N_PRIV_EXPLICIT,

@@ -11,10 +11,12 @@ import types
 import jax
 import pytest
 
+from agents import network_config, ppo
 from agents import networks as nw
-from agents import ppo
 
-LAYOUT = nw.ObsLayout(n_proprio=6, n_scan=8, n_priv_explicit=3, n_priv_latent=4, history_len=6)
+LAYOUT = network_config.ObsLayout(
+    n_proprio=6, n_scan=8, n_priv_explicit=3, n_priv_latent=4, history_len=6
+)
 ACTIONS = 4
 SMALL = dict(
     actor_hidden=(16,),
@@ -36,7 +38,7 @@ _CANONICAL = {
 
 @functools.cache
 def _net(**kwargs) -> nw.Networks:
-    return nw.make_networks(nw.NetworkConfig(**{**SMALL, **kwargs}), LAYOUT, ACTIONS)
+    return nw.make_networks(network_config.NetworkConfig(**{**SMALL, **kwargs}), LAYOUT, ACTIONS)
 
 
 def _canonical(actor: str) -> nw.Networks:

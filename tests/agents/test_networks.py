@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from agents import moe
+from agents import moe, network_config
 from agents import networks as nw
 
 
@@ -18,7 +18,7 @@ def _policy(net, params, obs, noise):
     return jax.jit(net.policy)(params, obs, noise)
 
 
-def _hand_log_prob(out: nw.PolicyOutput, action):
+def _hand_log_prob(out: moe.PolicyOutput, action):
     """log sum_i G_i N(a; mu_i, sigma_i) over kept experts, in numpy float64."""
     loc, scale = np.asarray(out.loc, np.float64), np.asarray(out.scale, np.float64)
     logits = np.where(np.asarray(out.topk_mask), np.asarray(out.noisy_logits, np.float64), -np.inf)
@@ -33,7 +33,7 @@ def _hand_log_prob(out: nw.PolicyOutput, action):
 
 
 def test_obs_layout_default_slices():
-    lay = nw.ObsLayout()
+    lay = network_config.ObsLayout()
     assert lay.obs_size == 753
     assert (lay.proprio, lay.scan) == (slice(0, 53), slice(53, 185))
     assert (lay.priv_explicit, lay.priv_latent) == (slice(185, 194), slice(194, 223))
@@ -41,7 +41,9 @@ def test_obs_layout_default_slices():
 
 
 def test_default_architecture_shapes():
-    net = nw.make_networks(nw.NetworkConfig(actor="moe", top_k=2), nw.ObsLayout())
+    net = nw.make_networks(
+        network_config.NetworkConfig(actor="moe", top_k=2), network_config.ObsLayout()
+    )
     params = jax.eval_shape(net.init, jax.random.PRNGKey(0))
     actor = params["actor"]
     assert actor["experts"]["dense_0"]["kernel"].shape == (5, 114, 512)
@@ -61,7 +63,7 @@ def test_default_architecture_shapes():
     assert jax.eval_shape(net.value, params, obs).shape == (3,)
     assert jax.eval_shape(net.deterministic_action, params, obs).shape == (3, 12)
     assert net.num_gate_noise == 5
-    mlp = nw.make_networks(nw.NetworkConfig(), nw.ObsLayout())
+    mlp = nw.make_networks(network_config.NetworkConfig(), network_config.ObsLayout())
     mlp_params = jax.eval_shape(mlp.init, jax.random.PRNGKey(0))
     assert mlp_params["actor"]["backbone"]["dense_0"]["kernel"].shape == (114, 512)
     assert mlp_params["actor"]["log_std"].shape == (12,)
@@ -92,7 +94,7 @@ def test_default_architecture_shapes():
 )
 def test_network_config_rejects_bad_values(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        nw.NetworkConfig(**kwargs).validate()
+        network_config.NetworkConfig(**kwargs).validate()
 
 
 def test_elu_matches_jax_elu_in_value_and_gradient():

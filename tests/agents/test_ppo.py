@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from jax.test_util import check_grads
 
-from agents import losses, ppo
+from agents import losses, ppo, ppo_config
 
 T, B = 4, 8
 
@@ -111,8 +111,8 @@ def test_gae_matches_python_loop():
 def test_dual_clip_bounds_negative_advantage_terms():
     log_prob = jnp.log(jnp.array([10.0, 10.0, 1.1]))
     old, adv = jnp.zeros(3), jnp.array([-1.0, 1.0, -1.0])
-    plain, _ = losses.clipped_surrogate(log_prob, old, adv, ppo.PPOConfig())
-    dual, _ = losses.clipped_surrogate(log_prob, old, adv, ppo.PPOConfig(dual_clip=3.0))
+    plain, _ = losses.clipped_surrogate(log_prob, old, adv, ppo_config.PPOConfig())
+    dual, _ = losses.clipped_surrogate(log_prob, old, adv, ppo_config.PPOConfig(dual_clip=3.0))
     # Objectives: A<0, r=10: -10 (plain) or -3 (dual); A>0, r=10: 1.2; A<0, r=1.1: -1.1.
     assert float(plain) == pytest.approx(-(-10.0 + 1.2 - 1.1) / 3, rel=1e-5)
     assert float(dual) == pytest.approx(-(-3.0 + 1.2 - 1.1) / 3, rel=1e-5)
@@ -123,7 +123,7 @@ def test_ppo_loss_gradient_matches_finite_differences(tiny):
     # importance, value clipping, dual clip and priv-reg terms in one float64 check.
     net = tiny.net(actor="moe", importance_coef=0.1)
     mb = _minibatch(tiny, "moe", jax.random.PRNGKey(1))
-    cfg = ppo.PPOConfig(clip_value_loss=True, dual_clip=3.0)
+    cfg = ppo_config.PPOConfig(clip_value_loss=True, dual_clip=3.0)
     with _x64():
 
         def to64(tree):
@@ -150,7 +150,7 @@ def test_ppo_loss_gradient_matches_finite_differences(tiny):
 @functools.cache
 def _loss_grad(net):
     """Jitted (loss, metrics), grads of ppo_loss w.r.t. actor and critic; no entropy bonus."""
-    cfg = ppo.PPOConfig(entropy_coef=0.0)
+    cfg = ppo_config.PPOConfig(entropy_coef=0.0)
 
     def loss(trainable, params, mb):
         full = {**params, **trainable}
@@ -196,7 +196,7 @@ def test_stored_gate_noise_gives_unit_ratio_before_update(tiny):
 
 def test_update_runs_with_finite_metrics_and_stable_carry(tiny):
     net = tiny.canonical("moe")
-    cfg = ppo.PPOConfig(
+    cfg = ppo_config.PPOConfig(
         num_epochs=2,
         num_minibatches=2,
         schedule="adaptive",
@@ -251,7 +251,7 @@ def test_history_loss_is_reported_on_iterations_without_dagger(tiny):
     """Off DAgger iterations the loss comes from the PPO loss's priv-reg distance: with one
     minibatch step it must equal the DAgger loss at the starting params."""
     net = tiny.canonical("mlp")
-    cfg = ppo.PPOConfig(num_epochs=1, num_minibatches=1, dagger_every=2)
+    cfg = ppo_config.PPOConfig(num_epochs=1, num_minibatches=1, dagger_every=2)
     state = ppo.init_agent(net, jax.random.PRNGKey(15), cfg)
     state = state.replace(num_updates=jnp.ones((), jnp.int32))  # 1 % 2: no DAgger
     batch = _rollout(tiny, net, state.params, jax.random.PRNGKey(16))
@@ -271,7 +271,7 @@ def test_dagger_update_follows_the_ppo_update(tiny):
     the same with or without it, and the history encoder then steps towards the priv latent of
     the updated actor."""
     net = tiny.canonical("mlp")
-    cfgs = [ppo.PPOConfig(num_epochs=1, num_minibatches=1, dagger_every=d) for d in (1, 2)]
+    cfgs = [ppo_config.PPOConfig(num_epochs=1, num_minibatches=1, dagger_every=d) for d in (1, 2)]
     state = ppo.init_agent(net, jax.random.PRNGKey(18), cfgs[0])
     state = state.replace(num_updates=jnp.ones((), jnp.int32))  # DAgger under 1, not under 2
     batch = _rollout(tiny, net, state.params, jax.random.PRNGKey(19))
@@ -311,7 +311,7 @@ def test_dagger_update_follows_the_ppo_update(tiny):
 
 def test_adaptive_rate_shrinks_when_kl_exceeds_target(tiny):
     net = tiny.canonical("mlp")
-    cfg = ppo.PPOConfig(
+    cfg = ppo_config.PPOConfig(
         num_epochs=2, num_minibatches=2, schedule="adaptive", desired_kl=1e-9, learning_rate=1e-3
     )
     state = ppo.init_agent(net, jax.random.PRNGKey(12), cfg)
@@ -321,14 +321,16 @@ def test_adaptive_rate_shrinks_when_kl_exceeds_target(tiny):
     )
     assert float(metrics["kl"]) > 2 * cfg.desired_kl
     assert 1e-5 <= float(state.learning_rate) < cfg.learning_rate
-    assert ppo._adapt_lr(jnp.float32(1e-3), jnp.float32(1.0), ppo.PPOConfig()) == jnp.float32(1e-3)
+    assert ppo._adapt_lr(
+        jnp.float32(1e-3), jnp.float32(1.0), ppo_config.PPOConfig()
+    ) == jnp.float32(1e-3)
 
 
 @pytest.mark.parametrize("joint", [True, False])
 def test_joint_grad_clip_is_one_optimizer_over_actor_and_critic(joint):
     """joint_grad_clip: two Adam states behind one joint clip step exactly as rsl_rl's single
     clipped Adam over both trees; without it the larger part no longer shrinks the other."""
-    cfg = ppo.PPOConfig(joint_grad_clip=joint)
+    cfg = ppo_config.PPOConfig(joint_grad_clip=joint)
     keys = iter(jax.random.split(jax.random.PRNGKey(20), 8))
     params = {
         "actor": {"w": jax.random.normal(next(keys), (3, 4))},
@@ -367,4 +369,4 @@ def test_joint_grad_clip_is_one_optimizer_over_actor_and_critic(joint):
 )
 def test_ppo_config_rejects_bad_values(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        ppo.PPOConfig(**kwargs).validate()
+        ppo_config.PPOConfig(**kwargs).validate()
