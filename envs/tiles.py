@@ -11,12 +11,9 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple, Protocol
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from envs.terrain import TerrainConfig
 
 _PLATFORM_M = 2.5  # flat start platform [0, 2.5) m at height 0
 _PAD_M = 0.1  # rim reset to 0 on all four tile edges (2 px at 0.05 m)
@@ -36,7 +33,28 @@ class Tile(NamedTuple):
     goals_xy: np.ndarray
 
 
-TileFn = Callable[[float, np.random.Generator, "TerrainConfig"], Tile]
+class TileParams(Protocol):
+    """What a tile generator reads of its config: ``envs.terrain.TerrainConfig`` has all of it."""
+
+    @property
+    def tile_length_m(self) -> float: ...
+    @property
+    def tile_width_m(self) -> float: ...
+    @property
+    def horizontal_scale_m(self) -> float: ...
+    @property
+    def vertical_scale_m(self) -> float: ...
+    @property
+    def num_goals(self) -> int: ...
+    @property
+    def roughness_m(self) -> tuple[float, float]: ...
+    @property
+    def tile_length_px(self) -> int: ...
+    @property
+    def tile_width_px(self) -> int: ...
+
+
+TileFn = Callable[[float, np.random.Generator, TileParams], Tile]
 
 
 class _Geom(NamedTuple):
@@ -48,7 +66,7 @@ class _Geom(NamedTuple):
     vs: float
 
 
-def _geom(cfg: TerrainConfig) -> _Geom:
+def _geom(cfg: TileParams) -> _Geom:
     h, width = cfg.horizontal_scale_m, round(cfg.tile_width_m / cfg.horizontal_scale_m)
     length = round(cfg.tile_length_m / h)
     return _Geom(length, width, width // 2, round(_PLATFORM_M / h), h, cfg.vertical_scale_m)
@@ -63,7 +81,7 @@ def _clamp_final_x(x_px: int, g: _Geom) -> float:
     return float(x_px) if x_px <= g.length else g.length - 0.5 // g.h
 
 
-def add_roughness(units: np.ndarray, rng: np.random.Generator, cfg: TerrainConfig) -> np.ndarray:
+def add_roughness(units: np.ndarray, rng: np.random.Generator, cfg: TileParams) -> np.ndarray:
     """Adds the uniform roughness of §4.3 to an integer height map (in vertical units).
 
     Amplitude a ~ U(roughness_m) once per tile; integer noise in [int(-a/vs), int(a/vs)] on a
@@ -102,7 +120,7 @@ def _finish(
     units: np.ndarray,
     goals_px: np.ndarray,
     rng: np.random.Generator,
-    cfg: TerrainConfig,
+    cfg: TileParams,
     rough: bool,
 ) -> Tile:
     g = _geom(cfg)
@@ -116,7 +134,7 @@ def _finish(
     return Tile(heights, (goals_px * g.h).astype(np.float32))
 
 
-def _hurdle_course(d: float, rng: np.random.Generator, cfg: TerrainConfig, *, flat: bool) -> tuple:
+def _hurdle_course(d: float, rng: np.random.Generator, cfg: TileParams, *, flat: bool) -> tuple:
     g = _geom(cfg)
     units = np.zeros((g.length, g.width), np.int32)
     goals = np.zeros((cfg.num_goals, 2))
@@ -142,7 +160,7 @@ def _hurdle_course(d: float, rng: np.random.Generator, cfg: TerrainConfig, *, fl
 
 
 def hurdle(
-    difficulty: float, rng: np.random.Generator, cfg: TerrainConfig, *, rough: bool = True
+    difficulty: float, rng: np.random.Generator, cfg: TileParams, *, rough: bool = True
 ) -> Tile:
     """Six hurdles, heights U[0.10+0.10d, 0.15+0.25d) m, thickness 0.1+0.3d m (even px)."""
     units, goals = _hurdle_course(difficulty, rng, cfg, flat=False)
@@ -150,7 +168,7 @@ def hurdle(
 
 
 def flat(
-    difficulty: float, rng: np.random.Generator, cfg: TerrainConfig, *, rough: bool = True
+    difficulty: float, rng: np.random.Generator, cfg: TileParams, *, rough: bool = True
 ) -> Tile:
     """Flat ground (roughness only) with zig-zag waypoints spaced 1.50-2.35 m."""
     units, goals = _hurdle_course(difficulty, rng, cfg, flat=True)
@@ -158,7 +176,7 @@ def flat(
 
 
 def step(
-    difficulty: float, rng: np.random.Generator, cfg: TerrainConfig, *, rough: bool = True
+    difficulty: float, rng: np.random.Generator, cfg: TileParams, *, rough: bool = True
 ) -> Tile:
     """Steps up three rises of 0.1+0.35d m, a two-segment plateau, then down three."""
     g = _geom(cfg)
@@ -183,7 +201,7 @@ def step(
 
 
 def gap(
-    difficulty: float, rng: np.random.Generator, cfg: TerrainConfig, *, rough: bool = True
+    difficulty: float, rng: np.random.Generator, cfg: TileParams, *, rough: bool = True
 ) -> Tile:
     """Six full-width gaps of 0.1+0.7d m (even px) between lane-wide landing strips."""
     g = _geom(cfg)
@@ -211,7 +229,7 @@ def gap(
 
 
 def tilt(
-    difficulty: float, rng: np.random.Generator, cfg: TerrainConfig, *, rough: bool = True
+    difficulty: float, rng: np.random.Generator, cfg: TileParams, *, rough: bool = True
 ) -> Tile:
     """Alternating tilted stones over a pit ("parkour" type); incline 0.25d m, last 0.1+0.15d m."""
     d, g = difficulty, _geom(cfg)
@@ -350,7 +368,7 @@ def _stamp_rock(z: np.ndarray, rng: np.random.Generator, rc: RockyConfig, x0: fl
 
 
 def rocky_tile(
-    rng: np.random.Generator, cfg: TerrainConfig, rocky: RockyConfig, *, rough: bool = True
+    rng: np.random.Generator, cfg: TileParams, rocky: RockyConfig, *, rough: bool = True
 ) -> tuple[Tile, np.ndarray]:
     """One rocky evaluation tile (see RockyConfig for the parameters).
 

@@ -320,7 +320,7 @@ def _dataclass_from_json(cls: type, d: Any, path: str) -> Any:
         key_path = f"{path}.{key}" if path else key
         tp = hints.get(key, Any)
         try:
-            kwargs[key] = convert(tp, value, False, key_path)
+            kwargs[key] = convert(tp, value, False, key_path, _dataclass_from_json)
         except BadValue:
             raise ConfigError(f"{key_path} expects {type_name(tp)}, got {value!r}") from None
     required = [

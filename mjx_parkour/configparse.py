@@ -14,7 +14,7 @@ import enum
 import os
 import types
 import typing
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 _NONE_WORDS = ("none", "null")
@@ -26,8 +26,17 @@ class BadValue(Exception):
     """A value does not parse as (or is not of) the declared type; callers say where."""
 
 
-def convert(tp: Any, value: Any, text: bool, path: str = "") -> Any:  # noqa: C901
+def convert(  # noqa: C901
+    tp: Any,
+    value: Any,
+    text: bool,
+    path: str = "",
+    from_json: Callable[[type, Any, str], Any] | None = None,
+) -> Any:
     """Converts a command-line string (``text``) or a JSON value to the declared type ``tp``.
+
+    A JSON value of a dataclass type is built by ``from_json(tp, value, path)``, the caller's
+    builder of nested configs (configlib's), which converts each field back through here.
 
     Raises:
         BadValue: the value does not parse as ``tp``.
@@ -48,7 +57,7 @@ def convert(tp: Any, value: Any, text: bool, path: str = "") -> Any:  # noqa: C9
         # str last, so "3" for `int | str` is the int 3.
         for member in sorted((a for a in args if a is not type(None)), key=lambda a: a is str):
             try:
-                return convert(member, value, text, path)
+                return convert(member, value, text, path, from_json)
             except BadValue:
                 continue
         raise BadValue
@@ -61,12 +70,13 @@ def convert(tp: Any, value: Any, text: bool, path: str = "") -> Any:  # noqa: C9
                 continue
         raise BadValue
     if isinstance(tp, type) and dataclasses.is_dataclass(tp) and not text:
-        # Imported here: configlib imports this module, and builds nested dataclasses itself.
-        from mjx_parkour.configlib import _dataclass_from_json
-
-        return _dataclass_from_json(tp, value, path)
+        if from_json is None:
+            raise TypeError(
+                f"{path or 'value'}: converting to dataclass {tp.__name__} needs from_json"
+            )
+        return from_json(tp, value, path)
     if origin in (tuple, list, Sequence) or tp in (tuple, list):
-        return _convert_sequence(tp, value, text, path)
+        return _convert_sequence(tp, value, text, path, from_json)
     if tp in (bool, int, float):
         if text:
             return _parse_number(tp, value)
@@ -90,7 +100,9 @@ def convert(tp: Any, value: Any, text: bool, path: str = "") -> Any:  # noqa: C9
     return value
 
 
-def _convert_sequence(tp: Any, value: Any, text: bool, path: str) -> tuple | list:
+def _convert_sequence(
+    tp: Any, value: Any, text: bool, path: str, from_json: Callable | None
+) -> tuple | list:
     origin, args = typing.get_origin(tp) or tp, typing.get_args(tp)
     items, items_text = _sequence_items(value) if text else (value, False)
     if not isinstance(items, list | tuple):
@@ -100,7 +112,7 @@ def _convert_sequence(tp: Any, value: Any, text: bool, path: str) -> tuple | lis
         raise BadValue
     elem_types = list(args) if fixed else [args[0] if args else Any] * len(items)
     out = [
-        convert(et, x, items_text, f"{path}[{i}]")
+        convert(et, x, items_text, f"{path}[{i}]", from_json)
         for i, (et, x) in enumerate(zip(elem_types, items, strict=True))
     ]
     return out if origin is list else tuple(out)
