@@ -64,10 +64,9 @@ def activation_dtype(cfg: network_config.NetworkConfig) -> Any:
 
 
 def _output_dtype(dtype: Any) -> Any:
-    """A network's output layer computes in float32 under bf16 activations. bf16 keeps 8
-    significant bits: a value near 1.6 (a mean step reward of 0.016, as in the H100/H200 runs,
-    over gamma = 0.99's horizon) rounds by up to 0.004, a quarter of that reward, and an action
-    mean, a gate logit or a latent would be rounded alike. These layers are narrow, so float32
+    """A network's output layer computes in float32 under bf16 activations: bf16 keeps 8
+    significant bits, so a value near 1.6 (a step reward of 0.016 over gamma = 0.99's horizon)
+    would round by up to 0.004, a quarter of that reward. These layers are narrow, so float32
     costs little there."""
     return None if dtype is None else jnp.float32
 
@@ -208,11 +207,8 @@ class _Actor(nn.Module):
 class _Conv1d(nn.Module):
     """nn.Conv(features, (k,), (s,), padding="VALID") on [..., L, C] as one matmul over
     stacked windows, with nn.Conv's params (kernel [k, C, features], bias [features]) and
-    initial values.
-
-    On an H100 (update_profile.jsonl, bd383d0's A/B) cuDNN ran these tiny convolutions with
-    layout conversions around them; as a matmul the MLP's update took 0.1141 s against
-    0.1174 s and its peak memory fell from 3.86 to 2.47 GB.
+    initial values. A matmul spares these tiny convolutions the layout conversions that cuDNN
+    puts around them on a GPU, and keeps less for the backward pass.
     """
 
     features: int

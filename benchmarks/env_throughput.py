@@ -9,9 +9,9 @@ after warm-up (first call compiles, two more warm up, the next is timed). Prints
 
 Variants (--variants) change the physics to profile the cost: default, mjx_spheres (MJX's own
 sphere-heightfield collider instead of envs.hfield_contact's triangles), box (URDF trunk box
-instead of four spheres), legs (thigh/calf capsules collide), iter2 (2 Newton iterations, 6 line
-search steps: the default until the H100 rows of commit 9c1d6a2, where the rows named iter1
-measured today's 1 and 5), feet (trunk does not collide: Go1 rough's collision set), trunk_r05
+instead of four spheres), legs (thigh/calf capsules collide), iter2 (2 Newton iterations and 6
+line-search steps instead of the default's 1 and 5; rows named iter1 ran the default's budget
+before it was the default), feet (trunk does not collide: Go1 rough's collision set), trunk_r05
 (trunk spheres of 0.05 m: 3 x 3 terrain cells each instead of 4 x 4), all_slots/max12/max8
 (robot.max_contacts: all 32 contact slots reach the solver, or the 12 or 8 deepest, instead of
 the default 16), physics (the default env's physics substeps alone, so the rest of the step's
