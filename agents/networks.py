@@ -25,15 +25,11 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from agents import moe
-from agents.network_config import NetworkConfig, ObsLayout  # configs build them from here
+from agents import moe, network_config
 
 Params = dict[str, Any]
 
 _kernel_init = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform")
-
-
-PolicyOutput = moe.PolicyOutput  # re-exported: networks.policy returns it
 
 
 @jax.custom_vjp
@@ -61,17 +57,16 @@ def _elu_bwd(y: jax.Array, g: jax.Array) -> tuple[jax.Array]:
 elu.defvjp(_elu_fwd, _elu_bwd)
 
 
-def activation_dtype(cfg: NetworkConfig) -> Any:
+def activation_dtype(cfg: network_config.NetworkConfig) -> Any:
     """The layers' compute dtype: bfloat16, or None for that of the inputs and params (float32;
     float64 under jax's x64 mode, as the gradient checks run)."""
     return jnp.bfloat16 if cfg.activation_dtype == "bfloat16" else None
 
 
 def _output_dtype(dtype: Any) -> Any:
-    """A network's output layer computes in float32 under bf16 activations. bf16 keeps 8
-    significant bits: a value near 1.6 (a mean step reward of 0.016, as in the H100/H200 runs,
-    over gamma = 0.99's horizon) rounds by up to 0.004, a quarter of that reward, and an action
-    mean, a gate logit or a latent would be rounded alike. These layers are narrow, so float32
+    """A network's output layer computes in float32 under bf16 activations: bf16 keeps 8
+    significant bits, so a value near 1.6 (a step reward of 0.016 over gamma = 0.99's horizon)
+    would round by up to 0.004, a quarter of that reward. These layers are narrow, so float32
     costs little there."""
     return None if dtype is None else jnp.float32
 
@@ -127,8 +122,8 @@ class _Gate(nn.Module):
 class _Actor(nn.Module):
     """Scan and priv encoders plus an MLP backbone or a gated set of stacked experts."""
 
-    cfg: NetworkConfig
-    layout: ObsLayout
+    cfg: network_config.NetworkConfig
+    layout: network_config.ObsLayout
     action_size: int
 
     def setup(self):
@@ -166,7 +161,7 @@ class _Actor(nn.Module):
         gate_noise: jax.Array | None,
         latent: jax.Array | None,
         priv_explicit: jax.Array | None,
-    ) -> PolicyOutput:
+    ) -> moe.PolicyOutput:
         lay = self.layout
         if latent is None:
             latent = self.encode_priv(obs)
@@ -178,7 +173,7 @@ class _Actor(nn.Module):
             loc = self.backbone(x)[:, None, :]
             ones = jnp.ones(loc.shape[:2], loc.dtype)
             zeros = jnp.zeros_like(ones)
-            return PolicyOutput(
+            return moe.PolicyOutput(
                 loc=loc,
                 scale=jnp.broadcast_to(jnp.exp(self.log_std), loc.shape),
                 log_weights=zeros,
@@ -195,7 +190,7 @@ class _Actor(nn.Module):
             noisy = clean + gate_noise * noise_std
         masked, mask = moe.keep_top_k(noisy, self.cfg.top_k)
         loc = self.experts(x)
-        return PolicyOutput(
+        return moe.PolicyOutput(
             loc=loc,
             scale=jnp.broadcast_to(jnp.exp(self.log_std), loc.shape),
             log_weights=jax.nn.log_softmax(masked, axis=-1),
@@ -212,11 +207,8 @@ class _Actor(nn.Module):
 class _Conv1d(nn.Module):
     """nn.Conv(features, (k,), (s,), padding="VALID") on [..., L, C] as one matmul over
     stacked windows, with nn.Conv's params (kernel [k, C, features], bias [features]) and
-    initial values.
-
-    On an H100 (update_profile.jsonl, bd383d0's A/B) cuDNN ran these tiny convolutions with
-    layout conversions around them; as a matmul the MLP's update took 0.1141 s against
-    0.1174 s and its peak memory fell from 3.86 to 2.47 GB.
+    initial values. A matmul spares these tiny convolutions the layout conversions that cuDNN
+    puts around them on a GPU, and keeps less for the backward pass.
     """
 
     features: int
@@ -242,7 +234,7 @@ class _Conv1d(nn.Module):
 class _HistoryEncoder(nn.Module):
     """Per-step Linear, two valid Conv1d layers over time, flatten, Linear; all ELU."""
 
-    layout: ObsLayout
+    layout: network_config.ObsLayout
     step_size: int
     channels: tuple[int, int]
     latent_size: int
@@ -270,7 +262,7 @@ class Networks:
     Attributes:
         init: key -> params.
         policy: (params, obs [B, O], gate_noise [B, N] | None, *, latent [B, L] | None,
-            priv_explicit [B, 9] | None) -> PolicyOutput. ``latent`` replaces the priv-encoder
+            priv_explicit [B, 9] | None) -> moe.PolicyOutput. ``latent`` replaces the priv-encoder
             latent (e.g. with ``history_latent``), ``priv_explicit`` the observed slice (e.g. with
             ``estimate``). gate_noise None means eps = 0.
         value: (params, obs [B, O]) -> [B].
@@ -280,12 +272,12 @@ class Networks:
         num_gate_noise: N for a MoE actor with gate noise, else 0.
     """
 
-    cfg: NetworkConfig
-    layout: ObsLayout
+    cfg: network_config.NetworkConfig
+    layout: network_config.ObsLayout
     action_size: int
     num_gate_noise: int
     init: Callable[[jax.Array], Params]
-    policy: Callable[..., PolicyOutput]
+    policy: Callable[..., moe.PolicyOutput]
     value: Callable[[Params, jax.Array], jax.Array]
     estimate: Callable[[Params, jax.Array], jax.Array]
     history_latent: Callable[[Params, jax.Array], jax.Array]
@@ -293,7 +285,9 @@ class Networks:
     deterministic_action: Callable[..., jax.Array]
 
 
-def make_networks(cfg: NetworkConfig, layout: ObsLayout, action_size: int = 12) -> Networks:
+def make_networks(
+    cfg: network_config.NetworkConfig, layout: network_config.ObsLayout, action_size: int = 12
+) -> Networks:
     """Builds the actor, critic, estimator and history encoder as pure functions.
 
     Args:
@@ -377,19 +371,19 @@ def sample_gate_noise(key: jax.Array, batch: int, networks: Networks) -> jax.Arr
     return jax.random.normal(key, (batch, networks.num_gate_noise), jnp.float32)
 
 
-def entropy(out: PolicyOutput, key: jax.Array) -> jax.Array:
+def entropy(out: moe.PolicyOutput, key: jax.Array) -> jax.Array:
     """Per-state policy entropy [B]: exact for the MLP, unbiased estimate for the MoE."""
     return out.entropy(key)
 
 
-def importance_loss(out: PolicyOutput, cfg: NetworkConfig) -> jax.Array:
+def importance_loss(out: moe.PolicyOutput, cfg: network_config.NetworkConfig) -> jax.Array:
     """w_importance * CV(sum_batch G)^2 with ``cfg.importance_ddof``; zero for the MLP."""
     if not out.is_mixture:
         return jnp.zeros((), jnp.float32)
     return cfg.importance_coef * moe.importance_cv2(out.gate, cfg.importance_ddof)
 
 
-def load_loss(out: PolicyOutput, cfg: NetworkConfig) -> jax.Array:
+def load_loss(out: moe.PolicyOutput, cfg: network_config.NetworkConfig) -> jax.Array:
     """w_load * CV(sum_batch P(x, i))^2 (smooth estimator); zero when dense, noiseless or MLP."""
     if not cfg.has_load_loss or cfg.load_coef == 0:
         return jnp.zeros((), jnp.float32)
@@ -400,7 +394,7 @@ def load_loss(out: PolicyOutput, cfg: NetworkConfig) -> jax.Array:
     return cfg.load_coef * moe.cv_squared(jnp.sum(load, axis=0), cfg.importance_ddof)
 
 
-def gate_metrics(out: PolicyOutput, cfg: NetworkConfig) -> dict[str, jax.Array]:
+def gate_metrics(out: moe.PolicyOutput, cfg: network_config.NetworkConfig) -> dict[str, jax.Array]:
     """Expert-usage metrics of a batch (see ``moe.gate_metrics``); empty for the MLP."""
     if not out.is_mixture:
         return {}
