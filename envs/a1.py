@@ -77,6 +77,11 @@ class RobotConfig:
         solver_iterations, ls_iterations: Newton solver budget per physics step; the default
             1 and 5 are Playground's Go1 budget (results/solver_check.jsonl: the drift from an
             8-iteration solve).
+        contact_timeconst_s: time constant of the robot-terrain contacts (MuJoCo's solref; its
+            default 0.02). The original's PhysX contacts are rigid; MuJoCo's soft ones let a
+            light link that its PD presses against an edge sink by the link's unconstrained
+            acceleration times about timeconst^2, so the default is the stiffest that MuJoCo
+            keeps stable, 2 * sim_dt (tests/envs/test_collision_set.py: a calf on a bar's edge).
         armature: rotor inertia added to each leg joint (0 in the URDF).
         foot_friction: the feet's tangential friction with DR off. A contact takes the
             terrain's friction (the floor has priority), so the env gives the terrain the
@@ -94,6 +99,7 @@ class RobotConfig:
     max_contacts: int = 16
     solver_iterations: int = 1
     ls_iterations: int = 5
+    contact_timeconst_s: float = 0.01
     armature: float = 0.0
     foot_friction: float = 1.0
 
@@ -123,6 +129,11 @@ class RobotConfig:
             )
         if self.solver_iterations < 1 or self.ls_iterations < 1:
             raise ValueError("robot.solver_iterations and robot.ls_iterations must be >= 1")
+        if not self.contact_timeconst_s >= 2 * self.sim_dt:
+            raise ValueError(
+                "robot.contact_timeconst_s must be >= 2 * robot.sim_dt "
+                f"({2 * self.sim_dt} s; MuJoCo is unstable below), got {self.contact_timeconst_s}"
+            )
         if self.armature < 0.0 or self.foot_friction <= 0.0:
             raise ValueError("robot.armature must be >= 0 and robot.foot_friction > 0")
 
@@ -247,7 +258,7 @@ def make_xml(cfg: RobotConfig, hfield: dict | None = None) -> str:
     if hfield is None:
         floor = (
             f'<geom name="{FLOOR_GEOM}" type="plane" size="0 0 0.05" contype="1" '
-            'conaffinity="0" priority="1"/>'
+            f'conaffinity="0" priority="1" solref="{cfg.contact_timeconst_s} 1"/>'
         )
         asset = ""
     else:
@@ -257,7 +268,8 @@ def make_xml(cfg: RobotConfig, hfield: dict | None = None) -> str:
         )
         floor = (
             f'<geom name="{FLOOR_GEOM}" type="hfield" hfield="terrain" '
-            f'pos="{_vec(hfield["pos"])}" contype="1" conaffinity="0" priority="1"/>'
+            f'pos="{_vec(hfield["pos"])}" contype="1" conaffinity="0" priority="1" '
+            f'solref="{cfg.contact_timeconst_s} 1"/>'
         )
     motors = "\n".join(
         f'<motor name="{j}" joint="{j}" ctrlrange="{-t} {t}"/>'

@@ -81,26 +81,6 @@ def wrap_angle(a: jax.Array) -> jax.Array:
 WALL_NORMAL_Z = 1.0 / np.sqrt(1.0 + 1.5**2)
 
 
-def wall_frame_force(force: jax.Array, normal: jax.Array) -> jax.Array:
-    """Contact forces [C, 3] as they would act against the original's vertical walls.
-
-    Where a contact's normal [C, 3] (unit, from the terrain) is steeper than WALL_NORMAL_Z, the
-    force is rotated with the surface until the normal is horizontal: the normal force becomes
-    horizontal, the up-slope friction vertical, the along-edge friction stays. Elsewhere the force
-    is unchanged. feet_stumble (|F_xy| > 4 |F_z|) then fires against a heightfield's one-cell
-    ramps as it does against the mesh's walls.
-    """
-    up = jnp.array([0.0, 0.0, 1.0])
-    slope = up - normal[:, 2:3] * normal  # up-slope tangent, unnormalised
-    t = slope / jnp.maximum(jnp.linalg.norm(slope, axis=-1, keepdims=True), 1e-9)
-    e = jnp.cross(normal, t)  # horizontal, along the edge
-    horizontal = normal.at[:, 2].set(0.0)
-    horizontal = horizontal / jnp.maximum(jnp.linalg.norm(horizontal, axis=-1, keepdims=True), 1e-9)
-    f_n, f_t, f_e = (jnp.sum(force * v, axis=-1, keepdims=True) for v in (normal, t, e))
-    rotated = f_n * horizontal + f_t * up + f_e * e
-    return jnp.where((normal[:, 2] < WALL_NORMAL_Z)[:, None], rotated, force)
-
-
 class ParkourEnv:
     """A1 parkour on one heightfield grid shared by all envs."""
 
@@ -360,8 +340,11 @@ class ParkourEnv:
         foot_slots = (robot[None, :] == jnp.asarray(self.foot_geoms)[:, None]).astype(force.dtype)
         foot_force = foot_slots @ force  # [4, 3]
         now = jnp.linalg.norm(foot_force, axis=-1) > 2.0
-        wall = foot_slots @ jnp.where(active, wall_frame_force(force, frame[:, 0]), 0.0)
-        stumble = jnp.linalg.norm(wall[:, :2], axis=-1) > 4.0 * jnp.abs(wall[:, 2])
+        stumble = jnp.linalg.norm(foot_force[:, :2], axis=-1) > 4.0 * jnp.abs(foot_force[:, 2])
+        # A push on the original's vertical walls is horizontal whatever the friction, so a foot
+        # pressing (> 2 N) on a triangle the mesh would have made a wall stumbles too.
+        on_wall = (frame[:, 0, 2] < WALL_NORMAL_Z) & (local[:, 0] > 2.0) & active[:, 0]
+        stumble = (stumble & now) | (foot_slots @ on_wall.astype(force.dtype) > 0)
         # Bodies, not geoms, are counted (the trunk is one body whatever its shape): the base and
         # each thigh and calf whose summed contact force exceeds 0.1 N (§9).
         body = jnp.asarray(self.geom_penalised_body)[robot]  # [ncon], -1 for other geoms
@@ -371,7 +354,7 @@ class ParkourEnv:
         body_force = jnp.linalg.norm(body_slots @ force, axis=-1)  # [bodies]
         return {
             "now": now,
-            "stumble": jnp.any(stumble & now),
+            "stumble": jnp.any(stumble),
             "num_collisions": jnp.sum(body_force > 0.1).astype(jnp.int32),
             "foot_xy": data.geom_xpos[self.foot_geoms, :2],
         }
