@@ -166,13 +166,15 @@ class _Actor(nn.Module):
         gate_noise: jax.Array | None,
         latent: jax.Array | None,
         priv_explicit: jax.Array | None,
+        scan_latent: jax.Array | None = None,
     ) -> PolicyOutput:
         lay = self.layout
         if latent is None:
             latent = self.encode_priv(obs)
         if priv_explicit is None:
             priv_explicit = obs[..., lay.priv_explicit]
-        scan_latent = self.scan_encoder(obs[..., lay.scan])
+        if scan_latent is None:
+            scan_latent = self.scan_encoder(obs[..., lay.scan])
         x = jnp.concatenate([obs[..., lay.proprio], scan_latent, priv_explicit, latent], axis=-1)
         if self.cfg.actor == "mlp":
             loc = self.backbone(x)[:, None, :]
@@ -270,13 +272,15 @@ class Networks:
     Attributes:
         init: key -> params.
         policy: (params, obs [B, O], gate_noise [B, N] | None, *, latent [B, L] | None,
-            priv_explicit [B, 9] | None) -> PolicyOutput. ``latent`` replaces the priv-encoder
-            latent (e.g. with ``history_latent``), ``priv_explicit`` the observed slice (e.g. with
-            ``estimate``). gate_noise None means eps = 0.
+            priv_explicit [B, 9] | None, scan_latent [B, 32] | None) -> PolicyOutput. ``latent``
+            replaces the priv-encoder latent (e.g. with ``history_latent``), ``priv_explicit``
+            the observed slice (e.g. with ``estimate``), ``scan_latent`` the scan encoder's
+            output (e.g. with a depth student's latent). gate_noise None means eps = 0.
         value: (params, obs [B, O]) -> [B].
         estimate: (params, proprio [B, n_proprio]) -> [B, n_priv_explicit].
         history_latent, priv_latent: (params, obs [B, O]) -> [B, latent_size].
-        deterministic_action: (params, obs, *, latent, priv_explicit) -> [B, A], eps = 0.
+        deterministic_action: (params, obs, *, latent, priv_explicit, scan_latent) -> [B, A],
+            eps = 0.
         num_gate_noise: N for a MoE actor with gate noise, else 0.
     """
 
@@ -338,8 +342,8 @@ def make_networks(cfg: NetworkConfig, layout: ObsLayout, action_size: int = 12) 
         with precision():  # outputs are float32 whatever the activations (_output_dtype)
             return module.apply({"params": module_params}, *args, **kwargs)
 
-    def policy(params, obs, gate_noise=None, *, latent=None, priv_explicit=None):
-        return apply(actor, params["actor"], obs, gate_noise, latent, priv_explicit)
+    def policy(params, obs, gate_noise=None, *, latent=None, priv_explicit=None, scan_latent=None):
+        return apply(actor, params["actor"], obs, gate_noise, latent, priv_explicit, scan_latent)
 
     def value(params, obs):
         return apply(critic, params["critic"], obs)[..., 0]
@@ -353,8 +357,10 @@ def make_networks(cfg: NetworkConfig, layout: ObsLayout, action_size: int = 12) 
     def priv_latent(params, obs):
         return apply(actor, params["actor"], obs, method=_Actor.encode_priv)
 
-    def deterministic_action(params, obs, *, latent=None, priv_explicit=None):
-        out = policy(params, obs, None, latent=latent, priv_explicit=priv_explicit)
+    def deterministic_action(params, obs, *, latent=None, priv_explicit=None, scan_latent=None):
+        out = policy(
+            params, obs, None, latent=latent, priv_explicit=priv_explicit, scan_latent=scan_latent
+        )
         return out.top_action() if cfg.eval_action == "top" else out.mean_action()
 
     return Networks(
