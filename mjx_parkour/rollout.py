@@ -45,16 +45,30 @@ def unroll(
             truncated=next_state.truncated,
             gate_noise=info.gate_noise,
         )
-        per_step = {k: jnp.mean(v) for k, v in next_state.metrics.items()}
-        per_step["env/nan_resets"] = jnp.sum(next_state.metrics["env/nan_resets"])
-        per_step["episode/count"] = jnp.sum(step_info.done.astype(jnp.float32))
-        per_step["episode/return_sum"] = jnp.sum(step_info.episode_return)
-        per_step["episode/length_sum"] = jnp.sum(step_info.episode_length.astype(jnp.float32))
-        per_step["env/terminated"] = jnp.mean(next_state.terminated.astype(jnp.float32))
-        return next_state, (transition, per_step)
+        return next_state, (transition, step_metrics(next_state, step_info))
 
     env_state, (batch, per_step) = jax.lax.scan(step, env_state, jax.random.split(key, length))
-    summed = ("env/nan_resets", "episode/count", "episode/return_sum", "episode/length_sum")
-    metrics = {k: (jnp.sum(v) if k in summed else jnp.mean(v)) for k, v in per_step.items()}
+    metrics = reduce_metrics(per_step)
     metrics["reward/step_mean"] = jnp.mean(batch.reward)
     return env_state, batch, metrics
+
+
+_SUMMED = ("env/nan_resets", "episode/count", "episode/return_sum", "episode/length_sum")
+
+
+def step_metrics(
+    next_state: parkour_env.EnvState, step_info: wrappers.StepInfo
+) -> dict[str, jax.Array]:
+    """One batched step's metrics: env means, NaN resets and finished-episode sums."""
+    per_step = {k: jnp.mean(v) for k, v in next_state.metrics.items()}
+    per_step["env/nan_resets"] = jnp.sum(next_state.metrics["env/nan_resets"])
+    per_step["episode/count"] = jnp.sum(step_info.done.astype(jnp.float32))
+    per_step["episode/return_sum"] = jnp.sum(step_info.episode_return)
+    per_step["episode/length_sum"] = jnp.sum(step_info.episode_length.astype(jnp.float32))
+    per_step["env/terminated"] = jnp.mean(next_state.terminated.astype(jnp.float32))
+    return per_step
+
+
+def reduce_metrics(per_step: dict[str, jax.Array]) -> dict[str, jax.Array]:
+    """A rollout's metrics from stacked ``step_metrics``: sums of counts, means of the rest."""
+    return {k: (jnp.sum(v) if k in _SUMMED else jnp.mean(v)) for k, v in per_step.items()}

@@ -1,0 +1,394 @@
+"""Phase 2: a trained teacher distilled into a depth-camera student (§12.3).
+
+  python -m mjx_parkour.distill teacher=runs/moe_dense-... config=distill_depth [key=value ...]
+  python -m mjx_parkour.distill resume=runs/distill_depth-... [num_iterations=N]
+
+One iteration is ``frames_per_iteration`` frame periods of ``depth.update_interval`` control
+steps (24 x 5 = 120, as the original), all in one jitted scan with the Adam step (``distill_step``;
+``iterations_per_chunk`` of them per host call, as ``mjx_parkour.train``). At the start of each
+period a frame is rendered from the current state (``envs.depth``), the encoder sees the previous
+one (about 100 ms old; both the same at an episode's first frame) and its latent and headings are
+held for the period's steps. The env is stepped with the student's actions, with one step of
+action delay from the start (domain randomisation on, which carries the delay). The loss is the
+action error to the teacher (scandots, history latent) plus the heading error (agents.student).
+
+The GRU state is carried across iterations, and zeroed at the first frame of each new episode;
+the original never resets it. A new episode starts on another tile, and an evaluation or a
+deployment starts from a zero state, so the state a student learns to use should not carry
+memory of another tile's terrain or heading. Until that first frame (up to 4 steps), the new
+episode acts on the previous episode's held latent, as the original's student does.
+
+The teacher's actor and history encoder are read as ``mjx_parkour.evaluate`` reads a run's params
+and kept in the checkpointed carry (with the teacher's config in ``teacher_config.json``), so a
+resumed run needs nothing from the teacher's directory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from agents import student as student_lib
+from envs import depth, observation, parkour_env, wrappers
+from mjx_parkour import checkpoint, configlib, evaluate, metrics, rollout, train
+from mjx_parkour.config import CONFIGS_DIR, TrainConfig
+
+log = logging.getLogger("mjx_parkour.distill")
+TEACHER_CONFIG = "teacher_config.json"
+RESERVED_KEYS = ("resume", "run_dir")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class DistillConfig:
+    """One distillation run.
+
+    Attributes:
+        teacher: run directory of ``mjx_parkour.train`` (or an export) holding the teacher.
+        teacher_step: its checkpoint; None takes the latest (config.json records the one used).
+        frames_per_iteration: frame periods (GRU steps) per iteration.
+    """
+
+    name: str = "distill"
+    teacher: str = ""
+    teacher_step: int | None = None
+    seed: int = 1
+    env: parkour_env.EnvConfig = parkour_env.EnvConfig()
+    depth: depth.DepthConfig = depth.DepthConfig()
+    student: student_lib.StudentConfig = student_lib.StudentConfig()
+    frames_per_iteration: int = 24
+    num_iterations: int = 5000
+    iterations_per_chunk: int = 10
+    checkpoint_every: int = 500
+    keep_checkpoints: int = 3
+    runs_dir: str = "runs"
+
+    @property
+    def steps_per_iteration(self) -> int:
+        return self.frames_per_iteration * self.depth.update_interval
+
+    @property
+    def batch_size(self) -> int:
+        return self.env.num_envs * self.steps_per_iteration
+
+    def validate(self) -> None:
+        for name in ("frames_per_iteration", "num_iterations", "iterations_per_chunk"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {getattr(self, name)}")
+        for name in ("num_iterations", "checkpoint_every"):
+            if getattr(self, name) % self.iterations_per_chunk or getattr(self, name) < 1:
+                raise ValueError(
+                    f"{name} ({getattr(self, name)}) must be a positive multiple of "
+                    f"iterations_per_chunk ({self.iterations_per_chunk})"
+                )
+        if self.keep_checkpoints < 1:
+            raise ValueError(f"keep_checkpoints must be >= 1, got {self.keep_checkpoints}")
+        if not self.env.dr.action_delay:
+            raise ValueError("env.dr.action_delay must stay true: the student acts with delay")
+        if self.student.yaw_index != observation.DELTA_YAW.start:
+            raise ValueError(
+                f"student.yaw_index must be {observation.DELTA_YAW.start}, the observation's "
+                f"heading slots, got {self.student.yaw_index}"
+            )
+
+
+@struct.dataclass
+class DepthState:
+    """The student's camera buffer and recurrent state, per env."""
+
+    frame: jax.Array  # [B, H, W] the newest processed frame
+    fresh: jax.Array  # [B] bool: an episode began since the last frame step
+    hidden: jax.Array  # [B, G] GRU state
+    latent: jax.Array  # [B, L] depth latent, held between frame steps
+    yaw: jax.Array  # [B, 2] predicted headings, held likewise
+    pitch: jax.Array  # [B] camera pitch in radians, fixed per env
+
+
+@struct.dataclass
+class Carry:
+    """Everything a distillation run needs to continue exactly: the checkpointed pytree."""
+
+    student: student_lib.StudentState
+    teacher: student_lib.Params  # the teacher's actor and history encoder, fixed
+    env_state: parkour_env.EnvState
+    depth: DepthState
+    key: jax.Array
+    iteration: jax.Array  # [] int32, completed iterations
+
+
+def make_student(teacher_cfg: TrainConfig, cfg: DistillConfig) -> student_lib.Student:
+    return student_lib.make_student(
+        cfg.student, train.make_networks(teacher_cfg), cfg.depth.resized_px
+    )
+
+
+def init_depth_state(
+    student: student_lib.Student, cfg: DistillConfig, key: jax.Array
+) -> DepthState:
+    """Empty buffer (the first frame fills it), zero GRU state, pitch U(cfg.depth.pitch_deg)."""
+    n = cfg.env.num_envs
+    return DepthState(
+        frame=jnp.zeros((n, *cfg.depth.resized_px)),
+        fresh=jnp.ones(n, bool),
+        hidden=student.initial_hidden(n),
+        latent=jnp.zeros((n, student.networks.cfg.scan_latent_size)),
+        yaw=jnp.zeros((n, 2)),
+        pitch=depth.sample_pitch(key, (n,), cfg.depth),
+    )
+
+
+def init_carry(
+    env: parkour_env.ParkourEnv,
+    student: student_lib.Student,
+    teacher_params: student_lib.Params,
+    cfg: DistillConfig,
+) -> Carry:
+    key, key_student, key_env, key_pitch = jax.random.split(jax.random.key(cfg.seed), 4)
+    reset = lambda k: wrappers.set_domain_randomization(  # noqa: E731  (DR carries the delay)
+        wrappers.reset(env, k, cfg.env.num_envs), 1.0
+    )
+    return Carry(
+        student=student_lib.init_state(student, key_student, teacher_params),
+        teacher={k: teacher_params[k] for k in student_lib.ACTOR_KEYS},
+        env_state=jax.jit(reset)(key_env),
+        depth=init_depth_state(student, cfg, key_pitch),
+        key=key,
+        iteration=jnp.zeros((), jnp.int32),
+    )
+
+
+def observe_frame(
+    student: student_lib.Student,
+    params: student_lib.Params,
+    state: DepthState,
+    new_frame: jax.Array,
+    proprio: jax.Array,
+) -> tuple[DepthState, jax.Array, jax.Array]:
+    """A frame step: the encoder sees the previous frame (the new one after a reset).
+
+    Args:
+        new_frame: [B, H, W] rendered now; proprio: [B, P] the current observation's.
+    Returns:
+        (state with new_frame buffered and the new latent and headings, the frame seen
+        [B, H, W], fresh [B]: where the GRU state was zeroed first).
+    """
+    fresh = state.fresh
+    seen = jnp.where(fresh[:, None, None], new_frame, state.frame)
+    hidden = jnp.where(fresh[:, None], 0.0, state.hidden)
+    hidden, latent, yaw = student.encode(params, hidden, seen, proprio)
+    new = state.replace(frame=new_frame, fresh=jnp.zeros_like(fresh), hidden=hidden)
+    return new.replace(latent=latent, yaw=yaw), seen, fresh
+
+
+def unroll(
+    env: parkour_env.ParkourEnv,
+    student: student_lib.Student,
+    cfg: DistillConfig,
+    carry: Carry,
+) -> tuple[parkour_env.EnvState, DepthState, student_lib.Batch, dict[str, jax.Array]]:
+    """One iteration's rollout of the student with the teacher labelling every step.
+
+    Returns:
+        (env state, depth state after it, the loss's Batch, rollout metrics).
+    """
+    params, teacher = carry.student.params, carry.teacher
+    n_proprio = student.networks.layout.n_proprio
+
+    def control(c, _):
+        env_state, ds = c
+        obs = env_state.obs
+        target = student_lib.teacher_action(student.networks, teacher, obs)
+        action = student_lib.act(student, params, obs, ds.latent, ds.yaw)
+        env_state, info = wrappers.step(env, env_state, action)
+        ds = ds.replace(fresh=ds.fresh | info.done)
+        return (env_state, ds), (obs, target, rollout.step_metrics(env_state, info))
+
+    def period(c, _):
+        env_state, ds = c
+        new = depth.frames(env.heightmap, env_state.data.qpos, ds.pitch, cfg.depth)
+        ds, seen, fresh = observe_frame(student, params, ds, new, env_state.obs[:, :n_proprio])
+        c, (obs, target, m) = jax.lax.scan(
+            control, (env_state, ds), length=cfg.depth.update_interval
+        )
+        return c, (seen, fresh, obs, target, m)
+
+    start = (carry.env_state, carry.depth)
+    (env_state, ds), (seen, fresh, obs, target, per_step) = jax.lax.scan(
+        period, start, length=cfg.frames_per_iteration
+    )
+    batch = student_lib.Batch(
+        hidden=carry.depth.hidden, frames=seen, fresh=fresh, obs=obs, teacher_action=target
+    )
+    per_step = jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), per_step)  # [F * K]
+    return env_state, ds, batch, rollout.reduce_metrics(per_step)
+
+
+def distill_step(
+    env: parkour_env.ParkourEnv, student: student_lib.Student, cfg: DistillConfig, carry: Carry
+) -> tuple[Carry, dict[str, jax.Array]]:
+    """One iteration: rollout, then one Adam step. Pure; jit it with the first three static."""
+    env_state, ds, batch, roll_metrics = unroll(env, student, cfg, carry)
+    state, update_metrics = student_lib.update(student, carry.student, batch)
+    step_metrics = {
+        **roll_metrics,
+        **update_metrics,
+        "env/terrain_level": wrappers.terrain_level(env_state),
+    }
+    new = carry.replace(student=state, env_state=env_state, depth=ds, iteration=carry.iteration + 1)
+    return new, step_metrics
+
+
+def make_distill_chunk(env, student, cfg: DistillConfig):
+    """jit of a lax.scan of `iterations_per_chunk` distill steps; the carry is donated."""
+
+    def chunk(carry: Carry):
+        step = lambda c, _: distill_step(env, student, cfg, c)  # noqa: E731
+        return jax.lax.scan(step, carry, None, length=cfg.iterations_per_chunk)
+
+    return jax.jit(chunk, donate_argnums=0)
+
+
+def load_teacher(run_dir: str | Path, step: int | None) -> tuple[TrainConfig, int, dict]:
+    """The teacher's TrainConfig, resolved step and params, as mjx_parkour.evaluate reads them."""
+    if not str(run_dir):
+        raise ValueError("missing teacher=RUN_DIR (a run directory of mjx_parkour.train)")
+    teacher_cfg, step = evaluate.load_config(run_dir, step)
+    return teacher_cfg, step, evaluate.restore_params(run_dir, teacher_cfg, step)
+
+
+def _setup(cfg: DistillConfig, run_dir: Path, resume: bool):
+    """(teacher config, env, student, carry) of a fresh or a resumed run."""
+    if resume:
+        teacher_cfg = configlib.load_json(TrainConfig, run_dir / TEACHER_CONFIG)
+        student = make_student(teacher_cfg, cfg)
+        teacher_params = student.networks.init(jax.random.key(0))  # a target; restored below
+    else:
+        existing = checkpoint.latest_step(run_dir)
+        if existing is not None:
+            raise ValueError(
+                f"run_dir {str(run_dir)!r} already holds checkpoints (latest iteration "
+                f"{existing}): continue it with resume={run_dir}, or give another run_dir"
+            )
+        teacher_cfg, step, teacher_params = load_teacher(cfg.teacher, cfg.teacher_step)
+        cfg = dataclasses.replace(cfg, teacher_step=step)
+        student = make_student(teacher_cfg, cfg)
+        if teacher_cfg.env.robot != cfg.env.robot:
+            log.warning("the student's env.robot differs from the teacher's: %s", cfg.env.robot)
+    env = parkour_env.ParkourEnv(cfg.env)
+    carry = init_carry(env, student, teacher_params, cfg)
+    if resume:
+        step, carry = checkpoint.restore(run_dir, carry)
+        log.info("resumed %s at iteration %d", run_dir, step)
+    else:
+        configlib.save_json(teacher_cfg, run_dir / TEACHER_CONFIG)
+        configlib.save_json(cfg, run_dir / checkpoint.CONFIG_FILE)
+    return cfg, env, student, jax.device_put(carry, jax.devices()[0])
+
+
+def distill(
+    cfg: DistillConfig,
+    run_dir: str | Path,
+    resume: bool = False,
+    sinks: metrics.MetricsSink | None = None,
+) -> Carry:
+    """Distils (or continues) the run in run_dir on one device; returns the final carry."""
+    run_dir = Path(run_dir)
+    cfg, env, student, carry = _setup(cfg, run_dir, resume)
+    chunk_fn = make_distill_chunk(env, student, cfg)
+    saved = int(carry.iteration)
+    columns = (("action", "loss/action", ".4f"), ("yaw", "loss/yaw", ".4f"))
+    sinks = sinks or metrics.MultiSink(
+        metrics.ConsoleSink(
+            total_env_steps=cfg.num_iterations * cfg.batch_size,
+            columns=columns + metrics.DEFAULT_CONSOLE_COLUMNS,
+        ),
+        metrics.JsonlSink(run_dir / "metrics.jsonl", keep_until=saved * cfg.batch_size),
+        metrics.TensorBoardSink(run_dir / "tb"),
+    )
+    ckpt = checkpoint.Checkpointer(run_dir, keep=cfg.keep_checkpoints)
+    config_dict = configlib.to_dict(cfg)
+    try:
+        with train._graceful_sigint() as stop:
+            iteration = saved
+            while iteration < cfg.num_iterations:
+                t0 = time.perf_counter()
+                carry, chunk_metrics = chunk_fn(carry)
+                summary = train.summarize(chunk_metrics)
+                iteration = int(carry.iteration)
+                seconds = time.perf_counter() - t0
+                summary[metrics.ITERATION_KEY] = iteration
+                summary["perf/env_steps_per_s"] = (
+                    cfg.iterations_per_chunk * cfg.batch_size / seconds
+                )
+                summary["perf/chunk_s"] = seconds
+                sinks.write(iteration * cfg.batch_size, summary)
+                if iteration % cfg.checkpoint_every == 0 or iteration >= cfg.num_iterations:
+                    ckpt.save(iteration, carry, config_dict)
+                    saved = iteration
+                if stop.is_set() and iteration < cfg.num_iterations:
+                    raise KeyboardInterrupt
+    except KeyboardInterrupt:
+        if int(carry.iteration) > saved:  # keep the last finished chunk
+            ckpt.save(int(carry.iteration), carry, config_dict)
+        raise
+    finally:
+        ckpt.close()
+        sinks.close()
+    return carry
+
+
+def load(argv: list[str]) -> tuple[DistillConfig, dict[str, str]]:
+    """Parses `config=NAME teacher=RUN_DIR key=value ...` or `resume=RUN_DIR key=value ...`."""
+    name, overrides, extra = configlib.parse_argv(argv, reserved=RESERVED_KEYS)
+    if name is None and "resume" in extra:
+        cfg = configlib.load_json(DistillConfig, Path(extra["resume"]) / checkpoint.CONFIG_FILE)
+        cfg = configlib.apply_overrides(cfg, overrides)
+    elif name is None:
+        raise configlib.ConfigError(
+            "missing config=NAME_OR_PATH (e.g. config=distill_depth teacher=RUN_DIR)"
+        )
+    else:
+        cfg = configlib.load(name, overrides, CONFIGS_DIR)
+    if not isinstance(cfg, DistillConfig):
+        raise configlib.ConfigError(
+            f"get_config() must return a DistillConfig, got {type(cfg).__name__}"
+        )
+    return cfg, extra
+
+
+def main(argv: list[str] | None = None) -> int:
+    train.setup_cli_logging()
+    argv = sys.argv[1:] if argv is None else argv
+    if any(a in ("-h", "--help") for a in argv):
+        print(__doc__)
+        return 0
+    try:
+        cfg, extra = load(argv)
+        resume = "resume" in extra
+        if resume:
+            run_dir = Path(extra["resume"])
+        else:
+            stamp = time.strftime("%Y%m%d-%H%M%S")
+            run_dir = Path(extra.get("run_dir") or Path(cfg.runs_dir) / f"{cfg.name}-{stamp}")
+        log.info("run directory: %s (%s)", run_dir, jax.devices()[0])
+        distill(cfg, run_dir, resume=resume)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"interrupted; continue with resume={run_dir}", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    # Run the imported module's main, so config files and this run share one DistillConfig class.
+    from mjx_parkour import distill as _module
+
+    sys.exit(_module.main())

@@ -1,0 +1,180 @@
+"""mjx_parkour.distill: frame timing, GRU carry and reset, config errors, and (slow) a tiny
+distillation run with resume, checked step by step against a reference loop."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from agents import networks as nw
+from agents import student as st
+from envs import depth, parkour_env
+from mjx_parkour import checkpoint, config, configlib, distill, evaluate, train
+from tests.conftest import NUM_ENVS, tiny_env_config
+
+LAYOUT = nw.ObsLayout(n_proprio=10, n_scan=8, n_priv_explicit=3, n_priv_latent=4, history_len=6)
+TINY_NET = dict(actor_hidden=(8,), critic_hidden=(8,), scan_hidden=(8,), scan_latent_size=4)
+TINY_STUDENT = st.StudentConfig(
+    conv_channels=(4, 4), backbone_hidden=8, backbone_out=4, combination_hidden=8, gru_size=6
+)
+
+
+def test_a_frame_step_sees_the_previous_frame_and_the_new_one_after_a_reset():
+    networks = nw.make_networks(nw.NetworkConfig(**TINY_NET), LAYOUT, 4)
+    student = st.make_student(TINY_STUDENT, networks, (12, 16))
+    params = student.init(jax.random.key(0), networks.init(jax.random.key(1)))
+    cfg = distill.DistillConfig(
+        env=parkour_env.EnvConfig(num_envs=2), depth=depth.DepthConfig(resized_px=(12, 16))
+    )
+    state = distill.init_depth_state(student, cfg, jax.random.key(2))
+    frames = [jnp.full((2, 12, 16), v) for v in (-0.4, 0.1, 0.3)]
+    proprio = jnp.ones((2, LAYOUT.n_proprio))
+    encode = lambda h, f: student.encode(params, h, f, proprio)[0]  # noqa: E731
+
+    state, seen, fresh = distill.observe_frame(student, params, state, frames[0], proprio)
+    np.testing.assert_array_equal(seen, frames[0])  # the first frame fills the buffer
+    assert fresh.all() and not state.fresh.any()
+    np.testing.assert_allclose(state.hidden, encode(jnp.zeros((2, 6)), frames[0]), atol=1e-6)
+    h1 = state.hidden
+    state, seen, _ = distill.observe_frame(student, params, state, frames[1], proprio)
+    np.testing.assert_array_equal(seen, frames[0])  # one frame old
+    np.testing.assert_array_equal(state.frame, frames[1])
+    np.testing.assert_allclose(state.hidden, encode(h1, frames[0]), atol=1e-6)  # carried
+    h2 = state.hidden
+    state = state.replace(fresh=jnp.array([True, False]))  # env 0's episode ended meanwhile
+    state, seen, fresh = distill.observe_frame(student, params, state, frames[2], proprio)
+    np.testing.assert_array_equal(seen[0], frames[2][0])  # its new episode's first frame
+    np.testing.assert_array_equal(seen[1], frames[1][1])
+    np.testing.assert_array_equal(fresh, [True, False])
+    want = jnp.stack(
+        [encode(jnp.zeros((2, 6)), frames[2])[0], encode(h2, frames[1])[1]]
+    )  # env 0 restarts from a zero state, env 1 carries its own
+    np.testing.assert_allclose(state.hidden, want, atol=1e-6)
+
+
+def test_config_and_command_line_errors(tmp_path):
+    with pytest.raises(ValueError, match="action_delay"):
+        dr = dataclasses.replace(parkour_env.EnvConfig().dr, action_delay=False)
+        distill.DistillConfig(env=parkour_env.EnvConfig(dr=dr)).validate()
+    with pytest.raises(ValueError, match="yaw_index must be 6"):
+        distill.DistillConfig(student=st.StudentConfig(yaw_index=5)).validate()
+    with pytest.raises(configlib.ConfigError, match="multiple of iterations_per_chunk"):
+        distill.load(["config=distill_depth", "num_iterations=15"])
+    with pytest.raises(configlib.ConfigError, match="must return a DistillConfig"):
+        distill.load(["config=smoke"])
+    with pytest.raises(configlib.ConfigError, match="missing config="):
+        distill.load(["teacher=x"])
+    cfg, extra = distill.load(["config=distill_depth", "teacher=runs/t", f"run_dir={tmp_path}"])
+    assert cfg.teacher == "runs/t" and extra == {"run_dir": str(tmp_path)}
+    assert cfg.env.num_envs == 1024 and cfg.steps_per_iteration == 120
+    with pytest.raises(ValueError, match="missing teacher="):
+        distill.load_teacher("", None)
+    assert distill.main(["config=distill_depth", f"run_dir={tmp_path / 'r'}"]) == 2
+    assert distill.main(["config=distill_depth", f"teacher={tmp_path / 'none'}"]) == 2
+    assert distill.main([f"resume={tmp_path / 'none'}"]) == 2
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory, compiled_env):
+    """A teacher (the smoke config's networks, untrained) and a 2-iteration run of 2 frames."""
+    teacher_cfg = dataclasses.replace(config.load(["config=smoke"])[0], env=tiny_env_config())
+    params = train.make_networks(teacher_cfg).init(jax.random.key(0))
+    teacher_dir = tmp_path_factory.mktemp("teacher")
+    agent = train.Carry(evaluate.params_only(params), None, None, None)
+    checkpoint.save(teacher_dir, 3, agent, teacher_cfg)
+    cfg = distill.DistillConfig(
+        teacher=str(teacher_dir),
+        env=compiled_env.env.cfg,
+        student=dataclasses.replace(TINY_STUDENT, remat=False),
+        frames_per_iteration=2,
+        num_iterations=2,
+        iterations_per_chunk=1,
+        checkpoint_every=1,
+    )
+    run_dir = tmp_path_factory.mktemp("distill")
+    distill.distill(cfg, run_dir)
+    return teacher_cfg, dataclasses.replace(cfg, teacher_step=3), run_dir
+
+
+def _carry_like(compiled_env, teacher_cfg, cfg):
+    student = distill.make_student(teacher_cfg, cfg)
+    teacher = student.networks.init(jax.random.key(9))
+    return student, distill.init_carry(compiled_env.env, student, teacher, cfg)
+
+
+@pytest.mark.slow
+def test_distill_runs_logs_and_resumes_exactly(tiny_run, compiled_env):
+    teacher_cfg, cfg, run_dir = tiny_run
+    assert checkpoint.all_steps(run_dir) == [1, 2]
+    saved = json.loads((run_dir / "config.json").read_text())
+    assert saved["teacher_step"] == 3  # the teacher's step used is on record
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [1, 2]
+    for key in ("loss/action", "loss/yaw", "loss/total", "loss/delta_yaw_ok"):
+        assert all(np.isfinite(r[key]) for r in rows), key
+    assert rows[-1]["step"] == 2 * NUM_ENVS * 10
+    # Resume from the command line for one more iteration ...
+    assert distill.main([f"resume={run_dir}", "num_iterations=3"]) == 0
+    assert checkpoint.all_steps(run_dir)[-1] == 3
+    # ... which equals running iteration 3 from checkpoint 2 in this process.
+    student, target = _carry_like(compiled_env, teacher_cfg, cfg)
+    _, at2 = checkpoint.restore(run_dir, target, step=2)
+    _, at3 = checkpoint.restore(run_dir, target, step=3)
+    chunk = distill.make_distill_chunk(compiled_env.env, student, cfg)
+    again, _ = chunk(jax.device_put(at2, jax.devices()[0]))
+    for a, b in zip(jax.tree.leaves(again.student), jax.tree.leaves(at3.student), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    np.testing.assert_array_equal(again.depth.hidden, at3.depth.hidden)
+    # The teacher came with the checkpoint, and the student started as its copy.
+    _, at1 = checkpoint.restore(run_dir, target, step=1)
+    params = evaluate.restore_params(cfg.teacher, teacher_cfg, 3)
+    same = jax.tree.map(np.array_equal, at1.teacher["actor"], params["actor"])
+    assert jax.tree.all(same)
+
+
+@pytest.mark.slow
+def test_iteration_matches_a_reference_loop_of_frames_and_steps(tiny_run, compiled_env):
+    """One compiled iteration from checkpoint 1 equals the loop below, in which a frame is
+    rendered every 5 control steps, the encoder sees the previous one (the new one in a new
+    episode), and the GRU state continues from the checkpoint except for a new episode."""
+    teacher_cfg, cfg, run_dir = tiny_run
+    student, target = _carry_like(compiled_env, teacher_cfg, cfg)
+    _, carry = checkpoint.restore(run_dir, target, step=1)
+    # Env 0's episode times out at the iteration's 3rd step, so its 2nd frame starts anew.
+    limit = compiled_env.env.cfg.max_episode_steps
+    steps = carry.env_state.step_count.at[0].set(limit - 3)
+    carry = carry.replace(env_state=carry.env_state.replace(step_count=steps))
+    assert float(jnp.abs(carry.depth.hidden).sum()) > 0  # a carried state, not a fresh one
+    host = jax.device_get(carry)
+
+    params, teacher = carry.student.params, carry.teacher
+    render = jax.jit(lambda q, p: depth.frames(compiled_env.env.heightmap, q, p, cfg.depth))
+    encode = jax.jit(student.encode)
+    act = jax.jit(lambda o, lat, y: st.act(student, params, o, lat, y))
+    label = jax.jit(lambda o: st.teacher_action(student.networks, teacher, o))
+    state, prev, hidden = carry.env_state, carry.depth.frame, carry.depth.hidden
+    new_episode = np.asarray(carry.depth.fresh)
+    for f in range(cfg.frames_per_iteration):
+        new = render(state.data.qpos, carry.depth.pitch)
+        seen = jnp.where(new_episode[:, None, None], new, prev)
+        hidden = jnp.where(new_episode[:, None], 0.0, hidden)
+        hidden, latent, yaw = encode(params, hidden, seen, state.obs[:, :53])
+        prev, new_episode = new, np.zeros(NUM_ENVS, bool)
+        for k in range(cfg.depth.update_interval):
+            label(state.obs)
+            state, info = compiled_env.step(state, act(state.obs, latent, yaw))
+            new_episode |= np.asarray(info.done)
+            assert bool(info.done[0]) == (f == 0 and k == 2)
+    chunk = distill.make_distill_chunk(compiled_env.env, student, cfg)
+    out, _ = chunk(jax.device_put(host, jax.devices()[0]))
+    np.testing.assert_allclose(out.env_state.data.qpos, state.data.qpos, atol=1e-5)
+    np.testing.assert_allclose(out.depth.frame, prev, atol=1e-5)
+    np.testing.assert_allclose(out.depth.hidden, hidden, atol=1e-5)
+    np.testing.assert_allclose(out.depth.latent, latent, atol=1e-5)
+    np.testing.assert_array_equal(out.depth.fresh, new_episode)
+    assert int(out.iteration) == 2
