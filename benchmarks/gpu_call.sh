@@ -24,6 +24,16 @@
 #   eval:  rocky field of each final checkpoint: statistical (1024 robots x 75 s, timed, one at
 #          a time, EVAL_S each), then the report protocol for both side by side (REPORT_S;
 #          REPORT_CONFIGS= skips it).
+#   distill: depth frames/s at $DEPTH_ENVS (default 1024 8192) for each march unroll in
+#          $DEPTH_UNROLL (default 1 4), then one distillation iteration's env steps/s beside phase
+#          1's training chunk at $DISTILL_TT_ENVS (default 1024) for $DISTILL_TT_CONFIGS (default
+#          both; fresh teachers), all in depth_throughput.jsonl (DEPTH_S). Then, where a learn
+#          phase (this call's or an earlier one on this machine) left /tmp/runs/<config>, the depth
+#          student of each for DISTILL_S seconds side by side (mjx_parkour.distill
+#          config=distill_depth, checkpoint every 10 iterations, DISTILL_ARGS adds overrides),
+#          metrics in distill_<config>_metrics.jsonl.
+#          A call runs 10 minutes at most: run PHASES=learn first, then PHASES=distill on the same
+#          warm machine (its /tmp/runs stays), or both in one call with TRAIN_S=120.
 # Before the call, here: git rev-parse --short HEAD > .device_commit, and carry [".whl",
 # ".device_commit"] (the copy there has no .git; see benchmarks/common.py commit()). .whl holds
 # ../shared/tools/device-wheels.sh --peers plus decorator (tfp-nightly imports it and the device
@@ -101,5 +111,21 @@ if has eval; then
   done
   wait
 fi
-for f in /tmp/env.log /tmp/tt.log /tmp/prof.log /tmp/prof_ab.log /tmp/train_*.log /tmp/export_*.log /tmp/eval_*.log; do [ -f "$f" ] || continue; echo "== $f"; quiet < $f | tail -n 25; done > $OUT/logs.txt
+if has distill; then
+  timeout ${DEPTH_S:-240} python3 benchmarks/depth_throughput.py --envs ${DEPTH_ENVS:-1024 8192} --unroll ${DEPTH_UNROLL:-1 4} \
+      --distill-configs ${DISTILL_TT_CONFIGS-baseline_modified moe_dense} --distill-envs ${DISTILL_TT_ENVS:-1024} --phase1 \
+      --out $OUT/depth_throughput.jsonl 2>&1 | quiet > /tmp/depth.log
+  export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45
+  for c in baseline_modified moe_dense; do
+    [ -d /tmp/runs/$c ] || { echo "no /tmp/runs/$c: run the learn phase first" >> /tmp/depth.log; continue; }
+    timeout -s INT ${DISTILL_S:-240} python3 -m mjx_parkour.distill config=distill_depth teacher=/tmp/runs/$c \
+        run_dir=/tmp/distill/$c name=distill_$c checkpoint_every=10 num_iterations=100000 ${DISTILL_ARGS:-} \
+        > /tmp/distill_$c.log 2>&1 &
+  done
+  wait
+  for c in baseline_modified moe_dense; do
+    [ -f /tmp/distill/$c/metrics.jsonl ] && cp /tmp/distill/$c/metrics.jsonl $OUT/distill_${c}_metrics.jsonl
+  done
+fi
+for f in /tmp/env.log /tmp/tt.log /tmp/prof.log /tmp/prof_ab.log /tmp/train_*.log /tmp/export_*.log /tmp/eval_*.log /tmp/depth.log /tmp/distill_*.log; do [ -f "$f" ] || continue; echo "== $f"; quiet < $f | tail -n 25; done > $OUT/logs.txt
 tail -n 3 /tmp/train_*.log 2>/dev/null; cut -c1-400 $OUT/*.jsonl | grep -v '"iteration"' | head -30

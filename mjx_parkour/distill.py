@@ -225,8 +225,7 @@ def unroll(
     batch = student_lib.Batch(
         hidden=carry.depth.hidden, frames=seen, fresh=fresh, obs=obs, teacher_action=target
     )
-    per_step = jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), per_step)  # [F * K]
-    return env_state, ds, batch, rollout.reduce_metrics(per_step)
+    return env_state, ds, batch, rollout.reduce_metrics(per_step)  # over all [F, K] steps
 
 
 def distill_step(
