@@ -261,6 +261,21 @@ def load_teacher(run_dir: str | Path, step: int | None) -> tuple[TrainConfig, in
     return teacher_cfg, step, evaluate.restore_params(run_dir, teacher_cfg, step)
 
 
+def load_student(
+    run_dir: str | Path, step: int | None = None
+) -> tuple[DistillConfig, student_lib.Student, student_lib.Params, int]:
+    """A distillation run's config, student and params at ``step`` (default: the latest), for
+    evaluation: only the student's params are read from the checkpoint."""
+    run_dir = Path(run_dir)
+    cfg = configlib.load_json(DistillConfig, run_dir / checkpoint.CONFIG_FILE)
+    student = make_student(configlib.load_json(TrainConfig, run_dir / TEACHER_CONFIG), cfg)
+    teacher = jax.eval_shape(student.networks.init, jax.random.key(0))
+    params = jax.eval_shape(student.init, jax.random.key(0), teacher)
+    target = Carry(student_lib.StudentState(params, None), None, None, None, None, None)
+    step, restored = checkpoint.restore(run_dir, target, step, partial=True)
+    return cfg, student, restored.student.params, step
+
+
 def _setup(cfg: DistillConfig, run_dir: Path, resume: bool):
     """(teacher config, env, student, carry) of a fresh or a resumed run."""
     if resume:

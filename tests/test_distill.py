@@ -135,6 +135,11 @@ def test_distill_runs_logs_and_resumes_exactly(tiny_run, compiled_env):
     params = evaluate.restore_params(cfg.teacher, teacher_cfg, 3)
     same = jax.tree.map(np.array_equal, at1.teacher["actor"], params["actor"])
     assert jax.tree.all(same)
+    # What an evaluation reads: the student's params alone.
+    _, _, student_params, step = distill.load_student(run_dir)
+    assert step == 3
+    same = jax.tree.map(np.array_equal, student_params, at3.student.params)
+    assert jax.tree.all(same)
 
 
 @pytest.mark.slow
