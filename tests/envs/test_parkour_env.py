@@ -1,5 +1,6 @@
 """Properties of the A1 parkour env on a tiny 2 x 5 grid, compiled once per session."""
 
+import copy
 import dataclasses
 
 import jax
@@ -90,7 +91,8 @@ def test_autoreset_on_termination_keeps_terminal_obs_and_applies_curriculum(comp
     state = compiled_env.reset(jax.random.key(6))
     state = state.replace(level=jnp.full((NUM_ENVS,), 1, jnp.int32))
     qpos = state.data.qpos.at[:, :2].set(env.origins[1, state.col, :2])  # at level 1's origins
-    qpos = qpos.at[0, 2].set(-1.0)  # env 0 below fall_height_m
+    roll = 2.0  # env 0 rolled past max_tilt_rad
+    qpos = qpos.at[0, 3:7].set(jnp.array([np.cos(roll / 2), np.sin(roll / 2), 0.0, 0.0]))
     state = state.replace(data=state.data.replace(qpos=qpos))
     state = state.replace(step_count=state.step_count.at[1].set(env.cfg.max_episode_steps - 1))
     new, info = compiled_env.step(state, _zeros())
@@ -143,8 +145,13 @@ def test_curriculum_rules(compiled_env):
     assert level_after(0, 1.0) == 0  # clipped at 0
     assert level_after(1, 1.0) == 0
     assert level_after(1, 6.0) == 1
-    assert level_after(0, 3.0, goal_idx=env.num_goals) == 1  # finished the course
     assert 0 <= level_after(1, 9.0) < env.num_rows  # past the top: a random level
+    # Finishing a short course promotes only with env.promote_on_finish (off, as in §6).
+    assert level_after(1, 3.0, goal_idx=env.num_goals) == 0
+    env = copy.copy(env)
+    env.cfg = dataclasses.replace(env.cfg, promote_on_finish=True)
+    assert level_after(0, 3.0, goal_idx=env.num_goals) == 1
+    assert level_after(1, 3.0) == 0
 
 
 def test_domain_randomization_ranges_and_switch(compiled_env):
