@@ -38,20 +38,22 @@ def run(num_envs: int, steps: int, iterations: int, ls_iterations: int, grid=Non
         cfg.robot, solver_iterations=iterations, ls_iterations=ls_iterations
     )
     env = parkour_env.ParkourEnv(dataclasses.replace(cfg, robot=robot), grid=grid)
-    data = wrappers.reset(env, jax.random.key(0), num_envs, randomize_episode_step=False).data
+    state = wrappers.reset(env, jax.random.key(0), num_envs, randomize_episode_step=False)
     phase = jnp.asarray([0.0, 0.0, 0.0, np.pi, np.pi, np.pi] * 2)  # diagonal legs in phase
 
-    def control(d, t):
-        action = 0.5 * jnp.sin(2 * np.pi * 2.0 * t * env.cfg.ctrl_dt + phase)
-        target = env.default_pose + env.cfg.action_scale * action
-        d = env.physics(env.model, d, target, env.cfg.kp, env.cfg.kd)[0]
-        depth = jnp.min(jnp.where(d._impl.contact.dist < 0, d._impl.contact.dist, 0.0))
-        return d, (d.qpos[:3], depth)
+    def one(s):
+        model = env.model_for(s)
 
-    def one(d):
-        return jax.lax.scan(control, d, jnp.arange(steps))[1]
+        def control(d, t):
+            action = 0.5 * jnp.sin(2 * np.pi * 2.0 * t * env.cfg.ctrl_dt + phase)
+            target = env.default_pose + env.cfg.action_scale * action
+            d = env.physics(model, d, target, env.cfg.kp, env.cfg.kd)[0]
+            depth = jnp.min(jnp.where(d._impl.contact.dist < 0, d._impl.contact.dist, 0.0))
+            return d, (d.qpos[:3], depth)
 
-    base, depth = jax.jit(jax.vmap(one))(data)
+        return jax.lax.scan(control, s.data, jnp.arange(steps))[1]
+
+    base, depth = jax.jit(jax.vmap(one))(state)
     return env.grid, np.asarray(base), np.asarray(depth)  # [B, T, 3], [B, T]
 
 

@@ -288,5 +288,6 @@ def frame(
 
 
 def frames(hm: HeightMap, qpos: jax.Array, pitch: jax.Array, cfg: DepthConfig) -> jax.Array:
-    """Processed frames of a batch of robots: qpos [B, >=7] (free joint first), pitch [B]."""
+    """Processed frames of a batch of robots: world qpos [B, >=7] (free joint first; see
+    ``ParkourEnv.world_qpos``), pitch [B]."""
     return jax.vmap(lambda q, p: frame(hm, q[:3], q[3:7], p, cfg))(qpos, pitch)

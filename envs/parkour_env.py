@@ -23,7 +23,12 @@ from envs.env_config import EnvConfig  # configs build it from here
 
 @struct.dataclass
 class EnvState:
-    """State of one env (the wrappers add a leading [num_envs] axis)."""
+    """State of one env (the wrappers add a leading [num_envs] axis).
+
+    The base's x, y in ``data.qpos`` are relative to the origin of the env's tile (``frame_xy``):
+    float32 positions some 160 m from the world origin round every physics step's move to 1.5e-5
+    m, which made robots settled at the grid's far corner end 1.4e-4 m from those at its origin.
+    """
 
     data: mjx.Data
     obs: jax.Array  # [753]
@@ -153,7 +158,7 @@ class ParkourEnv:
         q = self.default_pose + jax.random.uniform(key_q, (12,), minval=lo, maxval=hi)
         if cfg.joint_reset_clip:
             q = jnp.clip(q, a1.JOINT_LOWER, a1.JOINT_UPPER)
-        qpos = jnp.concatenate([origin[:2], z[None], jnp.array([1.0, 0, 0, 0]), q])
+        qpos = jnp.concatenate([jnp.zeros(2), z[None], jnp.array([1.0, 0, 0, 0]), q])
         data = self._template.replace(qpos=qpos, qvel=jnp.zeros(18), ctrl=jnp.zeros(12))
         dr = domain_rand.sample(key_dr, cfg.dr)
         zeros12 = jnp.zeros(12)
@@ -211,12 +216,22 @@ class ParkourEnv:
             "kd_factor": 1.0 + on * (state.kd_factor - 1.0),
         }
 
-    def _model_for(self, dr: dict[str, jax.Array]) -> mjx.Model:
-        m = self.model
+    def frame_xy(self, state: EnvState) -> jax.Array:
+        """World xy [2] of the env's frame: the origin of its tile."""
+        return self.origins[state.level, state.col, :2]
+
+    def world_qpos(self, state: EnvState) -> jax.Array:
+        """The robot's qpos [nq] in world coordinates (what C MuJoCo on the same terrain shows)."""
+        return state.data.qpos.at[:2].add(self.frame_xy(state))
+
+    def model_for(self, state: EnvState) -> mjx.Model:
+        """The env's mjx.Model: the terrain moved into the env's frame, the DR in force."""
+        m, dr = self.model, self.effective_dr(state)
+        floor = m.geom_pos.at[self.floor_geom, :2].add(-self.frame_xy(state))
         friction = m.geom_friction.at[self.floor_geom, 0].set(dr["friction"])
         mass = m.body_mass.at[self.trunk_body].add(dr["added_mass"])
         ipos = m.body_ipos.at[self.trunk_body].add(dr["com_shift"])
-        return m.replace(geom_friction=friction, body_mass=mass, body_ipos=ipos)
+        return m.replace(geom_pos=floor, geom_friction=friction, body_mass=mass, body_ipos=ipos)
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         """One 50 Hz control step (decimation physics substeps); no reset here.
@@ -241,7 +256,7 @@ class ParkourEnv:
         delay_on = (state.delay_on > 0) & cfg.dr.action_delay
         applied = jnp.where(delay_on, delayed, clipped)
         target = self.default_pose + cfg.action_scale * applied
-        model = self._model_for(dr)
+        model = self.model_for(state)
         kp, kd = cfg.kp * dr["kp_factor"], cfg.kd * dr["kd_factor"]
         data, taus = self.physics(model, state.data, target, kp, kd)
         finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
@@ -260,7 +275,7 @@ class ParkourEnv:
         v_cmd = jnp.where(resample, new_cmd, state.v_cmd)
 
         base_xy = data.qpos[:2]
-        goal = self.goals[state.level, state.col, jnp.minimum(state.goal_idx, self.num_goals - 1)]
+        goal = self._goals_local(state)[jnp.minimum(state.goal_idx, self.num_goals - 1)]
         advance = state.goal_timer > cfg.reach_goal_steps
         goal_idx = state.goal_idx + advance.astype(jnp.int32)
         near = jnp.linalg.norm(goal - base_xy) < cfg.next_goal_threshold_m
@@ -363,9 +378,10 @@ class ParkourEnv:
         quat = data.qpos[3:7]
         rpy = _euler(quat)
         base_xy = data.qpos[:2]
-        goal = self.goals[state.level, state.col, jnp.minimum(state.goal_idx, self.num_goals - 1)]
+        goal = self._goals_local(state)[jnp.minimum(state.goal_idx, self.num_goals - 1)]
         rel = goal - base_xy
-        on_edge = terrain.edge_at(self.heightmap, contact["foot_xy"]) & contact["filtered"]
+        foot_xy = contact["foot_xy"] + self.frame_xy(state)
+        on_edge = terrain.edge_at(self.heightmap, foot_xy) & contact["filtered"]
         return rewards.RewardInputs(
             world_lin_vel=data.qvel[:3],
             body_lin_vel=_quat_rotate_inv(quat, data.qvel[:3]),
@@ -389,6 +405,10 @@ class ParkourEnv:
             ctrl_dt=self.cfg.ctrl_dt,
         )
 
+    def _goals_local(self, state: EnvState) -> jax.Array:
+        """The tile's goals [G, 2] in the env's frame."""
+        return self.goals[state.level, state.col] - self.frame_xy(state)
+
     def _observe(self, state: EnvState, data: mjx.Data, contact_filt: jax.Array):
         """(state with the held scandots and yaws, proprioception [53], observation [753]).
 
@@ -399,11 +419,11 @@ class ParkourEnv:
         base = data.qpos[:3]
         rpy = _euler(quat)
         idx = jnp.minimum(state.goal_idx, self.num_goals - 1)
-        goals = self.goals[state.level, state.col]
+        goals = self._goals_local(state)
         rel = goals[idx] - base[:2]
         rel_next = goals[jnp.minimum(idx + 1, self.num_goals - 1)] - base[:2]
         yaw_to = lambda r: wrap_angle(jnp.arctan2(r[1], r[0]) - rpy[2])  # noqa: E731
-        points = observation.scan_points_world(base[:2], rpy[2])
+        points = observation.scan_points_world(base[:2] + self.frame_xy(state), rpy[2])
         scan = jnp.clip(base[2] - 0.3 - terrain.scandot_heights(self.heightmap, points), -1.0, 1.0)
         yaw = jnp.stack([yaw_to(rel), yaw_to(rel_next)])
         # episode_steps counts the control steps taken (0 at reset, 1 after the first step).

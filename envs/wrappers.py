@@ -36,8 +36,7 @@ def next_level(env: ParkourEnv, state: EnvState, key: jax.Array) -> jax.Array:
     cfg = env.cfg
     if not cfg.curriculum:
         return state.level
-    origin = env.origins[state.level, state.col, :2]
-    dist = jnp.linalg.norm(state.data.qpos[:2] - origin)
+    dist = jnp.linalg.norm(state.data.qpos[:2])  # the env's frame is its tile's origin
     threshold = state.v_cmd * cfg.episode_length_s
     finished = (state.goal_idx >= env.num_goals) & cfg.promote_on_finish
     up = (dist > 0.8 * threshold) | finished

@@ -191,7 +191,7 @@ def run_course(
         scoring: goal radius, control period and limit.
         record: also return the base and joint positions of every step.
     Returns:
-        (Outcome, qpos [T, R, nq] time-major if record else None).
+        (Outcome, qpos [T, R, nq] in world coordinates, time-major, if record else None).
     """
     num_robots = lanes.start_xy.shape[0]
     cols = jnp.arange(num_robots, dtype=jnp.int32)
@@ -202,14 +202,15 @@ def run_course(
         state, tally = carry
         stepped = jax.vmap(env.step)(state, policy_fn(state.obs))
         last_waypoint = stepped.goal_idx >= env.num_goals
+        world = jax.vmap(env.world_qpos)(stepped)
         new_tally, restart = tally_step(
-            tally, step, stepped.data.qpos[:, :2], stepped.terminated, last_waypoint, lanes, scoring
+            tally, step, world[:, :2], stepped.terminated, last_waypoint, lanes, scoring
         )
         keys = jax.vmap(jax.random.split)(stepped.key)
         stepped = stepped.replace(key=keys[:, 0])
         fresh = jax.vmap(env.reset_to)(keys[:, 1], stepped.level, stepped.col)
         nxt = _tree_where(tally.success, state, _tree_where(restart, fresh, stepped))
-        return (nxt, new_tally), (nxt.data.qpos if record else None)
+        return (nxt, new_tally), (jax.vmap(env.world_qpos)(nxt) if record else None)
 
     steps = jnp.arange(1, scoring.limit_steps + 1, dtype=jnp.int32)
     (_, outcome), qpos = jax.lax.scan(body, (state, init_outcome(num_robots)), steps)

@@ -211,7 +211,7 @@ def unroll(
 
     def period(c, _):
         env_state, ds = c
-        new = depth.frames(env.heightmap, env_state.data.qpos, ds.pitch, cfg.depth)
+        new = depth.frames(env.heightmap, jax.vmap(env.world_qpos)(env_state), ds.pitch, cfg.depth)
         ds, seen, fresh = observe_frame(student, params, ds, new, env_state.obs[:, :n_proprio])
         c, (obs, target, m) = jax.lax.scan(
             control, (env_state, ds), length=cfg.depth.update_interval

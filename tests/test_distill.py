@@ -165,7 +165,7 @@ def test_iteration_matches_a_reference_loop_of_frames_and_steps(tiny_run, compil
     state, prev, hidden = carry.env_state, carry.depth.frame, carry.depth.hidden
     new_episode = np.asarray(carry.depth.fresh)
     for f in range(cfg.frames_per_iteration):
-        new = render(state.data.qpos, carry.depth.pitch)
+        new = render(jax.vmap(compiled_env.env.world_qpos)(state), carry.depth.pitch)
         seen = jnp.where(new_episode[:, None, None], new, prev)
         hidden = jnp.where(new_episode[:, None], 0.0, hidden)
         hidden, latent, yaw = encode(params, hidden, seen, state.obs[:, :53])

@@ -153,16 +153,18 @@ def test_patch_is_undone_after_the_trace_even_on_error():
     assert table[key] is before
 
 
-def _hold_default_pose(env, data, steps: int = 25):
+def _hold_default_pose(env, state, steps: int = 25):
     """The batched data after `steps` control steps of env's physics at the default pose."""
 
-    def run(d):
+    def run(s):
+        model = env.model_for(s)
+
         def control(d, _):
-            return env.physics(env.model, d, env.default_pose, env.cfg.kp, env.cfg.kd)[0], None
+            return env.physics(model, d, env.default_pose, env.cfg.kp, env.cfg.kd)[0], None
 
-        return jax.lax.scan(control, d, None, length=steps)[0]
+        return jax.lax.scan(control, s.data, None, length=steps)[0]
 
-    return jax.jit(jax.vmap(run))(data)
+    return jax.jit(jax.vmap(run))(state)
 
 
 @pytest.mark.slow
@@ -172,9 +174,9 @@ def test_robot_settles_alike_under_both_colliders(compiled_env):
     tri_env = compiled_env.env
     mjx_robot = dataclasses.replace(tri_env.cfg.robot, terrain_collider="mjx")
     mjx_env = parkour_env.ParkourEnv(tiny_env_config(robot=mjx_robot), grid=tri_env.grid)
-    data = compiled_env.reset(jax.random.key(11)).data
+    state = compiled_env.reset(jax.random.key(11))
 
-    a, b = _hold_default_pose(tri_env, data), _hold_default_pose(mjx_env, data)
+    a, b = _hold_default_pose(tri_env, state), _hold_default_pose(mjx_env, state)
     assert np.all(np.isfinite(np.asarray(a.qpos)))
     # Secondary contacts differ (see the first test): 2.5 mm apart at most under 2 Newton
     # iterations, 6.3 mm under the default 1, which settles less far in 0.5 s.
@@ -187,7 +189,7 @@ def test_robot_settles_alike_under_both_colliders(compiled_env):
 @pytest.mark.slow
 def test_a_contact_cap_above_the_active_count_changes_nothing(compiled_env):
     """robot.max_contacts keeps the deepest contacts. Standing, no more than 12 slots are active,
-    so the default cap (16) and a cap of 12 settle the robot where all 32 slots do, and the feet
+    so the default cap (16) and a cap of 12 settle the robot where all 52 slots do, and the feet
     in contact, read from slots whose geoms now move, are the same."""
     env = compiled_env.env
     assert env.cfg.robot.max_contacts == env.num_contacts == 16
@@ -197,13 +199,16 @@ def test_a_contact_cap_above_the_active_count_changes_nothing(compiled_env):
         return parkour_env.ParkourEnv(tiny_env_config(robot=robot), grid=env.grid)
 
     full, capped = variant(0), variant(12)
-    assert (full.num_contacts, capped.num_contacts) == (32, 12)
-    start = compiled_env.reset(jax.random.key(11)).data
+    # 4 slots for each of the 4 feet, the trunk box and the 8 leg boxes.
+    assert (full.num_contacts, capped.num_contacts) == (52, 12)
+    start = compiled_env.reset(jax.random.key(11))
 
     def settle(e):
         # Each env's own template: its contact slots.
-        data = jax.vmap(lambda q, v: e._template.replace(qpos=q, qvel=v))(start.qpos, start.qvel)
-        d = _hold_default_pose(e, data)
+        data = jax.vmap(lambda q, v: e._template.replace(qpos=q, qvel=v))(
+            start.data.qpos, start.data.qvel
+        )
+        d = _hold_default_pose(e, start.replace(data=data))
         now = jax.jit(jax.vmap(lambda d: e._contacts(e.model, d)["now"]))(d)
         return d, now, jnp.sum(d._impl.contact.dist < 0, axis=-1)
 

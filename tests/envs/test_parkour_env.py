@@ -78,9 +78,8 @@ def test_robot_stands_for_two_seconds(compiled_env):
     for _ in range(100):  # 2 s at 50 Hz, zero action = default pose targets
         state, info = compiled_env.step(state, _zeros())
         assert not bool(info.done.any())
-    z = state.data.qpos[:, 2] - terrain.height_at(
-        compiled_env.env.heightmap, state.data.qpos[:, :2]
-    )
+    world = jax.vmap(compiled_env.env.world_qpos)(state)
+    z = world[:, 2] - terrain.height_at(compiled_env.env.heightmap, world[:, :2])
     assert np.all((z > 0.22) & (z < 0.36)), z
     assert np.all(np.asarray(state.obs[:, 49:53]) == 0.5), "all four feet should be in contact"
     assert np.all(np.asarray(state.reward) >= 0.0)
@@ -90,7 +89,7 @@ def test_autoreset_on_termination_keeps_terminal_obs_and_applies_curriculum(comp
     env = compiled_env.env
     state = compiled_env.reset(jax.random.key(6))
     state = state.replace(level=jnp.full((NUM_ENVS,), 1, jnp.int32))
-    qpos = state.data.qpos.at[:, :2].set(env.origins[1, state.col, :2])  # at level 1's origins
+    qpos = state.data.qpos.at[:, :2].set(0.0)  # at their tiles' origins (the envs' frames)
     roll = 2.0  # env 0 rolled past max_tilt_rad
     qpos = qpos.at[0, 3:7].set(jnp.array([np.cos(roll / 2), np.sin(roll / 2), 0.0, 0.0]))
     state = state.replace(data=state.data.replace(qpos=qpos))
@@ -108,7 +107,9 @@ def test_autoreset_on_termination_keeps_terminal_obs_and_applies_curriculum(comp
     assert new.level.tolist() == [0, 0, 1, 1, 1]
     np.testing.assert_array_equal(new.col, state.col)
     origin = env.origins[new.level[:2], new.col[:2], :2]
-    np.testing.assert_allclose(new.data.qpos[:2, :2], origin, atol=1e-6)
+    np.testing.assert_array_equal(new.data.qpos[:2, :2], 0.0)  # positions are tile-relative
+    world = jax.vmap(env.world_qpos)(jax.tree.map(lambda x: x[:2], new))
+    np.testing.assert_allclose(world[:, :2], origin, atol=1e-6)
     # The clock ran out for env 1, but each episode length counts the one step it took.
     assert info.episode_length.tolist() == [1, 1, 0, 0, 0]
     assert int(new.episode_steps[0]) == 0 and int(new.episode_steps[2]) == 1
@@ -131,8 +132,7 @@ def test_curriculum_rules(compiled_env):
     v = 0.5  # promotion beyond 0.8 * 0.5 * 20 = 8 m, demotion below 0.4 * 0.5 * 20 = 4 m
 
     def level_after(level, dist, goal_idx=0):
-        origin = env.origins[level, base.col, :2]
-        qpos = base.data.qpos.at[:2].set(origin + jnp.array([dist, 0.0]))
+        qpos = base.data.qpos.at[:2].set(jnp.array([dist, 0.0]))  # from the tile's origin
         s = base.replace(
             level=jnp.int32(level),
             v_cmd=jnp.float32(v),
