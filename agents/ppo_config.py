@@ -15,6 +15,9 @@ class PPOConfig:
     ``dagger_every``: the history encoder is trained on updates where
     ``num_updates % dagger_every == 0`` (Extreme Parkour: every 20th iteration, and those
     iterations' rollouts act with the history latent, see ``ppo.use_history_latent``).
+    ``rollout_estimates``: rollouts act on the estimator's priv_explicit and, on DAgger
+    iterations, the history latent, as Extreme Parkour's do (``rollout.unroll``); off, on the true
+    values, so that the first importance ratio of an update is exactly 1.
     """
 
     num_epochs: int = 5
@@ -39,6 +42,7 @@ class PPOConfig:
     priv_reg_ramp_updates: int = 3000
     normalize_advantage: bool = True
     dagger_every: int = 20
+    rollout_estimates: bool = True
 
     def validate(self) -> None:
         """Raises ValueError naming the valid values of the first bad field."""

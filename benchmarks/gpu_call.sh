@@ -17,13 +17,16 @@
 #          agents/ (here: git archive C agents | tar x -C DIR; echo C > DIR/COMMIT; carry DIR).
 #          XLA_AB="F1;F2" runs the rows again under each XLA_FLAGS value F, into
 #          update_profile_xla.jsonl. The A/B rows skip the FLOP count (--no-flops).
-#   learn: baseline_modified and moe_dense side by side for TRAIN_S seconds (stopped by SIGINT,
-#          checkpoint every 20 iterations; TRAIN_ARGS adds overrides to both, e.g.
-#          TRAIN_ARGS=network.activation_dtype=bfloat16).
-#          TAR=1 brings each run's latest params back: cat agents.tgz.part-* | tar xz.
-#   eval:  rocky field of each final checkpoint: statistical (1024 robots x 75 s, timed, one at
-#          a time, EVAL_S each), then the report protocol for both side by side (REPORT_S;
-#          REPORT_CONFIGS= skips it).
+#   learn: the runs of $LEARN_RUNS (default baseline_modified, moe_dense and the MLP on the
+#          feet-and-trunk robot, "baseline_modified:feet_trunk") side by side for TRAIN_S seconds
+#          (stopped by SIGINT, checkpoint every 20 iterations; TRAIN_ARGS adds overrides to all,
+#          e.g. TRAIN_ARGS=network.activation_dtype=bfloat16). A run whose /tmp/runs/<name> exists
+#          (an earlier call on this warm machine) resumes instead. Then contact_profile.py under
+#          each trained policy. TAR=1 brings each run's latest params back: cat agents.tgz.part-*
+#          | tar xz.
+#   eval:  for each run in /tmp/runs ($STAT_CONFIGS): the rocky field (statistical: 1024 robots
+#          x 75 s, timed, one at a time, EVAL_S each) and the training terrains, then the report
+#          protocol of $REPORT_CONFIGS side by side (REPORT_S; REPORT_CONFIGS= skips it).
 #   distill: depth frames/s at $DEPTH_ENVS (default 1024 8192) for each march unroll in
 #          $DEPTH_UNROLL (default 1 4), then one distillation iteration's env steps/s beside phase
 #          1's training chunk at $DISTILL_TT_ENVS (default 1024) for $DISTILL_TT_CONFIGS (default
@@ -81,31 +84,42 @@ if has prof; then
   done
 fi
 if has learn; then
-  export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45
-  for c in baseline_modified moe_dense; do
-    timeout -s INT ${TRAIN_S:-300} python3 -m mjx_parkour.train config=$c run_dir=/tmp/runs/$c \
-        checkpoint_every=20 num_iterations=100000 ${TRAIN_ARGS:-} > /tmp/train_$c.log 2>&1 &
+  export XLA_PYTHON_CLIENT_MEM_FRACTION=${LEARN_MEM:-0.3}
+  names=
+  for r in ${LEARN_RUNS:-baseline_modified moe_dense baseline_modified:feet_trunk}; do
+    c=${r%%:*}; v=${r#"$c"}; v=${v#:}; name=$c${v:+_$v}; names="$names $name"
+    extra=; [ "$v" = feet_trunk ] && extra="env.robot.trunk_shape=spheres env.robot.leg_collisions=false"
+    start="config=$c run_dir=/tmp/runs/$name $extra ${TRAIN_ARGS:-}"
+    [ -d /tmp/runs/$name/checkpoints ] && start="resume=/tmp/runs/$name"  # a later call continues
+    timeout -s INT ${TRAIN_S:-300} python3 -m mjx_parkour.train $start checkpoint_every=20 \
+        num_iterations=100000 > /tmp/train_$name.log 2>&1 &
   done
   wait
-  for c in baseline_modified moe_dense; do cp /tmp/runs/$c/metrics.jsonl $OUT/${c}_metrics.jsonl; done
+  for n in $names; do cp /tmp/runs/$n/metrics.jsonl $OUT/${n}_metrics.jsonl; done
   if [ -n "${TAR:-}" ]; then  # each run's latest params (mjx_parkour.export), in 15 MiB parts
-    for c in baseline_modified moe_dense; do
-      python3 -m mjx_parkour.export checkpoint=/tmp/runs/$c out=/tmp/export/$c > /tmp/export_$c.log 2>&1
+    for n in $names; do
+      python3 -m mjx_parkour.export checkpoint=/tmp/runs/$n out=/tmp/export/$n > /tmp/export_$n.log 2>&1
     done
     tar czf - -C /tmp/export . | split -b 15M - $OUT/agents.tgz.part-
   fi
-  python3 benchmarks/learning_summary.py /tmp/runs/baseline_modified /tmp/runs/moe_dense \
-      --note "TRAIN_S=${TRAIN_S:-300} ${TRAIN_ARGS:-}, both runs side by side on one GPU" --out $OUT/learning.jsonl > /dev/null 2>&1
+  python3 benchmarks/learning_summary.py $(for n in $names; do echo /tmp/runs/$n; done) \
+      --note "TRAIN_S=${TRAIN_S:-300} ${TRAIN_ARGS:-}, the runs side by side on one GPU" --out $OUT/learning.jsonl > /dev/null 2>&1
+  for n in $names; do  # active contacts under each trained policy (physics counts, any device)
+    timeout ${PROFILE_S:-90} python3 benchmarks/contact_profile.py --envs 256 --steps 250 --checkpoint /tmp/runs/$n \
+        --out $OUT/contact_profile.jsonl > /tmp/profile_$n.log 2>&1
+  done
 fi
 if has eval; then
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.3
-  for c in ${STAT_CONFIGS:-moe_dense baseline_modified}; do  # one at a time: run_s is the 1024 x 75 s timing
+  runs=${STAT_CONFIGS:-$(ls /tmp/runs 2>/dev/null)}
+  for c in $runs; do  # one at a time: run_s is the 1024 x 75 s timing
     timeout ${EVAL_S:-150} python3 -m mjx_parkour.evaluate checkpoint=/tmp/runs/$c protocol=statistical \
         out=$OUT/rocky_field.jsonl > /tmp/eval_${c}_stat.log 2>&1
+    timeout ${EVAL_S:-150} python3 -m mjx_parkour.evaluate checkpoint=/tmp/runs/$c benchmark=training_terrains \
+        protocol=statistical out=$OUT/training_terrains.jsonl > /tmp/eval_${c}_tt.log 2>&1
   done
-  # 10 robots x 3750 sequential policy steps are latency-bound: on an H100, two of them side by
-  # side did not finish within 80 s (statistical: ~50 s each, compile included).
-  for c in ${REPORT_CONFIGS-baseline_modified moe_dense}; do  # side by side: not timings
+  # 10 robots x 3750 sequential policy steps are latency-bound: run side by side (not timings).
+  for c in ${REPORT_CONFIGS-baseline_modified moe_dense}; do
     timeout ${REPORT_S:-200} python3 -m mjx_parkour.evaluate checkpoint=/tmp/runs/$c protocol=report \
         out=$OUT/rocky_field.jsonl > /tmp/eval_${c}.log 2>&1 &
   done
@@ -127,5 +141,5 @@ if has distill; then
     [ -f /tmp/distill/$c/metrics.jsonl ] && cp /tmp/distill/$c/metrics.jsonl $OUT/distill_${c}_metrics.jsonl
   done
 fi
-for f in /tmp/env.log /tmp/tt.log /tmp/prof.log /tmp/prof_ab.log /tmp/train_*.log /tmp/export_*.log /tmp/eval_*.log /tmp/depth.log /tmp/distill_*.log; do [ -f "$f" ] || continue; echo "== $f"; quiet < $f | tail -n 25; done > $OUT/logs.txt
+for f in /tmp/env.log /tmp/tt.log /tmp/prof.log /tmp/prof_ab.log /tmp/train_*.log /tmp/export_*.log /tmp/eval_*.log /tmp/profile_*.log /tmp/depth.log /tmp/distill_*.log; do [ -f "$f" ] || continue; echo "== $f"; quiet < $f | tail -n 25; done > $OUT/logs.txt
 tail -n 3 /tmp/train_*.log 2>/dev/null; cut -c1-400 $OUT/*.jsonl | grep -v '"iteration"' | head -30

@@ -47,6 +47,16 @@ def summarize(run_dir: Path, device: str | None = None, note: str | None = None)
         terrain_level_first=round(level[0], 3),
         terrain_level_min=round(min(level), 3),
         terrain_level_last=round(level[-1], 3),
+        # The curriculum's mean level saturates near 6 (fidelity_audit.md): how fast it rises
+        # separates runs, not where it ends.
+        first_iteration_at_level={
+            str(k): next(
+                (r[metrics.ITERATION_KEY] for r, x in zip(rows, level, strict=True) if x >= k),
+                None,
+            )
+            for k in (1, 2, 3, 4, 5)
+        },
+        robot={k: cfg["env"]["robot"][k] for k in ("trunk_shape", "leg_collisions")},
         episode_reward_last=round(rows[-1][metrics.REWARD_KEY], 3),
         curve={
             "iteration": [r[metrics.ITERATION_KEY] for r in rows],

@@ -17,13 +17,19 @@ def unroll(
     env_state: parkour_env.EnvState,
     key: jax.Array,
     length: int,
+    *,
+    estimates: bool = False,
+    history: jax.Array | bool = False,
 ) -> tuple[parkour_env.EnvState, ppo.Transition, dict[str, jax.Array]]:
     """Runs `length` steps of the stochastic policy with auto-reset.
 
-    The actor sees the true privileged values (priv latent, priv_explicit) both here and in
-    the update, so the importance ratio is exactly 1 before the first gradient step.
-    (Extreme Parkour acts with the estimator's priv_explicit, and every 20th iteration with the
-    history latent, while its update uses the true values; shared/reference §16.7.)
+    Args:
+        estimates: act as Extreme Parkour's rollouts do (``ppo.rollout_estimates``): on the
+            estimator's priv_explicit and, where `history` is true, on the history latent
+            instead of the priv latent. The update recomputes log-probs with the true values, so
+            the first importance ratio then differs from 1 (shared/reference §16.7). False: the
+            true values here as in the update.
+        history: [] bool, traced: this iteration is a DAgger iteration.
 
     Returns:
         (env_state after the rollout, Transition [T, B, ...], rollout metrics: means of the
@@ -32,7 +38,8 @@ def unroll(
 
     def step(carry, key_step):
         state = carry
-        action, info = ppo.act(networks, params, state.obs, key_step)
+        overrides = _estimated_inputs(networks, params, state.obs, history) if estimates else {}
+        action, info = ppo.act(networks, params, state.obs, key_step, **overrides)
         next_state, step_info = wrappers.step(env, state, action)
         transition = ppo.Transition(
             obs=state.obs,
@@ -51,6 +58,14 @@ def unroll(
     metrics = reduce_metrics(per_step)
     metrics["reward/step_mean"] = jnp.mean(batch.reward)
     return env_state, batch, metrics
+
+
+def _estimated_inputs(networks, params, obs, history) -> dict[str, jax.Array]:
+    proprio = obs[..., networks.layout.proprio]
+    latent = jnp.where(
+        history, networks.history_latent(params, obs), networks.priv_latent(params, obs)
+    )
+    return {"priv_explicit": networks.estimate(params, proprio), "latent": latent}
 
 
 _SUMMED = ("env/nan_resets", "episode/count", "episode/return_sum", "episode/length_sum")

@@ -12,7 +12,7 @@ import pytest
 from mujoco import mjx
 from mujoco.mjx._src import collision_driver, mesh
 
-from envs import hfield_contact, parkour_env
+from envs import a1, hfield_contact, parkour_env, wrappers
 from tests.conftest import NUM_ENVS, tiny_env_config
 
 NROW, NCOL, N = 30, 40, 12
@@ -169,12 +169,17 @@ def _hold_default_pose(env, state, steps: int = 25):
 
 @pytest.mark.slow
 def test_robot_settles_alike_under_both_colliders(compiled_env):
-    """The A1 dropped at its reset pose on the tiny grid's tiles (rough, all five types), held at
-    the default pose for 0.5 s: base and feet end where they end under MJX's collider."""
-    tri_env = compiled_env.env
-    mjx_robot = dataclasses.replace(tri_env.cfg.robot, terrain_collider="mjx")
-    mjx_env = parkour_env.ParkourEnv(tiny_env_config(robot=mjx_robot), grid=tri_env.grid)
-    state = compiled_env.reset(jax.random.key(11))
+    """The feet-and-trunk A1 (spheres only: this module's sphere collider against MJX's) dropped
+    at its reset pose on the tiny grid's tiles (rough, all five types), held at the default pose
+    for 0.5 s: base and feet end where they end under MJX's collider. The boxes have their own
+    geometric tests (test_box_contact.py): MJX's prisms give them contacts on inner walls."""
+    spheres = dataclasses.replace(compiled_env.env.cfg.robot, **a1.FEET_AND_TRUNK)
+    grid = compiled_env.env.grid
+    tri_env = parkour_env.ParkourEnv(tiny_env_config(robot=spheres), grid=grid)
+    mjx_robot = dataclasses.replace(spheres, terrain_collider="mjx")
+    mjx_env = parkour_env.ParkourEnv(tiny_env_config(robot=mjx_robot), grid=grid)
+    reset = jax.jit(lambda key: wrappers.reset(tri_env, key, NUM_ENVS, False))
+    state = reset(jax.random.key(11))
 
     a, b = _hold_default_pose(tri_env, state), _hold_default_pose(mjx_env, state)
     assert np.all(np.isfinite(np.asarray(a.qpos)))
