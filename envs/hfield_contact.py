@@ -1,4 +1,4 @@
-"""A faster sphere-heightfield collider for MJX: the sphere against the surface's triangles.
+"""Sphere- and box-heightfield colliders for MJX, both against the surface's triangles.
 
 MJX (3.17) collides a sphere with a heightfield by building, for every cell of the sub-grid under
 the sphere, two triangular prisms (six vertices, five faces, their normals) and running the
@@ -13,8 +13,13 @@ Contacts then follow MJX's own rule: the candidates within 1 mm of the deepest o
 4 manifold points, duplicates masked; same sub-grid, same 4 slots per pair, same contact
 frames. The deepest contact matches MJX's (tests/envs/test_hfield_contact.py); the secondary
 ones can differ, since MJX tests whole prisms, whose inner side walls are not surface. The
-parkour env patches this collider in only while tracing its own physics (`patched`), so other
-MJX models in the process (the Playground peer in benchmarks) keep MJX's collider.
+parkour env patches these colliders in only while tracing its own physics (`patched`), so other
+MJX models in the process (the Playground peer in benchmarks) keep MJX's.
+
+Boxes (the trunk and the leg links) are tested with two kinds of candidate (``box_contacts``):
+points sampled along the box's edges against the triangle under each, and terrain samples
+inside the box, where MJX's own box-heightfield test runs separating axes against every prism
+of the block.
 """
 
 from __future__ import annotations
@@ -69,23 +74,31 @@ def closest_on_triangles(p: jax.Array, a: jax.Array, b: jax.Array, c: jax.Array)
     return jnp.where(((d1 <= 0) & (d2 <= 0))[:, None], a, out)
 
 
-def _triangles(h, center: jax.Array, radius: jax.Array, subgrid_size: tuple[int, int]):
-    """The surface triangles under a sphere, in the heightfield frame: vertices a, b, c [T, 3]."""
-    nx, ny = subgrid_size
+def _block(h, center: jax.Array, rbound, subgrid_size: tuple[int, int], pad: int, shape: str):
+    """The heights [nx + 1 + 2 pad, ny + 1 + 2 pad] of the samples under a geom of bounding
+    radius rbound (`pad` more on each side), and (c0, r0, dx, dy): the block's first column
+    and row and the sample spacing. Sample (c, r) lies at (dx c - size_x, dy r - size_y)."""
+    nx, ny = subgrid_size[0] + 2 * pad, subgrid_size[1] + 2 * pad
     if nx + 1 > h.ncol or ny + 1 > h.nrow:
         raise ValueError(
-            f"heightfield of {h.nrow} x {h.ncol} samples is smaller than a sphere's "
+            f"heightfield of {h.nrow} x {h.ncol} samples is smaller than a {shape}'s "
             f"{ny + 1} x {nx + 1} block; use robot.terrain_collider='mjx' for it"
         )
     dx = 2.0 * h.size[0] / (h.ncol - 1)
     dy = 2.0 * h.size[1] / (h.nrow - 1)
-    cmin = jnp.floor((center[0] - radius + h.size[0]) / dx).astype(jnp.int32)
-    rmin = jnp.floor((center[1] - radius + h.size[1]) / dy).astype(jnp.int32)
+    cmin = jnp.floor((center[0] - rbound + h.size[0]) / dx).astype(jnp.int32) - pad
+    rmin = jnp.floor((center[1] - rbound + h.size[1]) / dy).astype(jnp.int32) - pad
     c0 = jnp.clip(cmin, 0, h.ncol - 1 - nx)
     r0 = jnp.clip(rmin, 0, h.nrow - 1 - ny)
-    z = jax.lax.dynamic_slice(h.data, (c0, r0), (nx + 1, ny + 1)) * h.size[2]  # [nx+1, ny+1]
-    x = dx * (c0 + jnp.arange(nx + 1)) - h.size[0]
-    y = dy * (r0 + jnp.arange(ny + 1)) - h.size[1]
+    z = jax.lax.dynamic_slice(h.data, (c0, r0), (nx + 1, ny + 1)) * h.size[2]
+    return z, c0, r0, dx, dy
+
+
+def _triangles(h, center: jax.Array, radius: jax.Array, subgrid_size: tuple[int, int]):
+    """The surface triangles under a sphere, in the heightfield frame: vertices a, b, c [T, 3]."""
+    z, c0, r0, dx, dy = _block(h, center, radius, subgrid_size, 0, "sphere")
+    x = dx * (c0 + jnp.arange(z.shape[0])) - h.size[0]
+    y = dy * (r0 + jnp.arange(z.shape[1])) - h.size[1]
     xx, yy = jnp.meshgrid(x, y, indexing="ij")
     v = jnp.stack([xx, yy, z], axis=-1)  # [nx+1, ny+1, 3]
     p00, p10 = v[:-1, :-1], v[1:, :-1]
@@ -133,41 +146,19 @@ def _hfield_sphere(h, s, subgrid_size: tuple[int, int]):
     return _manifold(h, dist, pos, n, jnp.mean(n, axis=0))
 
 
-def _block(h, center: jax.Array, rbound: jax.Array, subgrid_size: tuple[int, int], pad: int):
-    """The samples of the block under a shape of bounding radius rbound, `pad` extra on each side.
-
-    Returns (z [nx + 1 + 2 pad, ny + 1 + 2 pad], x0, y0, dx, dy): heights in the hfield frame and
-    the position of the block's first sample.
-    """
-    nx, ny = subgrid_size[0] + 2 * pad, subgrid_size[1] + 2 * pad
-    if nx + 1 > h.ncol or ny + 1 > h.nrow:
-        raise ValueError(
-            f"heightfield of {h.nrow} x {h.ncol} samples is smaller than a box's "
-            f"{ny + 1} x {nx + 1} block; use a larger terrain"
-        )
-    dx = 2.0 * h.size[0] / (h.ncol - 1)
-    dy = 2.0 * h.size[1] / (h.nrow - 1)
-    cmin = jnp.floor((center[0] - rbound + h.size[0]) / dx).astype(jnp.int32) - pad
-    rmin = jnp.floor((center[1] - rbound + h.size[1]) / dy).astype(jnp.int32) - pad
-    c0 = jnp.clip(cmin, 0, h.ncol - 1 - nx)
-    r0 = jnp.clip(rmin, 0, h.nrow - 1 - ny)
-    z = jax.lax.dynamic_slice(h.data, (c0, r0), (nx + 1, ny + 1)) * h.size[2]
-    return z, dx * c0 - h.size[0], dy * r0 - h.size[1], dx, dy
-
-
 def edge_points(samples: tuple[int, int, int]) -> jax.Array:
     """Points on a box's 12 edges in units of its half sizes [P, 3]: samples[k] evenly spaced
     points on each edge along axis k, ends included, each corner once."""
-    signs = jnp.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]])
     points = []
     for axis in range(3):
-        t = jnp.linspace(-1.0, 1.0, max(samples[axis], 2))
+        t = np.linspace(-1.0, 1.0, max(samples[axis], 2), dtype=np.float32)
         along = t if axis == 0 else t[1:-1]  # the corners come with the x edges
         others = [k for k in range(3) if k != axis]
-        for sa, sb in signs:
-            p = jnp.zeros((along.shape[0], 3)).at[:, axis].set(along)
-            points.append(p.at[:, others[0]].set(sa).at[:, others[1]].set(sb))
-    return jnp.concatenate(points)
+        for sa, sb in ((1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)):
+            p = np.zeros((along.shape[0], 3), np.float32)
+            p[:, axis], p[:, others[0]], p[:, others[1]] = along, sa, sb
+            points.append(p)
+    return jnp.asarray(np.concatenate(points))
 
 
 def _cell_corners(z: jax.Array, i: jax.Array, j: jax.Array, lookup: str):
@@ -193,10 +184,12 @@ def _cell_corners(z: jax.Array, i: jax.Array, j: jax.Array, lookup: str):
     )
 
 
-def _surface_under(z, x0, y0, dx, dy, p: jax.Array, lookup: str = "gather"):
-    """Height and upward unit normal of the triangle under each point p [P, 3] (block frame)."""
+def _surface_under(h, block, p: jax.Array, lookup: str = "gather"):
+    """Height and upward unit normal of the triangle under each point p [P, 3] (hfield frame)."""
+    z, c0, r0, dx, dy = block
     nx, ny = z.shape[0] - 1, z.shape[1] - 1
-    u, v = (p[:, 0] - x0) / dx, (p[:, 1] - y0) / dy
+    u = (p[:, 0] + h.size[0]) / dx - c0
+    v = (p[:, 1] + h.size[1]) / dy - r0
     i = jnp.clip(jnp.floor(u).astype(jnp.int32), 0, nx - 1)
     j = jnp.clip(jnp.floor(v).astype(jnp.int32), 0, ny - 1)
     fu, fv = u - i, v - j
@@ -231,12 +224,12 @@ def box_contacts(
     Returns:
         dist [N], pos [N, 3], n [N, 3] with n from the terrain to the box; dist < 0 penetrates.
     """
-    rbound = jnp.linalg.norm(half)
-    z, x0, y0, dx, dy = _block(h, center, rbound, subgrid_size, pad=1)
+    block = _block(h, center, jnp.linalg.norm(half), subgrid_size, 1, "box")
+    z, c0, r0, dx, dy = block
 
     # Box edge points against the triangle under them.
     p = center + (edge_points(samples) * half) @ rot.T  # [P, 3]
-    height, n_tri = _surface_under(z, x0, y0, dx, dy, p, lookup)
+    height, n_tri = _surface_under(h, block, p, lookup)
     s = (p[:, 2] - height) * n_tri[:, 2]  # signed distance to the triangle's plane
     pos_a = p - 0.5 * s[:, None] * n_tri
 
@@ -244,8 +237,8 @@ def box_contacts(
     gx = (z[2:, 1:-1] - z[:-2, 1:-1]) / (2 * dx)
     gy = (z[1:-1, 2:] - z[1:-1, :-2]) / (2 * dy)
     n_v, _ = _normalize(jnp.stack([-gx, -gy, jnp.ones_like(gx)], axis=-1).reshape(-1, 3))
-    xs = x0 + dx * jnp.arange(1, z.shape[0] - 1)
-    ys = y0 + dy * jnp.arange(1, z.shape[1] - 1)
+    xs = dx * (c0 + jnp.arange(1, z.shape[0] - 1)) - h.size[0]
+    ys = dy * (r0 + jnp.arange(1, z.shape[1] - 1)) - h.size[1]
     xx, yy = jnp.meshgrid(xs, ys, indexing="ij")
     v = jnp.stack([xx, yy, z[1:-1, 1:-1]], axis=-1).reshape(-1, 3)  # [V, 3]
     q = (v - center) @ rot  # box frame
