@@ -183,19 +183,22 @@ def test_robot_settles_alike_under_both_colliders(compiled_env):
 
     a, b = _hold_default_pose(tri_env, state), _hold_default_pose(mjx_env, state)
     assert np.all(np.isfinite(np.asarray(a.qpos)))
-    # Secondary contacts differ (see the first test): 2.5 mm apart at most under 2 Newton
-    # iterations, 6.3 mm under the default 1, which settles less far in 0.5 s.
-    np.testing.assert_allclose(a.qpos[:, :3], b.qpos[:, :3], atol=1e-2)  # base position
+    # Secondary contacts differ (see the first test), and the stiff default contacts (2 sim_dt)
+    # with one Newton iteration let that grow: bases and feet ended up to 1.3 and 1.5 cm apart
+    # after the 0.5 s (6.3 mm under MuJoCo's softer 0.02 s).
+    np.testing.assert_allclose(a.qpos[:, :3], b.qpos[:, :3], atol=2e-2)  # base position
     feet = tri_env.foot_geoms
-    np.testing.assert_allclose(a.geom_xpos[:, feet], b.geom_xpos[:, feet], atol=1e-2)
+    np.testing.assert_allclose(a.geom_xpos[:, feet], b.geom_xpos[:, feet], atol=2e-2)
     assert a.qpos.shape[0] == NUM_ENVS
 
 
 @pytest.mark.slow
 def test_a_contact_cap_above_the_active_count_changes_nothing(compiled_env):
-    """robot.max_contacts keeps the deepest contacts. Standing, no more than 12 slots are active,
-    so the default cap (16) and a cap of 12 settle the robot where all 52 slots do, and the feet
-    in contact, read from slots whose geoms now move, are the same."""
+    """robot.max_contacts keeps the deepest contacts. From robots settled for 0.5 s with every
+    slot kept (no more than 12 then active), two more control steps under the default cap (16)
+    and a cap of 12 end where they end with all 52 slots, and the feet in contact, read from
+    slots whose geoms now move, are the same. (Over the whole settle, summation orders that
+    differ with the slot count grow, in the chaos of a drop, to centimetres.)"""
     env = compiled_env.env
     assert env.cfg.robot.max_contacts == env.num_contacts == 16
 
@@ -208,23 +211,24 @@ def test_a_contact_cap_above_the_active_count_changes_nothing(compiled_env):
     assert (full.num_contacts, capped.num_contacts) == (52, 12)
     start = compiled_env.reset(jax.random.key(11))
 
-    def settle(e):
+    def hold(e, from_state, steps):
         # Each env's own template: its contact slots.
         data = jax.vmap(lambda q, v: e._template.replace(qpos=q, qvel=v))(
-            start.data.qpos, start.data.qvel
+            from_state.data.qpos, from_state.data.qvel
         )
-        d = _hold_default_pose(e, start.replace(data=data))
+        d = _hold_default_pose(e, from_state.replace(data=data), steps)
         now = jax.jit(jax.vmap(lambda d: e._contacts(e.model, d)["now"]))(d)
         return d, now, jnp.sum(d._impl.contact.dist < 0, axis=-1)
 
-    a, a_now, a_active = settle(full)
-    assert np.all(np.asarray(a_active) <= 12)  # no cap here drops an active contact
+    settled, _, active = hold(full, start, 25)
+    assert np.all(np.asarray(active) <= 12)  # no cap here drops an active contact
+    settled = start.replace(data=settled)
+    a, a_now, a_active = hold(full, settled, 2)
     assert np.asarray(a_now).mean() > 0.5  # most feet touch: the contact flags are exercised
     for e in (env, capped):
-        b, b_now, b_active = settle(e)
+        b, b_now, b_active = hold(e, settled, 2)
         np.testing.assert_array_equal(a_active, b_active)
         # Summation orders differ with the slot count (and XLA's CPU reductions with the
-        # machine's vector width): 1.9e-4 was seen on an AMD EPYC after the 0.5 s settle. A
-        # dropped active contact would move the robot by centimetres.
-        np.testing.assert_allclose(a.qpos, b.qpos, atol=1e-3)
+        # machine's vector width). A dropped active contact would move the robot by centimetres.
+        np.testing.assert_allclose(a.qpos, b.qpos, atol=1e-4)
         np.testing.assert_array_equal(a_now, b_now)
