@@ -26,7 +26,7 @@ import numpy as np  # noqa: E402
 
 from agents import ppo  # noqa: E402
 from benchmarks import common  # noqa: E402
-from envs import a1, parkour_env, wrappers  # noqa: E402
+from envs import a1, mjx_internal, parkour_env, wrappers  # noqa: E402
 from mjx_parkour import evaluate, train  # noqa: E402
 
 
@@ -56,7 +56,8 @@ def _slot_geoms(env, num_envs: int) -> np.ndarray:
     """The robot geom of each contact slot [C] (fixed while every slot is kept)."""
     state = jax.jit(lambda k: wrappers.reset(env, k, num_envs))(jax.random.key(0))
     state, _ = jax.jit(lambda s: wrappers.step(env, s, jnp.zeros((num_envs, 12))))(state)
-    return np.asarray(state.data._impl.contact.geom)[0].max(axis=1)  # the floor is the lower id
+    geom = mjx_internal.contacts(state.data).geom
+    return np.asarray(geom)[0].max(axis=1)  # the floor is the lower id
 
 
 def profile(env, num_envs: int, steps: int, policy=None, seed: int = 0) -> dict:
@@ -80,7 +81,7 @@ def profile(env, num_envs: int, steps: int, policy=None, seed: int = 0) -> dict:
         else:
             action = policy(state.obs)
         state, _ = wrappers.step(env, state, action)
-        c = state.data._impl.contact
+        c = mjx_internal.contacts(state.data)
         stats = pair_stats(c.dist, c.pos, idx)
         stats["terminated"] = state.terminated
         return state, stats

@@ -25,7 +25,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from benchmarks import common  # noqa: E402
-from envs import parkour_env, terrain, wrappers  # noqa: E402
+from envs import mjx_internal, parkour_env, terrain, wrappers  # noqa: E402
 
 BUDGETS = ((8, 10), (2, 6), (1, 5))  # (iterations, ls_iterations); the first is the reference
 
@@ -48,7 +48,8 @@ def run(num_envs: int, steps: int, iterations: int, ls_iterations: int, grid=Non
             action = 0.5 * jnp.sin(2 * np.pi * 2.0 * t * env.cfg.ctrl_dt + phase)
             target = env.default_pose + env.cfg.action_scale * action
             d = env.physics(model, d, target, env.cfg.kp, env.cfg.kd)[0]
-            depth = jnp.min(jnp.where(d._impl.contact.dist < 0, d._impl.contact.dist, 0.0))
+            dist = mjx_internal.contacts(d).dist
+            depth = jnp.min(jnp.where(dist < 0, dist, 0.0))
             return d, (d.qpos[:3], depth)
 
         return jax.lax.scan(control, s.data, jnp.arange(steps))[1]

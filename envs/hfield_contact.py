@@ -24,15 +24,14 @@ of the block.
 
 from __future__ import annotations
 
-import contextlib
 import functools
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco.mjx._src import collision_convex, collision_driver, math
-from mujoco.mjx._src.types import GeomType
+
+from envs import mjx_internal
 
 
 def _dot(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -268,24 +267,13 @@ def box_edge_samples(m: mujoco.MjModel) -> dict[tuple[int, int], tuple[int, int,
     must be static, so each group gets the most that any of its boxes needs for EDGE_SPACING_M.
     """
     out: dict[tuple[int, int], tuple[int, int, int]] = {}
-    hfields = np.flatnonzero(m.geom_type == mujoco.mjtGeom.mjGEOM_HFIELD)
-    boxes = np.flatnonzero(m.geom_type == mujoco.mjtGeom.mjGEOM_BOX)
-    for hf in hfields:
-        hid = m.geom_dataid[hf]
-        nrow, ncol = m.hfield_nrow[hid], m.hfield_ncol[hid]
-        xtick, ytick = (
-            2 * m.hfield_size[hid][0] / (ncol - 1),
-            2 * m.hfield_size[hid][1] / (nrow - 1),
-        )
+    for (types, subgrid), boxes in mjx_internal.hfield_pair_groups(m).items():
+        if types != mjx_internal.HFIELD_BOX:
+            continue
         for b in boxes:
-            rbound = m.geom_rbound[b]  # as collision_driver._geom_groups keys the pair
-            key = (
-                min(int(np.ceil(2 * rbound / xtick)) + 1, ncol),
-                min(int(np.ceil(2 * rbound / ytick)) + 1, nrow),
-            )
             need = tuple(int(np.ceil(2 * e / EDGE_SPACING_M)) + 1 for e in m.geom_size[b])
-            have = out.get(key, (2, 2, 2))
-            out[key] = tuple(max(a, c) for a, c in zip(have, need, strict=True))
+            have = out.get(subgrid, (2, 2, 2))
+            out[subgrid] = tuple(max(a, c) for a, c in zip(have, need, strict=True))
     return out
 
 
@@ -310,42 +298,32 @@ def _manifold(h, dist, pos, n, n_mean):
     """MJX's rule: the candidates within 1 mm of the deepest, reduced to 4 spread points (the
     pair's 4 slots), duplicates masked; returned in the world frame."""
     mask = dist < jnp.minimum(0, dist.min() + 1e-3)
-    idx = collision_convex._manifold_points(pos, mask, n_mean)
+    idx = mjx_internal.manifold_points(pos, mask, n_mean)
     dist, pos, n = dist[idx], pos[idx], n[idx]
     unique = jnp.tril(idx == idx[:, None]).sum(axis=1) == 1
     dist = jnp.where(unique, dist, 1.0)
     pos = jax.vmap(lambda p: h.mat @ p + h.pos)(pos)
     n = jax.vmap(lambda v: h.mat @ v)(n)
-    return dist, pos, jax.vmap(math.make_frame)(n)
+    return dist, pos, jax.vmap(mjx_internal.make_frame)(n)
 
 
-hfield_sphere = collision_convex.collider(ncon=4)(_hfield_sphere)
+hfield_sphere = mjx_internal.collider(ncon=4)(_hfield_sphere)
 
 
 def hfield_box(samples: dict | None = None, lookup: str = "gather"):
     """The box-heightfield collider for MJX's table, boxes sampled per ``box_edge_samples``."""
     fn = functools.partial(_hfield_box, samples=samples or {}, lookup=lookup)
-    return collision_convex.collider(ncon=4)(fn)
+    return mjx_internal.collider(ncon=4)(fn)
 
 
-_SPHERE = (GeomType.HFIELD, GeomType.SPHERE)
-_BOX = (GeomType.HFIELD, GeomType.BOX)
-
-
-@contextlib.contextmanager
 def patched(enabled: bool = True, box_samples: dict | None = None, lookup: str = "gather"):
     """While tracing inside this context, MJX collides spheres and boxes with heightfields by
-    this module, boxes sampled as `box_samples` says (``box_edge_samples`` of the model).
-
-    MJX picks collision functions when it traces, from a module-level table; the patch swaps
-    two entries for the duration of the trace and puts MJX's back after (also on an error).
-    """
-    table = collision_driver._COLLISION_FUNC
-    old = {key: table[key] for key in (_SPHERE, _BOX)}
+    this module, boxes sampled as `box_samples` says (``box_edge_samples`` of the model); with
+    enabled False, by MJX's own colliders."""
+    table = {}
     if enabled:
-        table[_SPHERE] = hfield_sphere
-        table[_BOX] = hfield_box(box_samples, lookup)
-    try:
-        yield
-    finally:
-        table.update(old)
+        table = {
+            mjx_internal.HFIELD_SPHERE: hfield_sphere,
+            mjx_internal.HFIELD_BOX: hfield_box(box_samples, lookup),
+        }
+    return mjx_internal.colliders(table)

@@ -15,9 +15,8 @@ import mujoco
 import numpy as np
 from flax import struct
 from mujoco import mjx
-from mujoco.mjx._src import support
 
-from envs import a1, domain_rand, hfield_contact, observation, rewards, terrain
+from envs import a1, domain_rand, hfield_contact, mjx_internal, observation, rewards, terrain
 from envs.env_config import EnvConfig  # configs build it from here
 
 
@@ -119,7 +118,7 @@ class ParkourEnv:
             self.geom_penalised_body[geoms] = i
         self._box_samples = hfield_contact.box_edge_samples(self.mj_model)
         self._template = mjx.make_data(self.mj_model, impl="jax")
-        self.num_contacts = self._template._impl.contact.dist.shape[0]  # slots after the cap
+        self.num_contacts = mjx_internal.num_contact_slots(self._template)  # after the cap
         self.default_pose = jnp.asarray(a1.DEFAULT_POSE)
         self.torque_limits = jnp.asarray(a1.TORQUE_LIMITS)
 
@@ -344,14 +343,14 @@ class ParkourEnv:
         return jax.lax.scan(substep, data, None, length=self.cfg.decimation)
 
     def _contacts(self, model: mjx.Model, data: mjx.Data) -> dict[str, jax.Array]:
-        # Every robot-floor contact has condim 3, so this returns all slots in order.
-        local, _ = support.contact_force_dim(model, data, 3)
-        frame = data._impl.contact.frame  # [ncon, 3, 3], rows are the contact axes
-        active = (data._impl.contact.dist < 0.0)[:, None]
-        force = jnp.where(active, jnp.einsum("ci,cij->cj", local[:, :3], frame), 0.0)  # world
+        c = mjx_internal.contacts(data)
+        local = mjx_internal.contact_forces(model, data)  # [ncon, 3], normal first
+        frame = c.frame  # [ncon, 3, 3], rows are the contact axes
+        active = (c.dist < 0.0)[:, None]
+        force = jnp.where(active, jnp.einsum("ci,cij->cj", local, frame), 0.0)  # world
         # Read each slot's geom from the data: under robot.max_contacts, MJX keeps the deepest
         # contacts, so a slot's geom changes from step to step.
-        robot = jnp.max(data._impl.contact.geom, axis=1)  # the floor is the lower id
+        robot = jnp.max(c.geom, axis=1)  # the floor is the lower id
         foot_slots = (robot[None, :] == jnp.asarray(self.foot_geoms)[:, None]).astype(force.dtype)
         foot_force = foot_slots @ force  # [4, 3]
         now = jnp.linalg.norm(foot_force, axis=-1) > 2.0

@@ -7,9 +7,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from mujoco.mjx._src import mesh
 
-from envs import a1, hfield_contact
+from envs import a1, hfield_contact, mjx_internal
 
 TRUNK = (0.19, 0.097, 0.057)
 SIZES = (TRUNK, a1.THIGH_HALF_SIZE, a1.CALF_HALF_SIZE)
@@ -24,7 +23,7 @@ def _hfield(data: np.ndarray):
         '<worldbody><geom type="hfield" hfield="h"/></worldbody></mujoco>'
     )
     m.hfield_data[:] = data.ravel()
-    return m, mesh.hfield(m, 0)
+    return m, mjx_internal.hfield_info(m, 0)
 
 
 def _samples(half) -> tuple[int, int, int]:

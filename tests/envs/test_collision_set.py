@@ -16,7 +16,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from envs import a1, parkour_env, terrain
+from envs import a1, mjx_internal, parkour_env, terrain
 
 pytestmark = pytest.mark.slow
 
@@ -113,7 +113,7 @@ def _surface(hmap: np.ndarray, h: float, border: float, x: float, y: float) -> f
 
 
 def _leg_contacts(env: parkour_env.ParkourEnv, data, b: int) -> np.ndarray:
-    c = data._impl.contact
+    c = jax.vmap(mjx_internal.contacts)(data)
     legs = [
         mujoco.mj_name2id(env.mj_model, mujoco.mjtObj.mjOBJ_GEOM, n)
         for n in (*a1.THIGH_GEOMS, *a1.CALF_GEOMS)
@@ -152,16 +152,19 @@ def test_a_bar_under_the_knees_stops_the_legs(held):
 
 def test_a_block_under_the_middle_of_the_belly_touches_the_trunk(held):
     env, data, collisions, _, _ = held["original"]
-    c = data._impl.contact
+    c = jax.vmap(mjx_internal.contacts)(data)
     trunk = env.trunk_geoms
     geom = np.asarray(c.geom[BELLY]).max(axis=1)
     assert (np.asarray(c.dist[BELLY])[np.isin(geom, trunk)] < 0).any()
     assert collisions[BELLY, -1] >= 1
 
     env, data, collisions, _, _ = held["feet_trunk"]  # the four spheres leave the belly open
-    geom = np.asarray(data._impl.contact.geom[BELLY]).max(axis=1)
+    geom = np.asarray(jax.vmap(mjx_internal.contacts)(data).geom[BELLY]).max(axis=1)
     assert not (
-        np.asarray(data._impl.contact.dist[BELLY])[np.isin(geom, env.trunk_geoms)] < 0
+        np.asarray(jax.vmap(mjx_internal.contacts)(data).dist[BELLY])[
+            np.isin(geom, env.trunk_geoms)
+        ]
+        < 0
     ).any()
 
 

@@ -10,9 +10,8 @@ import mujoco
 import numpy as np
 import pytest
 from mujoco import mjx
-from mujoco.mjx._src import collision_driver, mesh
 
-from envs import a1, hfield_contact, parkour_env, wrappers
+from envs import a1, hfield_contact, mjx_internal, parkour_env, wrappers
 from tests.conftest import NUM_ENVS, tiny_env_config
 
 NROW, NCOL, N = 30, 40, 12
@@ -41,7 +40,7 @@ def scene():
         def f(qpos):
             d = mjx.make_data(mx).replace(qpos=qpos)
             with hfield_contact.patched(triangles):
-                c = collision_driver.collision(mx, mjx.kinematics(mx, d))._impl.contact
+                c = mjx_internal.contacts(mjx.collision(mx, mjx.kinematics(mx, d)))
             return c.dist, c.frame[:, 0], c.geom[:, 1]
 
         return jax.jit(f)
@@ -104,7 +103,7 @@ def test_sphere_on_a_flat_patch_touches_straight_down():
         '<worldbody><geom type="hfield" hfield="h"/></worldbody></mujoco>'
     )
     m.hfield_data[:] = 0.2
-    h = mesh.hfield(m, 0)
+    h = mjx_internal.hfield_info(m, 0)
     for z in (0.23, 0.2 + 0.05, 0.19):  # 2 cm in, just touching, centre 1 cm below
         dist, _, n = hfield_contact.sphere_contacts(h, jnp.array([0.13, -0.21, z]), 0.05, (3, 3))
         assert float(dist.min()) == pytest.approx(z - 0.2 - 0.05, abs=1e-6)
@@ -117,7 +116,7 @@ def test_a_heightfield_smaller_than_the_sphere_block_is_a_clear_error():
         '<worldbody><geom type="hfield" hfield="h"/></worldbody></mujoco>'
     )
     with pytest.raises(ValueError, match="smaller than a sphere's 4 x 4 block.*'mjx'"):
-        hfield_contact.sphere_contacts(mesh.hfield(m, 0), jnp.zeros(3), 0.05, (3, 3))
+        hfield_contact.sphere_contacts(mjx_internal.hfield_info(m, 0), jnp.zeros(3), 0.05, (3, 3))
 
 
 def test_closest_point_on_a_triangle_is_the_nearest_of_dense_samples():
@@ -141,16 +140,16 @@ def test_closest_point_on_a_triangle_is_the_nearest_of_dense_samples():
 
 
 def test_patch_is_undone_after_the_trace_even_on_error():
-    table = collision_driver._COLLISION_FUNC
-    key = (mujoco.mjtGeom.mjGEOM_HFIELD, mujoco.mjtGeom.mjGEOM_SPHERE)
-    before = table[key]
+    sphere, box = mjx_internal.HFIELD_SPHERE, mjx_internal.HFIELD_BOX
+    before = mjx_internal.collider_for(sphere), mjx_internal.collider_for(box)
     with hfield_contact.patched():
-        assert table[key] is hfield_contact.hfield_sphere
+        assert mjx_internal.collider_for(sphere) is hfield_contact.hfield_sphere
+        assert mjx_internal.collider_for(box) is not before[1]
     with pytest.raises(RuntimeError), hfield_contact.patched():
         raise RuntimeError
     with hfield_contact.patched(False):
-        assert table[key] is before
-    assert table[key] is before
+        assert mjx_internal.collider_for(sphere) is before[0]
+    assert (mjx_internal.collider_for(sphere), mjx_internal.collider_for(box)) == before
 
 
 def _hold_default_pose(env, state, steps: int = 25):
@@ -218,7 +217,7 @@ def test_a_contact_cap_above_the_active_count_changes_nothing(compiled_env):
         )
         d = _hold_default_pose(e, from_state.replace(data=data), steps)
         now = jax.jit(jax.vmap(lambda d: e._contacts(e.model, d)["now"]))(d)
-        return d, now, jnp.sum(d._impl.contact.dist < 0, axis=-1)
+        return d, now, jnp.sum(jax.vmap(mjx_internal.contacts)(d).dist < 0, axis=-1)
 
     settled, _, active = hold(full, start, 25)
     assert np.all(np.asarray(active) <= 12)  # no cap here drops an active contact
