@@ -18,16 +18,29 @@ the restore target is rebuilt with ``wrap_key_data`` and the target's key implem
 restores into the other as long as the ``key_data`` shapes agree.
 
 Orbax writes each step to a temporary directory and renames it when complete, so an interrupted
-save never leaves a half-written ``<step>``. Orbax silently skips saves whose step is not greater
-than the latest one; :meth:`Checkpointer.save` raises instead, and never overwrites a step.
+save never leaves a half-written ``<step>``; a failed save removes its temporary directory and
+raises :class:`CheckpointWriteError`. Orbax silently skips saves whose step is not greater than the
+latest one; :meth:`Checkpointer.save` raises instead, and never overwrites a step.
+
+Each finished step gets ``<step>/mjx_parkour_manifest.json`` (size and SHA-256 of every file), so
+:func:`verify` finds a truncated, deleted or altered file before a restore reads it; a step without
+one (saved before manifests, or killed between orbax's rename and the manifest) is checked for the
+files orbax needs. :func:`restore` of the latest step skips, with a warning naming the path, a step
+that fails verification or reading, and uses the newest complete one. Old steps are deleted
+crash-safely: renamed to ``.deleting-<step>`` first (no longer a step), then removed; a leftover
+is removed when the next Checkpointer opens.
 """
 
 from __future__ import annotations
 
 import atexit
+import hashlib
 import json
+import logging
 import os
+import shutil
 import threading
+import time
 import weakref
 from collections.abc import Mapping
 from pathlib import Path
@@ -44,8 +57,22 @@ CONFIG_FILE = "config.json"
 STATE_ITEM = "state"
 CONFIG_ITEM = "config"
 DEFAULT_KEEP = 3
+MANIFEST_FILE = "mjx_parkour_manifest.json"
+TRASH_PREFIX = ".deleting-"
+# What orbax needs to restore a step that has no manifest (its own step metadata is optional).
+_REQUIRED_FILES = (f"{STATE_ITEM}/_METADATA",)
+_TMP_SUFFIX = ".orbax-checkpoint-tmp"  # orbax's temporary step directories: <step><suffix>
 
 PyTree = Any
+log = logging.getLogger("mjx_parkour.checkpoint")
+
+
+class CorruptCheckpointError(ValueError):
+    """A checkpoint step is incomplete or damaged; the message names the step's path."""
+
+
+class CheckpointWriteError(OSError):
+    """A checkpoint could not be written (disk full, read-only); nothing older was touched."""
 
 
 class Checkpointer:
@@ -78,13 +105,18 @@ class Checkpointer:
         if keep is not None and keep < 1:
             raise ValueError(f"keep must be >= 1 or None, got {keep}")
         self.run_dir = Path(run_dir)
+        self.keep = keep
+        _remove_leftovers(self.checkpoint_dir)
         self._manager = ocp.CheckpointManager(
-            (self.run_dir / CHECKPOINT_DIR).absolute(),
+            self.checkpoint_dir.absolute(),
+            # Retention is ours (_apply_retention): orbax deletes old steps in place.
             options=ocp.CheckpointManagerOptions(
-                max_to_keep=keep, enable_async_checkpointing=async_save, create=True
+                max_to_keep=None, enable_async_checkpointing=async_save, create=True
             ),
             item_handlers=_item_handlers(),
         )
+        self._pending: list[int] = []  # saved steps not yet given a manifest
+        self._saved_any = False
         self._closed = False
         _register_exit_hook()
         _OPEN.add(self)
@@ -104,12 +136,15 @@ class Checkpointer:
         Raises:
             ValueError: bad step, step already saved or not after the latest step, or a leaf that
                 cannot be stored. Nothing on disk is changed in that case.
+            CheckpointWriteError: the files could not be written (its temporary directory is
+                removed; earlier steps are intact).
         """
         if self._closed:
             raise ValueError(f"Checkpointer for {str(self.run_dir)!r} is closed")
         if isinstance(step, bool) or not isinstance(step, int | np.integer) or step < 0:
             raise ValueError(f"step must be a non-negative int, got {step!r}")
         step = int(step)
+        self._finish_pending()
         steps = self.all_steps()
         if step in steps:
             raise ValueError(
@@ -125,7 +160,19 @@ class Checkpointer:
         config_json = None if config_dict is None else configlib.to_dict(config_dict)
         if config_json is not None:
             items[CONFIG_ITEM] = ocp.args.JsonSave(config_json)
-        if not self._manager.save(step, args=ocp.args.Composite(**items)):
+        try:
+            saved = self._manager.save(step, args=ocp.args.Composite(**items))
+            if saved:
+                self._pending.append(step)
+                self._saved_any = True
+                self._finish_pending(wait=False)
+        except Exception as e:
+            _remove_tmp_dirs(self.checkpoint_dir, step)
+            raise CheckpointWriteError(
+                f"could not write checkpoint {step} to {str(self.checkpoint_dir)!r}: "
+                f"{_first_line(e)}"
+            ) from e
+        if not saved:
             raise ValueError(f"orbax declined to save step {step} in {str(self.checkpoint_dir)!r}")
         if config_json is not None:
             configlib.save_json(config_json, self.run_dir / CONFIG_FILE)
@@ -137,8 +184,8 @@ class Checkpointer:
         return self.run_dir / CHECKPOINT_DIR
 
     def all_steps(self) -> list[int]:
-        """Completed steps on disk, ascending (includes a save still being written)."""
-        return sorted(self._manager.all_steps())
+        """Steps on disk, ascending, complete or not (an async save counts once finished)."""
+        return _step_dirs(self.checkpoint_dir)
 
     def latest_step(self) -> int | None:
         """Newest step, or None if there are no checkpoints."""
@@ -146,8 +193,8 @@ class Checkpointer:
         return steps[-1] if steps else None
 
     def wait_until_finished(self) -> None:
-        """Blocks until every pending asynchronous save is on disk."""
-        self._manager.wait_until_finished()
+        """Blocks until every pending asynchronous save is on disk (with its manifest)."""
+        self._finish_pending()
 
     def close(self) -> None:
         """Waits for pending saves and releases the manager; further saves raise."""
@@ -155,10 +202,30 @@ class Checkpointer:
             return
         self._closed = True
         try:
-            self._manager.wait_until_finished()
+            self._finish_pending()
         finally:
             self._manager.close()
             _OPEN.discard(self)
+
+    def _finish_pending(self, wait: bool = True) -> None:
+        # A step is finalized (renamed) once orbax has finished it: only then the manifest.
+        if wait:
+            self._manager.wait_until_finished()
+        elif self._manager.is_saving_in_progress():
+            return
+        while self._pending:
+            step = self._pending.pop(0)
+            _write_manifest(self.checkpoint_dir / str(step))
+        self._apply_retention()
+
+    def _apply_retention(self) -> None:
+        if self.keep is None or not self._saved_any:
+            return
+        steps = _step_dirs(self.checkpoint_dir)
+        for step in steps[: max(len(steps) - self.keep, 0)]:
+            _remove_step(self.checkpoint_dir, step)
+        if hasattr(self._manager, "reload"):
+            self._manager.reload()
 
     def __enter__(self) -> Checkpointer:
         return self
@@ -185,21 +252,73 @@ def save(
 
 
 def all_steps(run_dir: str | os.PathLike) -> list[int]:
-    """Completed checkpoint steps in ``run_dir``, ascending; [] if it has none or does not exist."""
-    directory = Path(run_dir) / CHECKPOINT_DIR
-    if not directory.is_dir():
-        return []
-    manager = _read_manager(directory)
-    try:
-        return sorted(manager.all_steps())
-    finally:
-        manager.close()
+    """Checkpoint steps in ``run_dir``, ascending, complete or not; [] if none or no directory."""
+    return _step_dirs(Path(run_dir) / CHECKPOINT_DIR)
 
 
 def latest_step(run_dir: str | os.PathLike) -> int | None:
-    """Newest checkpoint step in ``run_dir``, or None if there is none."""
+    """Newest checkpoint step in ``run_dir`` (complete or not), or None if there is none."""
     steps = all_steps(run_dir)
     return steps[-1] if steps else None
+
+
+def verify(run_dir: str | os.PathLike, step: int) -> str | None:
+    """Checks checkpoint ``step`` of ``run_dir`` without reading its arrays.
+
+    With a manifest, every listed file must exist with its size and SHA-256; without one, the
+    files orbax needs must exist.
+
+    Returns:
+        None if the step is complete, else what is wrong, naming the file.
+    """
+    step_dir = Path(run_dir) / CHECKPOINT_DIR / str(step)
+    if not step_dir.is_dir():
+        return f"{step_dir} does not exist"
+    manifest = step_dir / MANIFEST_FILE
+    if not manifest.is_file():
+        for name in _REQUIRED_FILES:
+            if not (step_dir / name).is_file():
+                return f"{step_dir / name} is missing"
+        return None
+    try:
+        entries = json.loads(manifest.read_text())["files"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        return f"{manifest} is unreadable ({_first_line(e)})"
+    for name, (size, digest) in sorted(entries.items()):
+        path = step_dir / name
+        if not path.is_file():
+            return f"{path} is missing"
+        actual = path.stat().st_size
+        if actual != size:
+            return f"{path} has {actual} bytes, {size} when saved (truncated or overwritten)"
+        if _sha256(path) != digest:
+            return f"{path} does not match the checksum it was saved with"
+    return None
+
+
+def complete_steps(run_dir: str | os.PathLike) -> list[int]:
+    """The steps of ``run_dir`` that pass :func:`verify`, ascending."""
+    return [s for s in all_steps(run_dir) if verify(run_dir, s) is None]
+
+
+def select_step(run_dir: str | os.PathLike, step: int | None = None) -> int:
+    """The step to read: ``step`` if it is complete, else (None) the newest complete step.
+
+    Each newer step that fails :func:`verify` is skipped with a warning naming its path.
+
+    Raises:
+        FileNotFoundError: ``run_dir`` does not exist or holds no checkpoints.
+        ValueError: ``step`` is not on disk (lists the steps there).
+        CorruptCheckpointError: ``step`` (or, for None, every step) is incomplete or damaged.
+    """
+    run_dir = Path(run_dir)
+    problems: list[str] = []
+    for candidate in _steps_to_try(run_dir, step):
+        problem = verify(run_dir, candidate)
+        if problem is None:
+            return candidate
+        _skip(run_dir, candidate, problem, step, problems)
+    raise _none_complete(run_dir, problems)
 
 
 def restore(
@@ -214,7 +333,8 @@ def restore(
             device). Typed-key leaves come back as typed keys; numpy leaves as numpy; Python
             scalars as the same Python type. Dtypes are cast to the target's within one kind
             (float32 -> bfloat16); a change of kind (int -> float) is a mismatch.
-        step: which step; None means the latest.
+        step: which step; None means the newest complete one: a newer step that fails
+            :func:`verify` or cannot be read is skipped with a warning naming its path.
         partial: ``target`` may hold only some of the saved leaves (e.g. a ``Carry`` whose
             ``env_state`` is None, to read the params of a run saved under another env
             config); the others are read but not returned.
@@ -224,49 +344,19 @@ def restore(
         FileNotFoundError: ``run_dir`` does not exist or holds no checkpoints.
         ValueError: ``step`` is not on disk (lists the available steps), or the checkpoint does
             not match ``target`` (names the first mismatching leaves and their shapes).
+        CorruptCheckpointError: ``step`` (for None: every step) is incomplete or unreadable.
     """
     run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise FileNotFoundError(f"run directory {str(run_dir)!r} does not exist")
-    steps = all_steps(run_dir)
-    if not steps:
-        raise FileNotFoundError(f"no checkpoints in {str(run_dir / CHECKPOINT_DIR)!r}")
-    if step is None:
-        step = steps[-1]
-    elif step not in steps:
-        raise ValueError(
-            f"no checkpoint step {step} in {str(run_dir / CHECKPOINT_DIR)!r}; "
-            f"available steps: {', '.join(map(str, steps))}"
-        )
-    leaves, treedef = jax.tree_util.tree_flatten_with_path(target)
-    names = leaf_tree.leaf_names(leaves)
-    abstract = {
-        name: leaf_tree.abstract(leaf)
-        for name, (_, leaf) in zip(names, leaves, strict=True)
-        if not leaf_tree.is_empty(leaf)
-    }
-    manager = _read_manager(run_dir / CHECKPOINT_DIR)
-    try:
-        metadata = manager.item_metadata(step)[STATE_ITEM]
-        stored = getattr(metadata, "tree", metadata)
-        leaf_tree.check_matches(
-            stored, abstract, f"checkpoint step {step} in {str(run_dir)!r}", partial=partial
-        )
-        # Orbax restores whole trees: the leaves not asked for are read onto the host.
-        rest = {n: np.empty(m.shape, m.dtype) for n, m in stored.items() if n not in abstract}
-        restored = manager.restore(
-            step,
-            args=ocp.args.Composite(**{STATE_ITEM: ocp.args.StandardRestore({**abstract, **rest})}),
-        )[STATE_ITEM]
-    finally:
-        manager.close()
-    out = [
-        leaf_tree.empty_like(leaf)
-        if leaf_tree.is_empty(leaf)
-        else leaf_tree.from_stored(restored[name], leaf)
-        for name, (_, leaf) in zip(names, leaves, strict=True)
-    ]
-    return step, jax.tree_util.tree_unflatten(treedef, out)
+    problems: list[str] = []
+    for candidate in _steps_to_try(run_dir, step):
+        problem = verify(run_dir, candidate)
+        if problem is None:
+            try:
+                return candidate, _restore_step(run_dir, target, candidate, partial)
+            except CorruptCheckpointError as e:
+                problem = str(e)
+        _skip(run_dir, candidate, problem, step, problems)
+    raise _none_complete(run_dir, problems)
 
 
 def read_config(run_dir: str | os.PathLike, step: int | None = None) -> dict[str, Any]:
@@ -274,6 +364,7 @@ def read_config(run_dir: str | os.PathLike, step: int | None = None) -> dict[str
 
     Raises:
         FileNotFoundError: no such file, or that step was saved without a config.
+        CorruptCheckpointError: the step's stored config cannot be read.
     """
     run_dir = Path(run_dir)
     if step is None:
@@ -287,8 +378,154 @@ def read_config(run_dir: str | os.PathLike, step: int | None = None) -> dict[str
     try:
         args = ocp.args.Composite(**{CONFIG_ITEM: ocp.args.JsonRestore()})
         return manager.restore(step, args=args)[CONFIG_ITEM]
+    except Exception as e:
+        raise CorruptCheckpointError(
+            f"cannot read the config stored in {run_dir / CHECKPOINT_DIR / str(step)}: "
+            f"{_first_line(e)}"
+        ) from e
     finally:
         manager.close()
+
+
+def set_aside(run_dir: str | os.PathLike, steps: list[int]) -> Path | None:
+    """Moves checkpoint ``steps`` to ``run_dir/set_aside/<time>/`` (kept, no longer steps).
+
+    A run resumed from an earlier step would otherwise meet them when it saves the same steps.
+    Returns the directory they went to, or None if ``steps`` is empty.
+    """
+    if not steps:
+        return None
+    target = Path(run_dir) / "set_aside" / time.strftime("%Y%m%d-%H%M%S")
+    target.mkdir(parents=True, exist_ok=True)
+    for step in steps:
+        os.replace(Path(run_dir) / CHECKPOINT_DIR / str(step), target / str(step))
+    return target
+
+
+def directory_bytes(path: str | os.PathLike) -> int:
+    """Total size of the files under ``path`` (0 if it does not exist)."""
+    return sum(p.stat().st_size for p in Path(path).rglob("*") if p.is_file())
+
+
+def _steps_to_try(run_dir: Path, step: int | None) -> list[int]:
+    if not run_dir.is_dir():
+        raise FileNotFoundError(f"run directory {str(run_dir)!r} does not exist")
+    steps = all_steps(run_dir)
+    if not steps:
+        raise FileNotFoundError(f"no checkpoints in {str(run_dir / CHECKPOINT_DIR)!r}")
+    if step is None:
+        return steps[::-1]
+    if step not in steps:
+        raise ValueError(
+            f"no checkpoint step {step} in {str(run_dir / CHECKPOINT_DIR)!r}; "
+            f"available steps: {', '.join(map(str, steps))}"
+        )
+    return [step]
+
+
+def _skip(run_dir: Path, step: int, problem: str, asked: int | None, problems: list[str]) -> None:
+    """Warns about a damaged step and goes on; raises instead if it was the step asked for."""
+    if asked is not None:
+        others = [s for s in all_steps(run_dir) if s != step and verify(run_dir, s) is None]
+        hint = ", ".join(map(str, others)) or "none"
+        raise CorruptCheckpointError(
+            f"checkpoint step {step} is incomplete or damaged: {problem} (complete steps: {hint})"
+        )
+    log.warning("skipping damaged checkpoint %s: %s", run_dir / CHECKPOINT_DIR / str(step), problem)
+    problems.append(problem)
+
+
+def _none_complete(run_dir: Path, problems: list[str]) -> CorruptCheckpointError:
+    return CorruptCheckpointError(
+        f"no complete checkpoint in {str(run_dir / CHECKPOINT_DIR)!r}: " + "; ".join(problems)
+    )
+
+
+def _restore_step(run_dir: Path, target: PyTree, step: int, partial: bool) -> PyTree:
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(target)
+    names = leaf_tree.leaf_names(leaves)
+    abstract = {
+        name: leaf_tree.abstract(leaf)
+        for name, (_, leaf) in zip(names, leaves, strict=True)
+        if not leaf_tree.is_empty(leaf)
+    }
+    step_dir = run_dir / CHECKPOINT_DIR / str(step)
+    manager = _read_manager(run_dir / CHECKPOINT_DIR)
+    try:
+        try:
+            metadata = manager.item_metadata(step)[STATE_ITEM]
+            stored = dict(getattr(metadata, "tree", metadata))
+        except Exception as e:
+            raise CorruptCheckpointError(f"{step_dir}: {_first_line(e)}") from e
+        leaf_tree.check_matches(
+            stored, abstract, f"checkpoint step {step} in {str(run_dir)!r}", partial=partial
+        )
+        # Orbax restores whole trees: the leaves not asked for are read onto the host.
+        rest = {n: np.empty(m.shape, m.dtype) for n, m in stored.items() if n not in abstract}
+        args = ocp.args.Composite(**{STATE_ITEM: ocp.args.StandardRestore({**abstract, **rest})})
+        try:
+            restored = manager.restore(step, args=args)[STATE_ITEM]
+        except Exception as e:
+            raise CorruptCheckpointError(f"{step_dir}: {_first_line(e)}") from e
+    finally:
+        manager.close()
+    out = [
+        leaf_tree.empty_like(leaf)
+        if leaf_tree.is_empty(leaf)
+        else leaf_tree.from_stored(restored[name], leaf)
+        for name, (_, leaf) in zip(names, leaves, strict=True)
+    ]
+    return jax.tree_util.tree_unflatten(treedef, out)
+
+
+def _step_dirs(directory: Path) -> list[int]:
+    if not directory.is_dir():
+        return []
+    return sorted(int(p.name) for p in directory.iterdir() if p.name.isdigit() and p.is_dir())
+
+
+def _sha256(path: Path) -> str:
+    with path.open("rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def _write_manifest(step_dir: Path) -> None:
+    files = {
+        str(p.relative_to(step_dir)): [p.stat().st_size, _sha256(p)]
+        for p in sorted(step_dir.rglob("*"))
+        if p.is_file() and not p.name.startswith(MANIFEST_FILE)
+    }
+    tmp = step_dir / f"{MANIFEST_FILE}.tmp"
+    tmp.write_text(json.dumps({"files": files}))
+    os.replace(tmp, step_dir / MANIFEST_FILE)
+
+
+def _remove_step(directory: Path, step: int) -> None:
+    # Renamed first, atomically: from then on it is no step, however the deletion ends.
+    trash = directory / f"{TRASH_PREFIX}{step}"
+    if trash.exists():
+        shutil.rmtree(trash)
+    os.replace(directory / str(step), trash)
+    shutil.rmtree(trash)
+
+
+def _remove_leftovers(directory: Path) -> None:
+    if not directory.is_dir():
+        return
+    for p in directory.iterdir():
+        if p.name.startswith(TRASH_PREFIX) or _TMP_SUFFIX in p.name:
+            shutil.rmtree(p, ignore_errors=True)
+
+
+def _remove_tmp_dirs(directory: Path, step: int) -> None:
+    if directory.is_dir():
+        for p in directory.glob(f"{step}{_TMP_SUFFIX}*"):
+            shutil.rmtree(p, ignore_errors=True)
+
+
+def _first_line(e: BaseException) -> str:
+    text = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {text[0] if text else ''}".rstrip(": ")
 
 
 _OPEN: weakref.WeakSet[Checkpointer] = weakref.WeakSet()

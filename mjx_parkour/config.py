@@ -15,7 +15,7 @@ from envs import parkour_env
 from mjx_parkour import configlib
 
 CONFIGS_DIR = Path(__file__).resolve().parents[1] / "configs"
-RESERVED_KEYS = ("resume", "run_dir")
+RESERVED_KEYS = ("resume", "resume_step", "run_dir")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -80,13 +80,26 @@ class TrainConfig:
 
 
 def load(argv: Sequence[str]) -> tuple[TrainConfig, dict[str, str]]:
-    """Parses `config=NAME_OR_PATH key=value ... [resume=RUN_DIR] [run_dir=DIR]`.
+    """Parses `config=NAME_OR_PATH key=value ... [resume=RUN_DIR [resume_step=N]] [run_dir=DIR]`.
 
     With resume=RUN_DIR and no config=, the run's saved config.json is the base.
     Returns:
         (validated TrainConfig, the reserved keys given, e.g. {'resume': 'runs/x'}).
     """
     name, overrides, extra = configlib.parse_argv(list(argv), reserved=RESERVED_KEYS)
+    if "resume_step" in extra and "resume" not in extra:
+        raise configlib.ConfigError("resume_step=N needs resume=RUN_DIR")
+    if "resume" in extra and "run_dir" in extra:
+        raise configlib.ConfigError("give resume=RUN_DIR or run_dir=DIR, not both")
+    if "resume" in extra:
+        run_dir = Path(extra["resume"])
+        if not run_dir.is_dir():
+            raise configlib.ConfigError(f"resume directory {str(run_dir)!r} does not exist")
+        if not (run_dir / "config.json").is_file():
+            raise configlib.ConfigError(
+                f"resume directory {str(run_dir)!r} is not a run of mjx_parkour.train "
+                "(it has no config.json)"
+            )
     if name is None and "resume" in extra:
         cfg = configlib.load_json(TrainConfig, Path(extra["resume"]) / "config.json")
         cfg = configlib.apply_overrides(cfg, overrides)

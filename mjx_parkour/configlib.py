@@ -18,9 +18,11 @@ import enum
 import hashlib
 import importlib.util
 import json
+import math
 import os
 import sys
 import tempfile
+import traceback
 import typing
 from collections.abc import Collection, Mapping, Sequence
 from pathlib import Path
@@ -46,7 +48,8 @@ def load_config_file(name_or_path: str, configs_dir: Path) -> Any:
         The config dataclass, not yet overridden or validated.
     Raises:
         ConfigError: the file does not exist (the message lists the configs in ``configs_dir``),
-            defines no callable ``get_config``, or it returns something other than a dataclass.
+            raises (the message names the file, line and error), defines no callable
+            ``get_config``, or it returns something other than a dataclass.
     """
     path = _resolve_config_path(name_or_path, Path(configs_dir))
     digest = hashlib.sha1(str(path.resolve()).encode()).hexdigest()[:10]
@@ -57,17 +60,33 @@ def load_config_file(name_or_path: str, configs_dir: Path) -> Any:
     module = importlib.util.module_from_spec(spec)
     # Registered so dataclasses and typing.get_type_hints can resolve the file's annotations.
     sys.modules[module_name] = module
-    spec.loader.exec_module(module)
+    try:
+        spec.loader.exec_module(module)
+    except Exception as e:
+        raise _file_error(path, "running it", e) from e
     get_config = getattr(module, "get_config", None)
     if not callable(get_config):
         raise ConfigError(f"config file {str(path)!r} does not define a get_config() function")
-    cfg = get_config()
+    try:
+        cfg = get_config()
+    except Exception as e:
+        raise _file_error(path, "get_config()", e) from e
     if not _is_dataclass_instance(cfg):
         raise ConfigError(
             f"get_config() in {str(path)!r} must return a dataclass instance, "
             f"got {type(cfg).__name__}"
         )
     return cfg
+
+
+def _file_error(path: Path, what: str, e: Exception) -> ConfigError:
+    """Names the file and the innermost of its lines in the traceback (the error may come from a
+    config class it calls, e.g. a ValueError of EnvConfig)."""
+    lines = [f.lineno for f in traceback.extract_tb(e.__traceback__) if Path(f.filename) == path]
+    if isinstance(e, SyntaxError) and e.lineno is not None:
+        lines.append(e.lineno)
+    where = f", line {lines[-1]}" if lines else ""
+    return ConfigError(f"config file {str(path)!r}{where}: {what} raised {type(e).__name__}: {e}")
 
 
 def available_configs(configs_dir: Path) -> list[str]:
@@ -290,6 +309,9 @@ def _set_path(obj: Any, parts: list[str], raw: str, full: str, depth: int = 0) -
 
 
 def _validate(obj: Any, path: str) -> None:
+    if isinstance(obj, float) and not math.isfinite(obj):
+        # A non-finite setting passes every `x > 0` check and diverges or overflows later.
+        raise ConfigError(f"{path or 'value'} must be a finite number, got {obj}")
     if _is_dataclass_instance(obj):
         for f in dataclasses.fields(obj):
             _validate(getattr(obj, f.name), f"{path}.{f.name}" if path else f.name)

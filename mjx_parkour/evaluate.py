@@ -40,6 +40,7 @@ training episode length and reports last-waypoint success per terrain type and l
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime
 import functools
@@ -55,6 +56,7 @@ from typing import Any
 import jax
 import numpy as np
 
+import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp message off stdout)
 from agents import networks as networks_lib
 from agents import ppo
 from envs import terrain
@@ -180,26 +182,23 @@ def evaluate(
 def load_config(run_dir: str | Path, step: int | None = None) -> tuple[TrainConfig, int]:
     """The run's TrainConfig (stored with the step, else config.json) and the resolved step.
 
+    The step is ``step`` or, for None, the newest complete one (see ``checkpoint.select_step``).
+
     Raises:
         FileNotFoundError: no run directory, no checkpoints, or no config.
         ValueError: the step is not on disk, or the config is invalid.
+        checkpoint.CorruptCheckpointError: the step (for None: every step) is damaged.
     """
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise FileNotFoundError(f"checkpoint directory {str(run_dir)!r} does not exist")
-    steps = checkpoint.all_steps(run_dir)
-    if not steps:
+    if not checkpoint.all_steps(run_dir):
         raise FileNotFoundError(
             f"no checkpoints in {str(run_dir / checkpoint.CHECKPOINT_DIR)!r}; "
             "checkpoint= must be a run directory written by mjx_parkour.train"
         )
-    if step is None:
-        step = steps[-1]
-    elif step not in steps:
-        raise ValueError(
-            f"no checkpoint step {step} in {str(run_dir)!r}; available steps: "
-            + ", ".join(map(str, steps))
-        )
+    # A damaged newest step is skipped with a warning naming it; a damaged step= raises.
+    step = checkpoint.select_step(run_dir, step)
     try:
         config_dict = checkpoint.read_config(run_dir, step)
     except FileNotFoundError:
@@ -237,13 +236,19 @@ def benchmark_setup(
     time_limit_s: float | None = None,
     field_seed: int = 0,
     rock_height_scale: float = 1.0,
+    limit_key: str = "time_limit_s",
 ) -> tuple[CourseConfig, int, float]:
     """(course, num_robots, time_limit_s) of a benchmark and protocol; None takes its default.
 
     rocky_field: the protocol's robots, limit and fields (seeds field_seed, field_seed + 1, ...).
     training_terrains: the run's training grid, robots from the tile origins (one per tile for
     ``report``, at least 1000 in all for ``statistical``), the training episode length, and
-    success = the env's last waypoint reached.
+    success = the env's last waypoint reached. ``limit_key`` names the time limit in errors
+    (render calls it ``seconds``).
+
+    Raises:
+        ValueError: an unknown benchmark or protocol, fewer than 1 robot, or a limit that is not
+            a finite number of at least one control step.
     """
     if protocol not in PROTOCOLS:
         raise ValueError(f"protocol must be one of {tuple(PROTOCOLS)}, got {protocol!r}")
@@ -273,6 +278,14 @@ def benchmark_setup(
         raise ValueError(f"benchmark must be one of {BENCHMARKS}, got {benchmark!r}")
     num_robots = default_robots if num_robots is None else num_robots
     time_limit_s = default_limit if time_limit_s is None else time_limit_s
+    if num_robots < 1:
+        raise ValueError(f"num_robots must be >= 1, got {num_robots}")
+    ctrl_dt = config.env.ctrl_dt
+    if not (math.isfinite(time_limit_s) and limit_steps(time_limit_s, ctrl_dt) >= 1):
+        raise ValueError(
+            f"{limit_key} must be a finite number of seconds, at least one control step "
+            f"({ctrl_dt:g} s), got {time_limit_s}"
+        )
     return course, int(num_robots), float(time_limit_s)
 
 
@@ -360,9 +373,19 @@ def parse_kv(argv: Sequence[str], keys: dict[str, type]) -> dict[str, Any]:
             args[key] = keys[key](value)
         except ValueError:
             raise ValueError(f"{key} must be {keys[key].__name__}, got {value!r}") from None
+        if keys[key] is float and not math.isfinite(args[key]):
+            raise ValueError(f"{key} must be a finite number, got {value!r}")
     if "checkpoint" not in args:
         raise ValueError("missing checkpoint=RUN_DIR (a run directory of mjx_parkour.train)")
     return args
+
+
+def log_to_run_dir(run_dir: str | Path, name: str = "evaluate.log") -> None:
+    """Attaches ``run_dir/name`` as the log file (orbax's lines) if the run directory exists and
+    is writable; otherwise those lines are dropped."""
+    if Path(run_dir).is_dir():
+        with contextlib.suppress(OSError):
+            train.attach_log_file(Path(run_dir) / name)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -374,9 +397,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     try:
         args = parse_kv(argv, _CLI_KEYS)
+        log_to_run_dir(args["checkpoint"])
         out = args.pop("out", None)
         row = run_benchmark(args.pop("checkpoint"), **args)
-    except (FileNotFoundError, ValueError) as e:
+    except (OSError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(format_table(row))

@@ -15,6 +15,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp message off stdout)
 from mjx_parkour import checkpoint, evaluate, train
 
 _CLI_KEYS = {"checkpoint": str, "out": str, "step": int}
@@ -40,13 +41,14 @@ def export_agent(run_dir: str | Path, out_dir: str | Path, step: int | None = No
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    train.setup_cli_logging()
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         args = evaluate.parse_kv(argv, _CLI_KEYS)
         if "out" not in args:
             raise ValueError("missing out=DIR (where the agent-only run directory goes)")
         step = export_agent(args["checkpoint"], args["out"], args.get("step"))
-    except (FileNotFoundError, ValueError) as e:
+    except (OSError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(f"exported step {step} of {args['checkpoint']} (agent only) to {args['out']}")

@@ -2,7 +2,9 @@
 
 The training loop hands each chunk's scalar metrics to a :class:`MetricsSink`; nothing here runs
 inside compiled code. Values may be Python numbers, numpy scalars or 0-d jax arrays; sinks convert
-them with ``float()`` (ints stay ints in JSON).
+them with ``float()`` (ints stay ints in JSON). Rows are keyed by ``metrics["iteration"]``: a run
+resumed from a checkpoint drops the rows after its iteration (:func:`truncate_jsonl`) and purges
+the TensorBoard events after it, whatever the batch size was.
 """
 
 from __future__ import annotations
@@ -46,25 +48,15 @@ class MetricsSink(Protocol):
 class JsonlSink:
     """Appends one JSON object per write: ``{"step", "wall_time", **metrics}``.
 
-    Appends rather than truncates, so a resumed run continues its file. Each line is flushed when
-    written. Non-finite floats are written as ``NaN``/``Infinity`` (Python's json reads them).
+    Appends rather than truncates, so a resumed run continues its file (after
+    :func:`truncate_jsonl`). Each line is flushed when written. Non-finite floats are written as
+    ``NaN``/``Infinity`` (Python's json reads them).
     """
 
-    def __init__(self, path: str | os.PathLike, keep_until: int | None = None) -> None:
-        """Opens ``path`` for appending, creating parent directories.
-
-        keep_until: first drop the rows whose step is past it (and a truncated last line), so
-            a run resumed from an earlier checkpoint does not log the same steps twice.
-        """
+    def __init__(self, path: str | os.PathLike) -> None:
+        """Opens ``path`` for appending, creating parent directories."""
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        if keep_until is not None and self.path.exists():
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # the truncated last line is dropped on purpose
-                kept = [r for r in read_jsonl(self.path) if r.get("step", 0) <= keep_until]
-            tmp = self.path.with_suffix(".jsonl.tmp")
-            tmp.write_text("".join(json.dumps(r) + "\n" for r in kept))
-            os.replace(tmp, self.path)
         self._file: IO[str] | None = self.path.open("a")
 
     def write(self, step: int, metrics: Mapping[str, float]) -> None:
@@ -110,20 +102,59 @@ def read_jsonl(path: str | os.PathLike) -> list[dict[str, Any]]:
     return records
 
 
-class TensorBoardSink:
-    """Writes every metric as a TensorBoard scalar (tensorboardX ``SummaryWriter``)."""
+def truncate_jsonl(path: str | os.PathLike, keep_through: int) -> list[dict[str, Any]]:
+    """Drops the rows of a :class:`JsonlSink` file whose iteration is after ``keep_through``.
 
-    def __init__(self, logdir: str | os.PathLike) -> None:
-        """Creates the event file under ``logdir``."""
+    A resumed run calls it with its checkpoint's iteration, so no iteration is logged twice; rows
+    without an iteration are kept. A truncated last line is dropped too; the file is replaced
+    atomically. Nothing happens if ``path`` does not exist.
+
+    Returns:
+        The rows dropped.
+    Raises:
+        ValueError: a malformed line other than the last (names the file and line).
+    """
+    path = Path(path)
+    if not path.exists():
+        return []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the truncated last line is dropped on purpose
+        rows = read_jsonl(path)
+    kept = [r for r in rows if r.get(ITERATION_KEY, -1) <= keep_through]
+    dropped = [r for r in rows if r.get(ITERATION_KEY, -1) > keep_through]
+    tmp = path.with_suffix(".jsonl.tmp")
+    tmp.write_text("".join(json.dumps(r) + "\n" for r in kept))
+    os.replace(tmp, path)
+    return dropped
+
+
+class TensorBoardSink:
+    """Writes every metric as a TensorBoard scalar (tensorboardX ``SummaryWriter``).
+
+    Events are keyed by ``metrics["iteration"]`` (else the ``step`` given).
+    """
+
+    def __init__(self, logdir: str | os.PathLike, purge_step: int | None = None) -> None:
+        """Creates the event file under ``logdir``.
+
+        purge_step: a resumed run's first iteration; TensorBoard then hides the events of the
+            earlier files at or after it (the iterations this run writes again).
+        """
         from tensorboardX import SummaryWriter  # heavy import, only for runs that use it
 
         self.logdir = Path(logdir)
-        self._writer = SummaryWriter(logdir=str(self.logdir))
+        # The file name has the time in seconds only; a second writer in the same second would
+        # overwrite the first one's file without this suffix (names also sort in time order).
+        suffix = f".{time.time_ns()}"
+        self._writer = SummaryWriter(
+            logdir=str(self.logdir), purge_step=purge_step, filename_suffix=suffix
+        )
 
     def write(self, step: int, metrics: Mapping[str, float]) -> None:
-        """Adds one scalar per metric at ``step`` and flushes."""
+        """Adds one scalar per metric at the iteration (else ``step``) and flushes."""
+        global_step = int(_scalar(metrics.get(ITERATION_KEY, step)))
         for key, value in metrics.items():
-            self._writer.add_scalar(str(key), float(_scalar(value)), global_step=int(step))
+            self._writer.add_scalar(str(key), float(_scalar(value)), global_step=global_step)
         self._writer.flush()
 
     def close(self) -> None:

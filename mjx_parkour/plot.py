@@ -4,7 +4,7 @@
 draws terrain level, mean episode reward and episode length against the iteration (one subplot
 per metric, one line per run), like the report's Figures 4-6. ``--separate`` writes one PNG per
 metric instead, named ``<out stem>_<metric>.png``. Exits with status 2 when a run directory or its
-``metrics.jsonl`` is missing.
+``metrics.jsonl`` is missing or has a malformed line.
 """
 
 from __future__ import annotations
@@ -58,6 +58,7 @@ def load_run(run_dir: str | Path) -> Run:
 
     Raises:
         FileNotFoundError: ``run_dir`` or its ``metrics.jsonl`` does not exist.
+        ValueError: a malformed line before the last (names the file and line).
     """
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
@@ -141,7 +142,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         runs = [load_run(d) for d in args.run_dirs]
-    except FileNotFoundError as e:
+    except (FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     for path in plot_runs(runs, args.keys, args.out, separate=args.separate):

@@ -35,6 +35,7 @@ import jax
 import mujoco
 import numpy as np
 
+import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp message off stdout)
 from envs import a1, terrain
 from mjx_parkour import evaluate, train
 from mjx_parkour.course import Course, Outcome
@@ -80,7 +81,7 @@ def simulate(
     """Loads a checkpoint and records its robots on the course (report fields, given robots)."""
     cfg, step = evaluate.load_config(run_dir, step)
     course, num_robots, seconds = evaluate.benchmark_setup(
-        cfg, benchmark, "report", num_robots, seconds, field_seed, rock_height_scale
+        cfg, benchmark, "report", num_robots, seconds, field_seed, rock_height_scale, "seconds"
     )
     evaluator = evaluate.make_evaluator(cfg, course, num_robots, seconds, record=True)
     params = evaluate.restore_params(run_dir, cfg, step)
@@ -304,6 +305,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     try:
         args = parse_args(argv)
+        evaluate.log_to_run_dir(args["checkpoint"], "render.log")
         video = args["out"] is not None or args["gif"]
         if video:
             check_gl()  # before the minute-long simulation
@@ -350,7 +352,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 count,
                 ", ".join(str(p) for p in (args["out"], gif_path) if p is not None),
             )
-    except (FileNotFoundError, ValueError, RenderError) as e:
+    except (OSError, ValueError, RenderError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     return 0

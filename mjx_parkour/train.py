@@ -8,17 +8,29 @@ With several local devices the env axis is sharded over them (the same code runs
   python -m mjx_parkour.train config=smoke                  # CPU, minutes
   python -m mjx_parkour.train config=moe_dense env.num_envs=4096 seed=2
   python -m mjx_parkour.train resume=runs/moe_dense-20261213-120000 num_iterations=8000
+  python -m mjx_parkour.train resume=RUN resume_step=500    # from an earlier checkpoint
+
+Every iteration checks, inside the compiled step, that its losses, params and optimizer states
+are finite; a run that diverges stops there, and its latest checkpoint stays the last finite one.
+Other libraries' log lines (orbax, asyncio) go to RUN/train.log, not the terminal.
+Exit status: 0 done, 2 bad input or an unusable run directory or checkpoint, 3 diverged,
+130 interrupted (Ctrl-C: the first stops after the running chunk and saves it).
 """
 
 from __future__ import annotations
 
 import contextlib
 import functools
+import json
 import logging
+import os
+import shutil
 import signal
 import sys
 import threading
 import time
+import warnings
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
@@ -27,6 +39,7 @@ import numpy as np
 from flax import struct
 from jax.sharding import NamedSharding, PartitionSpec
 
+import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp message off stdout)
 from agents import networks as networks_lib
 from agents import ppo
 from envs import observation, parkour_env, wrappers
@@ -35,30 +48,68 @@ from mjx_parkour.config import TrainConfig, load
 
 log = logging.getLogger("mjx_parkour.train")
 
+METRICS_FILE = "metrics.jsonl"
+LOG_FILE = "train.log"
+FINITE_KEY = "train/finite"  # 1.0 when the iteration's losses, params and optimizer are finite
+# Settings a resume cannot change: the saved state was built for them.
+FIXED_ON_RESUME = {
+    "seed": "the saved state holds the run's PRNG key",
+    "env.num_envs": "the saved env state holds one state per env",
+    "env.terrain.num_rows": "the saved env state indexes the terrain grid's tiles",
+    "env.terrain.num_cols": "the saved env state indexes the terrain grid's tiles",
+}
+# A checkpoint is about 28 KB an env plus the agent; the free-space check wants two of them.
+_BYTES_PER_ENV = 32 * 1024
+_AGENT_BYTES = 32 * 1024 * 1024
+# Loggers whose records go to the run's log file only (orbax logs hundreds of lines a save).
+_NOISY_LOGGERS = ("absl", "orbax", "asyncio", "etils", "tensorstore", "py.unraisable")
+
+
+class TrainingDiverged(RuntimeError):
+    """An iteration's losses, params or optimizer state were not finite; nothing was saved."""
+
+
+class _Interrupts:
+    """SIGINT as a stop request: the first asks to stop after the running chunk; a second stops
+    at once, except inside ``critical()`` (a metrics row and its checkpoint), which it waits
+    for, so no checkpoint is ever without its row."""
+
+    def __init__(self) -> None:
+        self.stop = threading.Event()
+        self._critical = 0
+        self._pending = False
+
+    def handler(self, signum, frame) -> None:
+        if not self.stop.is_set():
+            self.stop.set()
+            print("stopping after this chunk (Ctrl-C again to stop now)", file=sys.stderr)
+        elif self._critical:
+            self._pending = True
+            print("stopping once this metrics row and checkpoint are written", file=sys.stderr)
+        else:
+            raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def critical(self):
+        self._critical += 1
+        try:
+            yield
+        finally:
+            self._critical -= 1
+        if self._pending and not self._critical:
+            self._pending = False
+            raise KeyboardInterrupt
+
 
 @contextlib.contextmanager
-def _graceful_sigint():
-    """Turns the first SIGINT into a request to stop after the running chunk.
-
-    A chunk donates its carry: an interrupt inside it would lose the last finished iteration.
-    So the first Ctrl-C (or a scheduler's SIGINT) only sets the flag this yields; the loop
-    saves and stops once the chunk is back. A second one interrupts at once.
-    """
-    stop = threading.Event()
+def _sigint_handling():
+    interrupts = _Interrupts()
     if threading.current_thread() is not threading.main_thread():
-        yield stop
+        yield interrupts
         return
-
-    def handler(signum, frame):
-        if stop.is_set():
-            signal.signal(signal.SIGINT, signal.default_int_handler)
-            raise KeyboardInterrupt
-        stop.set()
-        print("stopping after this chunk (Ctrl-C again to stop now)", file=sys.stderr)
-
-    previous = signal.signal(signal.SIGINT, handler)
+    previous = signal.signal(signal.SIGINT, interrupts.handler)
     try:
-        yield stop
+        yield interrupts
     finally:
         signal.signal(signal.SIGINT, previous)
 
@@ -94,10 +145,24 @@ def init_carry(
     return Carry(agent=agent, env_state=env_state, key=key, iteration=jnp.zeros((), jnp.int32))
 
 
+def all_finite(tree) -> jax.Array:
+    """[] bool: every floating-point leaf of ``tree`` is free of NaN and inf."""
+    leaves = [
+        jnp.all(jnp.isfinite(x))
+        for x in jax.tree.leaves(tree)
+        if jnp.issubdtype(x.dtype, jnp.inexact)
+    ]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.array(True)
+
+
 def train_step(
     env: parkour_env.ParkourEnv, networks: networks_lib.Networks, cfg: TrainConfig, carry: Carry
 ) -> tuple[Carry, dict[str, jax.Array]]:
-    """One iteration: DR switch, rollout, PPO update. Pure; jit it with the first three static."""
+    """One iteration: DR switch, rollout, PPO update. Pure; jit it with the first three static.
+
+    The metrics carry ``FINITE_KEY``: whether the update's losses and the new agent state
+    (params, and the optimizer states, which hold the gradients' moments) are finite.
+    """
     key, key_unroll, key_update = jax.random.split(carry.key, 3)
     dr_on = carry.iteration >= cfg.dr_start_iteration
     env_state = wrappers.set_domain_randomization(carry.env_state, dr_on)
@@ -110,6 +175,7 @@ def train_step(
         **{f"loss/{k}" if "/" not in k else k: v for k, v in update_metrics.items()},
         "env/terrain_level": wrappers.terrain_level(env_state),
         "env/dr_on": dr_on.astype(jnp.float32),
+        FINITE_KEY: all_finite((update_metrics, agent)).astype(jnp.float32),
     }
     new = Carry(agent=agent, env_state=env_state, key=key, iteration=carry.iteration + 1)
     return new, step_metrics
@@ -127,12 +193,14 @@ def carry_sharding(carry: Carry, mesh: jax.sharding.Mesh):
     )
 
 
-def make_train_chunk(env, networks, cfg: TrainConfig, sharding=None):
-    """jit of a lax.scan of `iterations_per_chunk` train steps; the carry is donated."""
+def make_train_chunk(env, networks, cfg: TrainConfig, sharding=None, length: int | None = None):
+    """jit of a lax.scan of `length` (default `iterations_per_chunk`) train steps; the carry is
+    donated."""
     step = functools.partial(train_step, env, networks, cfg)
+    length = cfg.iterations_per_chunk if length is None else length
 
     def chunk(carry: Carry):
-        return jax.lax.scan(lambda c, _: step(c), carry, None, length=cfg.iterations_per_chunk)
+        return jax.lax.scan(lambda c, _: step(c), carry, None, length=length)
 
     if sharding is None:
         return jax.jit(chunk, donate_argnums=0)
@@ -154,6 +222,29 @@ def summarize(chunk_metrics: dict[str, jax.Array]) -> dict[str, float]:
     return out
 
 
+def divergence(chunk_metrics: dict, first_iteration: int) -> str | None:
+    """None if every iteration of the chunk was finite, else which one was not and how.
+
+    Args:
+        chunk_metrics: a chunk's metrics, [length] each, with ``FINITE_KEY``.
+        first_iteration: the iteration number of the chunk's first step.
+    """
+    m = {k: np.asarray(v) for k, v in jax.device_get(chunk_metrics).items()}
+    bad = np.flatnonzero(m[FINITE_KEY] < 1)
+    if not bad.size:
+        return None
+    i = int(bad[0])
+    # The update's losses first: a diverged update makes the next rollout's metrics NaN too.
+    keys = sorted((k for k in m if k != FINITE_KEY), key=lambda k: (not k.startswith("loss/"), k))
+    named = [k for k in keys if not np.all(np.isfinite(m[k][i]))]
+    what = (
+        f"{named[0]} is {float(np.ravel(m[named[0]][i])[0])}"
+        if named
+        else "the params or optimizer state are not finite (the losses were)"
+    )
+    return f"training diverged at iteration {first_iteration + i}: {what}"
+
+
 def _mesh() -> jax.sharding.Mesh | None:
     n = jax.device_count()
     # Auto axes: XLA propagates the env-axis sharding through the vmapped env and the update.
@@ -161,99 +252,363 @@ def _mesh() -> jax.sharding.Mesh | None:
     return None if n == 1 else jax.make_mesh((n,), ("envs",), axis_types=auto)
 
 
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def config_changes(cfg: TrainConfig, run_dir: Path, step: int) -> dict[str, tuple]:
+    """``{dotted key: (saved value, new value)}`` for the settings that differ from checkpoint
+    ``step``'s (its stored config, else config.json); {} if neither can be read."""
+    try:
+        saved = checkpoint.read_config(run_dir, step)
+    except (FileNotFoundError, checkpoint.CorruptCheckpointError):
+        try:
+            saved = checkpoint.read_config(run_dir)
+        except (FileNotFoundError, ValueError):
+            return {}
+    try:
+        saved_flat = _flat(configlib.to_dict(configlib.from_dict(TrainConfig, saved)))
+    except configlib.ConfigError as e:
+        log.warning("cannot compare the settings with the run's saved config: %s", e)
+        return {}
+    new_flat = _flat(configlib.to_dict(cfg))
+    return {k: (saved_flat.get(k), v) for k, v in new_flat.items() if saved_flat.get(k) != v}
+
+
+def check_run_dir(run_dir: Path, need_bytes: int) -> None:
+    """Raises OSError (one line) unless ``run_dir`` can be created, written and has room for
+    ``need_bytes``; called before the env is built."""
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        probe = run_dir / f".write_check-{os.getpid()}"
+        probe.write_bytes(b"\0" * 4096)
+        probe.unlink()
+    except OSError as e:
+        raise OSError(
+            f"run directory {str(run_dir)!r} is not writable: {e.strerror or e}; "
+            "give another run_dir= or fix its permissions"
+        ) from e
+    free = shutil.disk_usage(run_dir).free
+    if free < need_bytes:
+        raise OSError(
+            f"not enough free space for run directory {str(run_dir)!r}: {free / 2**20:.0f} MiB "
+            f"free, its checkpoints need about {need_bytes / 2**20:.0f} MiB (two of them); "
+            "free some space or give another run_dir="
+        )
+
+
+def prepare_run(
+    cfg: TrainConfig, run_dir: Path, resume: bool, resume_step: int | None = None
+) -> int | None:
+    """Everything that can fail before the env is built; returns the step to resume from.
+
+    Returns:
+        The complete checkpoint step to restore, or None to start at iteration 0 (a new run,
+        or a resumed one that had saved no checkpoint yet).
+    Raises:
+        ValueError: a fresh run into a run directory that holds one, a resume at or past
+            num_iterations, a setting a resume cannot change, no complete checkpoint, an
+            unreadable metrics.jsonl line. OSError: the run directory is not writable or full.
+    """
+    step = None
+    if not resume:
+        existing = checkpoint.latest_step(run_dir)
+        held = [n for n in (checkpoint.CONFIG_FILE, METRICS_FILE) if (run_dir / n).exists()]
+        if existing is not None or held:
+            what = f"checkpoints (latest iteration {existing})" if existing is not None else held[0]
+            raise ValueError(
+                f"run_dir {str(run_dir)!r} already holds a run ({what}): "
+                f"continue it with resume={run_dir}, or give another run_dir"
+            )
+    elif checkpoint.all_steps(run_dir) or resume_step is not None:
+        step = checkpoint.select_step(run_dir, resume_step)
+        _check_resume(cfg, run_dir, step)
+    else:
+        log.warning("%s has no checkpoint yet: it starts again at iteration 0", run_dir)
+    if (run_dir / METRICS_FILE).exists():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a truncated last line is dropped on resume
+            try:
+                metrics.read_jsonl(run_dir / METRICS_FILE)
+            except ValueError as e:
+                raise ValueError(f"{e}; fix or delete that line, then run again") from None
+    size = (
+        checkpoint.directory_bytes(run_dir / checkpoint.CHECKPOINT_DIR / str(step))
+        if step is not None
+        else cfg.env.num_envs * _BYTES_PER_ENV + _AGENT_BYTES
+    )
+    check_run_dir(run_dir, 2 * size)
+    return step
+
+
+def _check_resume(cfg: TrainConfig, run_dir: Path, step: int) -> None:
+    if step >= cfg.num_iterations:
+        raise ValueError(
+            f"{run_dir} is already at iteration {step} of num_iterations={cfg.num_iterations}: "
+            f"nothing to train; pass num_iterations=N with N > {step} to continue it"
+        )
+    changes = config_changes(cfg, run_dir, step)
+    for key, why in FIXED_ON_RESUME.items():
+        if key in changes:
+            old, new = changes[key]
+            raise ValueError(
+                f"{key} cannot change on resume ({old} -> {new}): {why}; start a new run for it"
+            )
+    if changes:
+        log.info(
+            "resuming at iteration %d with changed settings: %s",
+            step,
+            ", ".join(f"{k} {old} -> {new}" for k, (old, new) in changes.items()),
+        )
+        if "ppo.learning_rate" in changes and cfg.ppo.schedule != "fixed":
+            log.info("the adaptive schedule goes on from the saved learning rate")
+    if step % cfg.iterations_per_chunk:
+        log.info(
+            "iteration %d is not a multiple of iterations_per_chunk=%d: a first chunk of %d "
+            "iterations realigns the schedule",
+            step,
+            cfg.iterations_per_chunk,
+            cfg.iterations_per_chunk - step % cfg.iterations_per_chunk,
+        )
+
+
+def _restore(cfg: TrainConfig, run_dir: Path, carry: Carry, step: int, resume_step) -> Carry:
+    try:
+        _, carry = checkpoint.restore(run_dir, carry, resume_step)
+    except checkpoint.CorruptCheckpointError:
+        raise
+    except ValueError as e:
+        if "_impl.contact" in str(e):
+            raise ValueError(
+                f"{e}. The env's contact slots differ from the run's: it was saved under another "
+                f"env.robot.max_contacts than {cfg.env.robot.max_contacts} (runs saved before "
+                "that key existed kept all 32 slots: add env.robot.max_contacts=0)"
+            ) from e
+        changes = config_changes(cfg, run_dir, step)
+        if not changes:
+            raise
+        listed = ", ".join(f"{k} {old} -> {new}" for k, (old, new) in changes.items())
+        raise ValueError(f"{e}. Settings changed since that checkpoint: {listed}") from e
+    if cfg.ppo.schedule == "fixed":  # the rate is state; a resume may set another one
+        lr = jnp.asarray(cfg.ppo.learning_rate, jnp.float32)
+        carry = carry.replace(agent=carry.agent.replace(learning_rate=lr))
+    return carry
+
+
+def _resume_records(run_dir: Path, start: int, batch_size: int) -> int:
+    """Sets aside checkpoints after ``start`` and drops the metrics rows after it; returns the
+    env steps done by iteration ``start`` (from its row, as batch sizes may have changed)."""
+    later = [s for s in checkpoint.all_steps(run_dir) if s > start]
+    aside = checkpoint.set_aside(run_dir, later)
+    dropped = metrics.truncate_jsonl(run_dir / METRICS_FILE, start)
+    if aside is not None:
+        with (aside / METRICS_FILE).open("w") as f:
+            f.writelines(json.dumps(r) + "\n" for r in dropped)
+        log.warning(
+            "resuming from iteration %d: checkpoints %s and their metrics rows moved to %s",
+            start,
+            ", ".join(map(str, later)),
+            aside,
+        )
+    path = run_dir / METRICS_FILE
+    rows = (
+        [r for r in metrics.read_jsonl(path) if r.get("iteration") == start]
+        if path.exists()
+        else []
+    )
+    return int(rows[-1]["step"]) if rows and "step" in rows[-1] else start * batch_size
+
+
 def train(
     cfg: TrainConfig,
     run_dir: str | Path,
     resume: bool = False,
     sinks: metrics.MetricsSink | None = None,
+    resume_step: int | None = None,
 ) -> Carry:
-    """Trains (or continues) the run in run_dir; returns the final carry."""
+    """Trains (or continues) the run in run_dir; returns the final carry.
+
+    Args:
+        cfg: the run's config.
+        run_dir: the run directory (created for a new run).
+        resume: continue the run in run_dir from its newest complete checkpoint.
+        sinks: where metrics rows go; default: console, run_dir/metrics.jsonl, TensorBoard.
+        resume_step: with resume, continue from this checkpoint; later ones are set aside.
+    Raises:
+        ValueError, OSError: see :func:`prepare_run`; nothing on disk has changed then.
+        TrainingDiverged: an iteration was not finite; the latest checkpoint is the last finite.
+        KeyboardInterrupt: after saving the last finished chunk if it had its metrics row.
+    """
     run_dir = Path(run_dir)
-    existing = None if resume else checkpoint.latest_step(run_dir)
-    if existing is not None:
-        raise ValueError(
-            f"run_dir {str(run_dir)!r} already holds checkpoints (latest iteration {existing}): "
-            f"continue it with resume={run_dir}, or give another run_dir"
-        )
+    step = prepare_run(cfg, run_dir, resume, resume_step)
     mesh = _mesh()
     if mesh is not None and cfg.env.num_envs % mesh.size:
         raise ValueError(f"env.num_envs ({cfg.env.num_envs}) must divide over {mesh.size} devices")
     env = parkour_env.ParkourEnv(cfg.env)
     networks = make_networks(cfg)
     carry = init_carry(env, networks, cfg)
-    if resume:
-        try:
-            step, carry = checkpoint.restore(run_dir, carry)
-        except ValueError as e:
-            if "_impl.contact" not in str(e):
-                raise
-            raise ValueError(
-                f"{e}. The env's contact slots differ from the run's: it was saved under another "
-                f"env.robot.max_contacts than {cfg.env.robot.max_contacts} (runs saved before "
-                "that key existed kept all 32 slots: add env.robot.max_contacts=0)"
-            ) from e
-        log.info("resumed %s at iteration %d", run_dir, step)
+    if step is not None:
+        carry = _restore(cfg, run_dir, carry, step, resume_step)
+        log.info("resumed %s at iteration %d", run_dir, int(carry.iteration))
+    start = int(carry.iteration)
+    env_steps = _resume_records(run_dir, start, cfg.batch_size) if resume else 0
     sharding = None if mesh is None else carry_sharding(carry, mesh)
     # Commit every leaf to its device(s): a restored carry is committed and a fresh one is not,
     # and jit would compile once more when the chunk's (committed) output comes back.
     carry = jax.device_put(carry, jax.devices()[0] if sharding is None else sharding)
-    chunk_fn = make_train_chunk(env, networks, cfg, sharding)
-    total_steps = cfg.num_iterations * cfg.batch_size
-    saved = int(carry.iteration)  # the restored checkpoint, if any, is already on disk
-    sinks = sinks or metrics.MultiSink(
-        metrics.ConsoleSink(total_env_steps=total_steps),
-        metrics.JsonlSink(run_dir / "metrics.jsonl", keep_until=saved * cfg.batch_size),
-        metrics.TensorBoardSink(run_dir / "tb"),
+    chunk_for = functools.cache(
+        lambda length: make_train_chunk(env, networks, cfg, sharding, length)
     )
+    sinks = sinks or metrics.MultiSink(
+        metrics.ConsoleSink(
+            total_env_steps=env_steps + (cfg.num_iterations - start) * cfg.batch_size
+        ),
+        metrics.JsonlSink(run_dir / METRICS_FILE),
+        metrics.TensorBoardSink(run_dir / "tb", purge_step=start + 1 if start else None),
+    )
+    if start == 0:
+        configlib.save_json(cfg, run_dir / checkpoint.CONFIG_FILE)
     ckpt = checkpoint.Checkpointer(run_dir, keep=cfg.keep_checkpoints)
-    config_dict = configlib.to_dict(cfg)
     try:
-        with _graceful_sigint() as stop:
-            iteration = saved
-            if iteration == 0:
-                configlib.save_json(cfg, run_dir / "config.json")
-            while iteration < cfg.num_iterations:
-                t0 = time.perf_counter()
-                carry, chunk_metrics = chunk_fn(carry)
-                summary = summarize(chunk_metrics)
-                iteration = int(carry.iteration)
-                seconds = time.perf_counter() - t0
-                summary.update(
-                    {
-                        metrics.ITERATION_KEY: iteration,
-                        "perf/env_steps_per_s": cfg.iterations_per_chunk * cfg.batch_size / seconds,
-                        "perf/chunk_s": seconds,
-                    }
-                )
-                sinks.write(iteration * cfg.batch_size, summary)
-                if iteration % cfg.checkpoint_every == 0 or iteration >= cfg.num_iterations:
-                    ckpt.save(iteration, carry, config_dict)
-                    saved = iteration
-                if stop.is_set() and iteration < cfg.num_iterations:
-                    raise KeyboardInterrupt
-    except KeyboardInterrupt:
-        # Keep the last finished chunk, off the checkpoint schedule too.
-        try:
-            iteration = int(carry.iteration)
-        except RuntimeError:  # a second Ctrl-C inside the call that donated the carry
-            iteration = saved
-        if iteration > saved:
-            log.info("interrupted: saving iteration %d", iteration)
-            ckpt.save(iteration, carry, config_dict)
-        raise
+        return run_loop(cfg, carry, chunk_for, sinks, ckpt, env_steps)
     finally:
         ckpt.close()
         sinks.close()
+
+
+def run_loop(
+    cfg: TrainConfig,
+    carry: Carry,
+    chunk_for: Callable[[int], Callable],
+    sinks: metrics.MetricsSink,
+    ckpt: checkpoint.Checkpointer,
+    env_steps: int,
+) -> Carry:
+    """The host loop: chunks from ``carry.iteration`` to ``num_iterations``, rows, checkpoints.
+
+    A chunk ends on a multiple of ``iterations_per_chunk`` (the first one is shorter after a
+    resume from another multiple), so the checkpoint schedule is kept and the run ends exactly at
+    ``num_iterations``. Each chunk's metrics row is written before its checkpoint.
+
+    Args:
+        chunk_for: length -> a jitted chunk of that many iterations (carry -> carry, metrics).
+        env_steps: env steps done by ``carry.iteration``.
+    """
+    config_dict = configlib.to_dict(cfg)
+    iteration = logged = saved = int(carry.iteration)
+    with _sigint_handling() as interrupts:
+        try:
+            while iteration < cfg.num_iterations:
+                length = cfg.iterations_per_chunk - iteration % cfg.iterations_per_chunk
+                t0 = time.perf_counter()
+                carry, chunk_metrics = chunk_for(length)(carry)
+                summary = summarize(chunk_metrics)
+                seconds = time.perf_counter() - t0
+                with interrupts.critical():
+                    first, iteration = iteration + 1, int(carry.iteration)
+                    env_steps += length * cfg.batch_size
+                    summary[metrics.ITERATION_KEY] = iteration
+                    summary["perf/env_steps_per_s"] = length * cfg.batch_size / seconds
+                    summary["perf/chunk_s"] = seconds
+                    sinks.write(env_steps, summary)
+                    logged = iteration
+                    problem = divergence(chunk_metrics, first)
+                    if problem is not None:
+                        raise TrainingDiverged(_diverged_message(problem, ckpt, saved))
+                    if iteration % cfg.checkpoint_every == 0 or iteration >= cfg.num_iterations:
+                        ckpt.save(iteration, carry, config_dict)
+                        saved = iteration
+                if interrupts.stop.is_set() and iteration < cfg.num_iterations:
+                    raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            # Keep the last finished chunk (off the schedule too), if it has its row.
+            if logged > saved and _ready_iteration(carry) == logged:
+                with interrupts.critical():
+                    log.info("interrupted: saving iteration %d", logged)
+                    ckpt.save(logged, carry, config_dict)
+            raise
     return carry
 
 
+def _ready_iteration(carry: Carry) -> int | None:
+    """The carry's iteration if all of it is on hand; None if donated to a chunk still running."""
+    leaves = [x for x in jax.tree.leaves(carry) if isinstance(x, jax.Array)]
+    if any(x.is_deleted() for x in leaves) or not all(x.is_ready() for x in leaves):
+        return None
+    return int(carry.iteration)
+
+
+def _diverged_message(problem: str, ckpt: checkpoint.Checkpointer, saved: int) -> str:
+    run = ckpt.run_dir
+    if not checkpoint.all_steps(run):
+        return f"{problem}; no checkpoint was saved before it"
+    return (
+        f"{problem}; nothing after iteration {saved} was saved: the latest checkpoint is the "
+        f"last finite state; continue from it with resume={run} and, e.g., a smaller "
+        "ppo.learning_rate"
+    )
+
+
+class _TerminalFilter(logging.Filter):
+    """Our records; other libraries' warnings, except the noisy ones (those: log file only)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if getattr(record, "file_only", False):
+            return False
+        if record.name.startswith("mjx_parkour"):
+            return True
+        return record.levelno >= logging.WARNING and not record.name.startswith(_NOISY_LOGGERS)
+
+
+def _log_unraisable(unraisable) -> None:
+    # asyncio coroutines that orbax abandons on a failed read print "Exception ignored in"
+    # blocks at exit; they go to the log file.
+    logging.getLogger("py.unraisable").warning(
+        "%s: %s",
+        unraisable.err_msg or "Exception ignored in",
+        unraisable.object,
+        exc_info=(unraisable.exc_type, unraisable.exc_value, unraisable.exc_traceback),
+    )
+
+
 def setup_cli_logging() -> None:
-    """Our own progress lines on the terminal, and only other libraries' warnings: the root logger
-    at WARNING (at INFO, orbax printed 96 lines around the smoke run's two checkpoints),
-    ``mjx_parkour`` at INFO.
+    """Our own progress lines on the terminal, and other libraries' warnings except orbax's,
+    absl's and asyncio's, which (with everyone's INFO) go only to a log file if one is
+    attached (:func:`attach_log_file`).
     force: importing orbax installs a root handler, which would make basicConfig a no-op."""
-    logging.basicConfig(level=logging.WARNING, format="%(message)s", force=True)
-    logging.getLogger("mjx_parkour").setLevel(logging.INFO)
+    terminal = logging.StreamHandler(sys.stderr)
+    terminal.setFormatter(logging.Formatter("%(message)s"))
+    terminal.addFilter(_TerminalFilter())
+    logging.basicConfig(level=logging.INFO, handlers=[terminal], force=True)
+    sys.unraisablehook = _log_unraisable
+
+
+def attach_log_file(path: Path) -> None:
+    """Sends every log record at INFO and above to ``path`` too (appending).
+
+    Raises:
+        OSError: the file cannot be opened (one line, naming it).
+    """
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        handler = logging.FileHandler(path)
+    except OSError as e:
+        raise OSError(f"cannot write {str(path)!r}: {e.strerror or e}") from e
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    logging.getLogger().addHandler(handler)
+
+
+def _interrupted_message(run_dir: Path) -> str:
+    complete = checkpoint.complete_steps(run_dir) if run_dir.is_dir() else []
+    if not complete:
+        return f"interrupted before any checkpoint was saved in {run_dir}; nothing to continue"
+    return f"interrupted; continue with resume={run_dir} (from iteration {complete[-1]})"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -264,26 +619,38 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         cfg, extra = load(argv)
+        resume_step = extra.get("resume_step")
+        if resume_step is not None:
+            if not resume_step.isdigit():
+                raise ValueError(
+                    f"resume_step must be a checkpoint step (an int), got {resume_step!r}"
+                )
+            resume_step = int(resume_step)
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if "resume" in extra:
         run_dir, resume = Path(extra["resume"]), True
-        if not run_dir.is_dir():
-            print(f"error: resume directory {str(run_dir)!r} does not exist", file=sys.stderr)
-            return 2
     else:
         stamp = time.strftime("%Y%m%d-%H%M%S")
         run_dir = Path(extra.get("run_dir") or Path(cfg.runs_dir) / f"{cfg.name}-{stamp}")
         resume = False
-    log.info("run directory: %s (%d devices: %s)", run_dir, jax.device_count(), jax.devices()[0])
     try:
-        train(cfg, run_dir, resume=resume)
-    except (ValueError, FileNotFoundError) as e:
+        check_run_dir(run_dir, 0)
+        attach_log_file(run_dir / LOG_FILE)
+        log.info(
+            "run directory: %s (%d devices: %s)", run_dir, jax.device_count(), jax.devices()[0]
+        )
+        train(cfg, run_dir, resume=resume, resume_step=resume_step)
+    except TrainingDiverged as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 3
+    except (ValueError, OSError) as e:
+        log.info("the error in full:", exc_info=True, extra={"file_only": True})
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"interrupted; continue with resume={run_dir}", file=sys.stderr)
+        print(_interrupted_message(run_dir), file=sys.stderr)
         return 130
     return 0
 

@@ -195,3 +195,106 @@ def test_checkpoint_of_another_topology_restores_into_abstract_target(tmp_path: 
     assert step == 3 and restored["w"].devices() == {jax.devices()[0]}
     np.testing.assert_array_equal(restored["w"], np.arange(8.0))
     np.testing.assert_array_equal(restored["b"], np.ones(3))
+
+
+def _damage(step_dir: Path, how: str) -> None:
+    # The arrays' bytes: OCDBT data files (orbax reads the merged copy in state/d, not always
+    # the per-process one), each damaged.
+    arrays = [p for p in (step_dir / "state").rglob("*") if p.is_file() and p.parent.name == "d"]
+    largest = max(arrays, key=lambda p: p.stat().st_size)
+    if how in ("truncate", "legacy_truncate"):
+        for p in arrays:
+            p.write_bytes(p.read_bytes()[:10])
+    elif how == "delete":
+        for p in arrays:
+            p.unlink()
+    elif how == "no_metadata":
+        (step_dir / "state" / "_METADATA").unlink()
+    elif how == "flip":
+        data = bytearray(largest.read_bytes())
+        data[len(data) // 2] ^= 0xFF
+        largest.write_bytes(bytes(data))
+    if how.startswith("legacy"):  # saved before manifests: only reading the arrays finds it
+        (step_dir / checkpoint.MANIFEST_FILE).unlink()
+
+
+@pytest.mark.parametrize("how", ["truncate", "delete", "no_metadata", "flip", "legacy_truncate"])
+def test_a_damaged_latest_step_is_named_and_the_previous_one_used(tmp_path, how, caplog):
+    old, new = _make_state(seed=1), _make_state(seed=2)
+    checkpoint.save(tmp_path, 1, old, {"seed": 1})
+    checkpoint.save(tmp_path, 2, new, {"seed": 2})
+    step_dir = tmp_path / "checkpoints" / "2"
+    _damage(step_dir, how)
+
+    with caplog.at_level("WARNING", logger="mjx_parkour.checkpoint"):
+        step, restored = checkpoint.restore(tmp_path, _make_state(seed=3))
+    assert step == 1
+    _assert_bitwise_equal(restored, old)
+    assert f"skipping damaged checkpoint {step_dir}" in caplog.text
+    with pytest.raises(checkpoint.CorruptCheckpointError, match=r"step 2 .*complete steps: 1\)"):
+        checkpoint.restore(tmp_path, _make_state(seed=3), step=2)
+    if how != "legacy_truncate":  # found without reading the arrays
+        assert checkpoint.verify(tmp_path, 2).startswith(str(step_dir))
+        assert checkpoint.select_step(tmp_path) == 1 and checkpoint.complete_steps(tmp_path) == [1]
+    assert checkpoint.all_steps(tmp_path) == [1, 2]  # reported, not deleted
+
+
+def test_no_complete_step_is_one_clear_error(tmp_path):
+    checkpoint.save(tmp_path, 1, _make_state(seed=1), None)
+    _damage(tmp_path / "checkpoints" / "1", "no_metadata")
+    with pytest.raises(
+        checkpoint.CorruptCheckpointError, match="no complete checkpoint in .*_METADATA"
+    ):
+        checkpoint.restore(tmp_path, _make_state(seed=1))
+
+
+def test_a_failed_save_leaves_no_temporary_step_and_keeps_the_others(tmp_path, monkeypatch):
+    """A full disk surfaces in orbax's finalize (here: made to raise ENOSPC there)."""
+    import errno
+
+    from orbax.checkpoint._src.path import atomicity
+
+    state = _make_state(seed=1)
+    checkpoint.save(tmp_path, 1, state, None)
+
+    async def disk_full(self):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    with monkeypatch.context() as m:
+        m.setattr(atomicity.AtomicRenameTemporaryPath, "finalize", disk_full)
+        with pytest.raises(checkpoint.CheckpointWriteError) as e:
+            checkpoint.save(tmp_path, 2, state, None)
+    assert "\n" not in str(e.value) and "checkpoint 2" in str(e.value)
+    assert "No space left on device" in str(e.value)
+    assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["1"]
+    checkpoint.save(tmp_path, 2, state, None)  # once there is room again
+    assert checkpoint.complete_steps(tmp_path) == [1, 2]
+
+
+def test_a_kill_during_cleanup_of_old_steps_leaves_no_half_deleted_step(tmp_path: Path):
+    """SIGKILL after the first file of the old step is deleted: it is no step any more, and the
+    next Checkpointer removes what is left of it."""
+    script = (
+        "import os, shutil, signal, sys, jax.numpy as jnp\n"
+        "from mjx_parkour import checkpoint\n"
+        "state = {'w': jnp.arange(1000.0), 'b': jnp.ones(3)}\n"
+        "checkpoint.save(sys.argv[1], 1, state, None, keep=1)\n"
+        "real_rmtree = shutil.rmtree\n"
+        "def killed_midway(path, *args, **kwargs):\n"
+        "    next(p for p in __import__('pathlib').Path(path).rglob('*') if p.is_file()).unlink()\n"
+        "    os.kill(os.getpid(), signal.SIGKILL)\n"
+        "shutil.rmtree = killed_midway\n"
+        "checkpoint.save(sys.argv[1], 2, state, None, keep=1)\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", script, str(tmp_path)],
+        capture_output=True,
+        text=True,
+        cwd=Path(__file__).resolve().parents[1],
+    )
+    assert result.returncode == -9, result.stderr[-2000:]
+    assert checkpoint.all_steps(tmp_path) == [2] and checkpoint.complete_steps(tmp_path) == [2]
+    assert checkpoint.select_step(tmp_path) == 2
+    with checkpoint.Checkpointer(tmp_path, keep=1):
+        pass
+    assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["2"]

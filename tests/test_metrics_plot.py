@@ -2,6 +2,7 @@
 
 import io
 import json
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -51,26 +52,66 @@ def test_jsonl_sink_appends_and_reads_back(tmp_path: Path):
         assert len(metrics.read_jsonl(path)) == 2
 
 
-def test_jsonl_sink_resumed_from_an_earlier_step_drops_the_later_rows(tmp_path: Path):
+def test_resume_drops_the_rows_after_the_checkpoint_by_iteration(tmp_path: Path):
+    """Iterations 1-4 at 768 env steps each; a resume from iteration 2 with half the batch (384):
+    by step it kept iterations 1, 2, 5, 6; by iteration it keeps 1, 2 and logs 3, 4 again."""
     path = tmp_path / "metrics.jsonl"
     sink = metrics.JsonlSink(path)
-    for step in (100, 200, 300):
-        sink.write(step, {"iteration": step // 100})
+    for it in (1, 2, 3, 4):
+        sink.write(it * 768, {"iteration": it})
     sink.close()
     with path.open("a") as f:
-        f.write('{"step": 400, "itera')  # killed mid-write
-    sink = metrics.JsonlSink(path, keep_until=200)  # resumed from the checkpoint at step 200
-    sink.write(300, {"iteration": 3})
+        f.write('{"step": 3840, "itera')  # killed mid-write
+    dropped = metrics.truncate_jsonl(path, keep_through=2)
+    assert [r["iteration"] for r in dropped] == [3, 4]
+    sink = metrics.JsonlSink(path)
+    for it in (3, 4):
+        sink.write(2 * 768 + (it - 2) * 384, {"iteration": it})
     sink.close()
-    assert [r["step"] for r in metrics.read_jsonl(path)] == [100, 200, 300]
+    rows = metrics.read_jsonl(path)
+    assert [r["iteration"] for r in rows] == [1, 2, 3, 4]
+    assert [r["step"] for r in rows] == [768, 1536, 1920, 2304]
+    assert metrics.truncate_jsonl(tmp_path / "absent.jsonl", 2) == []
 
 
-def test_tensorboard_sink_writes_event_file(tmp_path: Path):
+def test_malformed_line_is_named(tmp_path: Path):
+    path = tmp_path / "metrics.jsonl"
+    path.write_text('{"iteration": 1}\n{"iteration": 2,,}\n{"iteration": 3}\n')
+    with pytest.raises(ValueError, match="metrics.jsonl:2: not a JSON object"):
+        metrics.truncate_jsonl(path, 3)
+    assert len(path.read_text().splitlines()) == 3  # nothing rewritten
+
+
+def _tensorboard_scalars(logdir: Path) -> list[tuple[str, int]]:
+    """(tag, step) of the scalars TensorBoard shows: event files in name order; a SessionLog
+    START (tensorboardX's purge_step) hides the earlier events at or after its step."""
+    from tensorboardX.proto import event_pb2
+
+    shown: list[tuple[str, int]] = []
+    for path in sorted(logdir.glob("events.out.tfevents.*")):
+        data, pos = path.read_bytes(), 0
+        while pos < len(data):
+            (length,) = struct.unpack("<Q", data[pos : pos + 8])
+            event = event_pb2.Event.FromString(data[pos + 12 : pos + 12 + length])
+            pos += 12 + length + 4  # length, its crc, the record, its crc
+            if event.session_log.status == event_pb2.SessionLog.START:
+                shown = [(tag, step) for tag, step in shown if step < event.step]
+            shown += [(value.tag, event.step) for value in event.summary.value]
+    return shown
+
+
+def test_tensorboard_events_are_keyed_by_iteration_and_purged_on_resume(tmp_path: Path):
     sink = metrics.TensorBoardSink(tmp_path / "tb")
-    sink.write(10, {"episode/reward": 1.5, "env/terrain_level": np.float32(0.25)})
+    for it in (1, 2, 3, 4):  # killed after iteration 4; the checkpoint is at 2
+        sink.write(it * 768, {"iteration": it, "episode/reward": np.float32(it)})
     sink.close()
-    events = list((tmp_path / "tb").glob("events.out.tfevents.*"))
-    assert len(events) == 1 and events[0].stat().st_size > 0
+    sink = metrics.TensorBoardSink(tmp_path / "tb", purge_step=3)  # resumed at 2, half batch
+    for it in (3, 4, 5):
+        sink.write(1536 + (it - 2) * 384, {"iteration": it, "episode/reward": float(it)})
+    sink.close()
+    assert len(list((tmp_path / "tb").glob("events.out.tfevents.*"))) == 2
+    shown = [s for tag, s in _tensorboard_scalars(tmp_path / "tb") if tag == "episode/reward"]
+    assert shown == [1, 2, 3, 4, 5]
 
 
 def test_console_and_multi_sink(tmp_path: Path):
@@ -108,9 +149,17 @@ def test_plot_cli_writes_png_for_two_runs(tmp_path: Path):
     assert not (tmp_path / "figs" / "curves_missing_key.png").exists()
 
 
-def test_plot_cli_missing_run_dir_exits_2(tmp_path: Path):
+def test_plot_cli_missing_run_dir_or_malformed_line_exits_2(tmp_path: Path):
     (tmp_path / "no_metrics").mkdir()
-    for bad, message in [("absent", "does not exist"), ("no_metrics", "no metrics.jsonl")]:
+    _fake_run(tmp_path / "malformed", name=None, scale=1.0)
+    with (tmp_path / "malformed" / plot.METRICS_FILE).open("r+") as f:
+        f.write("#")  # a hand edit gone wrong in line 1
+    cases = [
+        ("absent", "does not exist"),
+        ("no_metrics", "no metrics.jsonl"),
+        ("malformed", "metrics.jsonl:1: not a JSON object"),
+    ]
+    for bad, message in cases:
         result = subprocess.run(
             [sys.executable, "-m", "mjx_parkour.plot", str(tmp_path / bad)],
             capture_output=True,
@@ -132,7 +181,7 @@ from mjx_parkour import train  # imports orbax, which installs a root handler
 train.setup_cli_logging()
 absl_logging.info("orbax-style chatter")
 logging.getLogger("jax").info("jax chatter")
-absl_logging.warning("a library warning")
+logging.getLogger("jax").warning("a library warning")
 logging.getLogger("mjx_parkour.train").info("our progress line")
 """
     out = subprocess.run(
@@ -142,3 +191,38 @@ logging.getLogger("mjx_parkour.train").info("our progress line")
     lines = out.stderr.splitlines()
     assert "our progress line" in lines and "a library warning" in lines  # bare, no prefix
     assert "chatter" not in out.stderr
+
+
+def test_cli_logging_sends_orbax_and_asyncio_noise_to_the_log_file(tmp_path: Path):
+    """Orbax logs through absl, hundreds of warnings on a failed save; asyncio's abandoned
+    coroutines print "Exception ignored in" blocks at exit: all of it goes to the run's log."""
+    code = f"""
+import asyncio, logging
+from absl import logging as absl_logging
+from pathlib import Path
+from mjx_parkour import train
+train.setup_cli_logging()
+train.attach_log_file(Path({str(tmp_path / "train.log")!r}))
+absl_logging.warning("orbax-style warning")
+logging.getLogger("asyncio").error("asyncio-style error")
+logging.getLogger("mjx_parkour.train").info("our progress line")
+class Suspend:
+    def __await__(self):
+        yield
+async def fails():  # as orbax's reads do when a restore fails and the loop has closed
+    try:
+        await Suspend()
+    finally:
+        raise RuntimeError("Event loop is closed")
+coroutine = fails()
+coroutine.send(None)
+del coroutine  # closed while suspended: its error is "Exception ignored in: <coroutine ...>"
+"""
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=REPO
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stderr.splitlines() == ["our progress line"] and out.stdout == ""
+    logged = (tmp_path / "train.log").read_text()
+    for text in ("orbax-style warning", "asyncio-style error", "our progress line", "closed"):
+        assert text in logged
