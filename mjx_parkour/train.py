@@ -43,7 +43,7 @@ import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp messa
 from agents import networks as networks_lib
 from agents import ppo
 from envs import observation, parkour_env, wrappers
-from mjx_parkour import checkpoint, configlib, metrics, rollout
+from mjx_parkour import checkpoint, configlib, leaf_tree, metrics, rollout
 from mjx_parkour.config import TrainConfig, load
 
 log = logging.getLogger("mjx_parkour.train")
@@ -319,7 +319,11 @@ def prepare_run(
     step = None
     if not resume:
         existing = checkpoint.latest_step(run_dir)
-        held = [n for n in (checkpoint.CONFIG_FILE, METRICS_FILE) if (run_dir / n).exists()]
+        held = [
+            n
+            for n in (checkpoint.CONFIG_FILE, METRICS_FILE)
+            if (run_dir / n).is_file() and (run_dir / n).stat().st_size
+        ]
         if existing is not None or held:
             what = f"checkpoints (latest iteration {existing})" if existing is not None else held[0]
             raise ValueError(
@@ -538,10 +542,17 @@ def run_loop(
 
 def _ready_iteration(carry: Carry) -> int | None:
     """The carry's iteration if all of it is on hand; None if donated to a chunk still running."""
-    leaves = [x for x in jax.tree.leaves(carry) if isinstance(x, jax.Array)]
-    if any(x.is_deleted() for x in leaves) or not all(x.is_ready() for x in leaves):
+    try:
+        leaves = [
+            jax.random.key_data(x) if leaf_tree.is_key(x) else x
+            for x in jax.tree.leaves(carry)
+            if isinstance(x, jax.Array)
+        ]
+        if any(x.is_deleted() for x in leaves) or not all(x.is_ready() for x in leaves):
+            return None
+        return int(carry.iteration)
+    except RuntimeError:  # a donated (deleted) buffer
         return None
-    return int(carry.iteration)
 
 
 def _diverged_message(problem: str, ckpt: checkpoint.Checkpointer, saved: int) -> str:

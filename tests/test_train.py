@@ -1,4 +1,5 @@
-"""The scanned trainer on a tiny config: finite losses, compile-once, DR switch, exact resume."""
+"""The scanned trainer on a tiny config: finite losses, compile-once, DR switch, exact resume,
+the divergence guard, resume and interrupt handling, and crash injection around saves."""
 
 import dataclasses
 import json
@@ -9,42 +10,103 @@ import sys
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_parkour import checkpoint, config, train
+from envs import parkour_env
+from mjx_parkour import checkpoint, config, configlib, metrics, train
 
 pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parents[1]
 
 
+_TINY_ARGV = [
+    "config=smoke",
+    "env.num_envs=8",
+    "unroll_length=8",
+    "iterations_per_chunk=2",
+    "num_iterations=4",
+    "checkpoint_every=2",
+    "dr_start_iteration=3",
+]
+
+
 def tiny_config() -> config.TrainConfig:
-    cfg, _ = config.load(
-        [
-            "config=smoke",
-            "env.num_envs=8",
-            "unroll_length=8",
-            "iterations_per_chunk=2",
-            "num_iterations=4",
-            "checkpoint_every=2",
-            "dr_start_iteration=3",
-        ]
-    )
-    return cfg
+    return config.load(_TINY_ARGV)[0]
 
 
 @pytest.fixture(scope="module")
-def trainer():
-    cfg = tiny_config()
-    from envs import parkour_env
+def tiny_env():
+    return parkour_env.ParkourEnv(tiny_config().env)
 
-    env = parkour_env.ParkourEnv(cfg.env)
+
+@pytest.fixture(scope="module")
+def trainer(tiny_env):
+    cfg = tiny_config()
+    env = tiny_env
     networks = train.make_networks(cfg)
     chunk = train.make_train_chunk(env, networks, cfg)
     fresh = lambda seed=cfg.seed: jax.device_put(  # noqa: E731
         train.init_carry(env, networks, dataclasses.replace(cfg, seed=seed)), jax.devices()[0]
     )
     return cfg, chunk, fresh
+
+
+@dataclasses.dataclass
+class StandIn:
+    lengths: list  # the chunk lengths built, in order
+    diverge_at: int | None = None  # this iteration's loss is NaN
+    interrupt: bool = False  # Ctrl-C (a second one) inside the first chunk
+
+
+@pytest.fixture
+def stand_in(tiny_env, monkeypatch):
+    """train.train with the module's env and, instead of the compiled chunk (a minute to compile
+    another length on CPU), a stand-in that only advances the iteration: for the host loop."""
+    stand_in = StandIn(lengths=[])
+
+    def make_train_chunk(env, networks, cfg, sharding=None, length=None):
+        length = cfg.iterations_per_chunk if length is None else length
+        stand_in.lengths.append(length)
+
+        def chunk(carry):
+            if stand_in.interrupt:
+                raise KeyboardInterrupt
+            iterations = np.asarray(carry.iteration) + 1 + np.arange(length)
+            finite = (iterations != stand_in.diverge_at).astype(np.float32)
+            ones = np.ones(length)
+            chunk_metrics = {
+                k: ones
+                for k in ("episode/count", "episode/return_sum", "episode/length_sum")
+                + ("env/nan_resets", "env/terrain_level")
+            }
+            chunk_metrics["loss/value_loss"] = np.where(finite > 0, 1.0, np.nan)
+            chunk_metrics[train.FINITE_KEY] = finite
+            return carry.replace(iteration=carry.iteration + length), chunk_metrics
+
+        return chunk
+
+    monkeypatch.setattr(parkour_env, "ParkourEnv", lambda cfg: tiny_env)
+    monkeypatch.setattr(train, "make_train_chunk", make_train_chunk)
+    return stand_in
+
+
+def _write_rows(run_dir: Path, iterations, batch_size: int) -> None:
+    sink = metrics.JsonlSink(run_dir / "metrics.jsonl")
+    for it in iterations:
+        sink.write(it * batch_size, {"iteration": it})
+    sink.close()
+
+
+def _iterations(run_dir: Path) -> list[int]:
+    return [r["iteration"] for r in metrics.read_jsonl(run_dir / "metrics.jsonl")]
+
+
+def _save_run(run_dir: Path, carry, cfg: config.TrainConfig, step: int) -> None:
+    """A run directory as train leaves it: config.json and a checkpoint at ``step``."""
+    carry = jax.device_get(carry).replace(iteration=np.int32(step))
+    checkpoint.save(run_dir, step, carry, configlib.to_dict(cfg))
 
 
 def _metrics(m):
@@ -62,6 +124,8 @@ def test_chunks_train_switch_dr_and_resume_exactly(trainer, tmp_path):
     assert int(c2.iteration) == 4
     for k, v in {**m1, **m2}.items():
         assert np.all(np.isfinite(v)), k
+    np.testing.assert_array_equal(m1[train.FINITE_KEY], [1, 1])
+    assert train.divergence(m1, first_iteration=1) is None
     # DR switches on at iteration 3, the second step of the second chunk, without a recompile.
     np.testing.assert_array_equal(m1["env/dr_on"], [0, 0])
     np.testing.assert_array_equal(m2["env/dr_on"], [0, 1])
@@ -77,9 +141,21 @@ def test_chunks_train_switch_dr_and_resume_exactly(trainer, tmp_path):
         np.testing.assert_array_equal(v, m2[k], err_msg=k)
 
 
+def test_divergence_is_flagged_inside_the_compiled_step(trainer):
+    """lr = 1e30 (a state leaf, so the same compiled chunk): the first update's losses are NaN."""
+    _, chunk, fresh = trainer
+    carry = fresh()
+    carry = carry.replace(agent=carry.agent.replace(learning_rate=jnp.float32(1e30)))
+    _, m = chunk(carry)
+    assert np.asarray(m[train.FINITE_KEY])[0] == 0
+    message = train.divergence(m, first_iteration=5)
+    assert message.startswith("training diverged at iteration 5: loss/")
+    assert message.endswith((" is nan", " is inf", " is -inf"))
+
+
 def test_resume_under_another_contact_budget_says_which_key(trainer, tmp_path):
     cfg, _, fresh = trainer
-    checkpoint.save(tmp_path, 2, jax.device_get(fresh()), {"name": cfg.name})
+    checkpoint.save(tmp_path, 2, jax.device_get(fresh()), configlib.to_dict(cfg))
     robot = dataclasses.replace(cfg.env.robot, max_contacts=0)
     other = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, robot=robot))
     with pytest.raises(ValueError, match="another env.robot.max_contacts than 0"):
@@ -93,6 +169,124 @@ def test_a_fresh_run_into_a_run_dir_with_checkpoints_is_refused(trainer, tmp_pat
     with pytest.raises(ValueError, match=f"continue it with resume={tmp_path}"):
         train.train(cfg, tmp_path)
     assert checkpoint.all_steps(tmp_path) == [2]  # nothing saved was lost
+
+
+def test_resume_at_or_past_num_iterations_says_so(trainer, tmp_path, monkeypatch):
+    cfg, _, fresh = trainer
+    _save_run(tmp_path, fresh(), cfg, 4)
+    monkeypatch.setattr(parkour_env, "ParkourEnv", None)  # fails before the env is built
+    for n in (4, 2):
+        with pytest.raises(ValueError, match=f"already at iteration 4 of num_iterations={n}"):
+            train.train(dataclasses.replace(cfg, num_iterations=n), tmp_path, resume=True)
+
+
+def test_resume_refuses_a_setting_that_makes_the_state_meaningless(trainer, tmp_path):
+    cfg, _, fresh = trainer
+    _save_run(tmp_path, fresh(), cfg, 2)
+    other = dataclasses.replace(cfg, seed=7)
+    with pytest.raises(ValueError, match="seed cannot change on resume \\(1 -> 7\\)"):
+        train.train(other, tmp_path, resume=True)
+
+
+def test_resume_with_another_iterations_per_chunk_realigns_to_its_schedule(
+    trainer, tmp_path, stand_in
+):
+    """Saved at iteration 4 with 2 a chunk, resumed with 5: one chunk of 1 first, then 5, rows
+    and checkpoints at 5 and 10, and no iteration past num_iterations."""
+    cfg, _, fresh = trainer
+    _save_run(tmp_path, fresh(), cfg, 4)
+    resumed = dataclasses.replace(
+        cfg, iterations_per_chunk=5, num_iterations=10, checkpoint_every=5, keep_checkpoints=5
+    )
+    carry = train.train(resumed, tmp_path, resume=True)
+    assert int(carry.iteration) == 10 and stand_in.lengths == [1, 5]
+    assert _iterations(tmp_path) == [5, 10]
+    assert checkpoint.all_steps(tmp_path) == [4, 5, 10]
+
+
+def test_resume_with_another_batch_shape_keeps_rows_by_iteration(trainer, tmp_path, stand_in):
+    """Iterations 1-4 logged, checkpoint at 2, resumed with half the unroll: rows 1-4 (by env
+    steps at the new batch size it kept 1 only), env steps counted at each one's batch size."""
+    cfg, _, fresh = trainer
+    _save_run(tmp_path, fresh(), cfg, 2)
+    _write_rows(tmp_path, (1, 2, 3, 4), cfg.batch_size)
+    half = dataclasses.replace(cfg, unroll_length=4, iterations_per_chunk=1)
+    train.train(half, tmp_path, resume=True)
+    rows = metrics.read_jsonl(tmp_path / "metrics.jsonl")
+    assert [r["iteration"] for r in rows] == [1, 2, 3, 4]
+    b, h = cfg.batch_size, half.batch_size
+    assert [r["step"] for r in rows] == [b, 2 * b, 2 * b + h, 2 * b + 2 * h]
+
+
+def test_a_damaged_latest_checkpoint_is_named_and_set_aside(trainer, tmp_path, stand_in, caplog):
+    cfg, _, fresh = trainer
+    for step in (2, 4):
+        _save_run(tmp_path, fresh(), cfg, step)
+    _write_rows(tmp_path, (2, 4), cfg.batch_size)
+    damaged = tmp_path / "checkpoints" / "4"
+    (damaged / "state" / "_METADATA").unlink()
+    with caplog.at_level("WARNING"):
+        train.train(cfg, tmp_path, resume=True)
+    assert f"skipping damaged checkpoint {damaged}" in caplog.text
+    assert checkpoint.complete_steps(tmp_path) == [2, 4] and _iterations(tmp_path) == [2, 4]
+    (aside,) = (tmp_path / "set_aside").iterdir()  # kept, not deleted
+    assert (aside / "4" / "state").is_dir() and _iterations(aside) == [4]
+
+
+def test_resume_step_continues_from_an_earlier_checkpoint(trainer, tmp_path, stand_in):
+    cfg, _, fresh = trainer
+    for step in (2, 4):
+        _save_run(tmp_path, fresh(), cfg, step)
+    _write_rows(tmp_path, (2, 4), cfg.batch_size)
+    assert train.main([f"resume={tmp_path}", "resume_step=x"]) == 2
+    train.train(cfg, tmp_path, resume=True, resume_step=2)
+    assert checkpoint.all_steps(tmp_path) == [2, 4] and _iterations(tmp_path) == [2, 4]
+    (aside,) = (tmp_path / "set_aside").iterdir()
+    assert (aside / "4").is_dir() and _iterations(aside) == [4]
+    with pytest.raises(ValueError, match="no checkpoint step 3 .* available steps: 2, 4"):
+        train.train(cfg, tmp_path, resume=True, resume_step=3)
+
+
+def test_divergence_stops_the_run_and_keeps_the_last_finite_checkpoint(
+    trainer, tmp_path, stand_in, capsys
+):
+    stand_in.diverge_at = 3
+    run_dir = tmp_path / "run"
+    assert train.main([*_TINY_ARGV, f"run_dir={run_dir}"]) == 3
+    err = capsys.readouterr().err
+    assert "error: training diverged at iteration 3: loss/value_loss is nan" in err
+    assert f"continue from it with resume={run_dir}" in err
+    assert checkpoint.complete_steps(run_dir) == [2]
+    assert _iterations(run_dir) == [2, 4]  # the diverged chunk's row says what happened
+
+
+def test_an_interrupt_before_any_checkpoint_does_not_offer_resume(
+    trainer, tmp_path, stand_in, capsys
+):
+    stand_in.interrupt = True
+    assert train.main([*_TINY_ARGV, f"run_dir={tmp_path / 'run'}"]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted before any checkpoint was saved" in err and "resume=" not in err
+
+
+def test_a_second_ctrl_c_waits_for_the_row_and_its_checkpoint(trainer, tmp_path, stand_in):
+    """Both Ctrl-C arrive while the first chunk's row is being written: the row and the
+    checkpoint of iteration 2 are both kept, and nothing else runs."""
+    cfg = dataclasses.replace(trainer[0], num_iterations=6, checkpoint_every=4)
+
+    class SignallingSink:
+        def write(self, step, metrics):
+            signal.raise_signal(signal.SIGINT)
+            signal.raise_signal(signal.SIGINT)
+
+        def close(self):
+            pass
+
+    sinks = metrics.MultiSink(SignallingSink(), metrics.JsonlSink(tmp_path / "metrics.jsonl"))
+    with pytest.raises(KeyboardInterrupt):
+        train.train(cfg, tmp_path, sinks=sinks)
+    assert checkpoint.complete_steps(tmp_path) == [2] and _iterations(tmp_path) == [2]
+    assert stand_in.lengths == [2]
 
 
 def test_summarize_averages_over_finished_episodes():
@@ -119,6 +313,18 @@ def test_cli_rejects_bad_input(tmp_path):
         config.load(["config=no_such_config"])
     with pytest.raises(ValueError, match="multiple of iterations_per_chunk"):
         config.load(["config=smoke", "num_iterations=7"])
+    for value in ("inf", "nan", "-inf"):  # `not x > 0` lets inf through
+        with pytest.raises(
+            ValueError, match=f"ppo.learning_rate must be a finite number, got {value}"
+        ):
+            config.load(["config=smoke", f"ppo.learning_rate={value}"])
+    with pytest.raises(ValueError, match="resume directory .*missing' does not exist"):
+        config.load([f"resume={tmp_path / 'missing'}"])
+    (tmp_path / "not_a_run").mkdir()
+    with pytest.raises(ValueError, match="not a run of mjx_parkour.train .*no config.json"):
+        config.load([f"resume={tmp_path / 'not_a_run'}"])
+    with pytest.raises(ValueError, match="resume_step=N needs resume=RUN_DIR"):
+        config.load(["config=smoke", "resume_step=2"])
     assert train.main(["config=smoke", "seed=x"]) == 2
     assert train.main([f"resume={tmp_path / 'missing'}"]) == 2
 
