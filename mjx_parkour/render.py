@@ -289,6 +289,8 @@ def parse_args(argv: Sequence[str]) -> dict[str, Any]:
     args["out"] = None if out.lower() == "none" else Path(out)
     default_png = (args["out"] or Path("course.mp4")).with_suffix(".png")
     args["png"] = Path(args.get("png", default_png))
+    if "seconds" in args and not args["seconds"] > 0:
+        raise ValueError(f"seconds must be > 0, got {args['seconds']}")
     for key in ("width", "height"):  # yuv420p needs even sizes
         args[key] = 2 * (args.get(key, 640 if key == "width" else 480) // 2)
         if args[key] < 16:

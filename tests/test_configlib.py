@@ -130,6 +130,28 @@ def test_validate_runs_on_nested_dataclasses():
         configlib.apply_overrides(_Train(), ["ppo.learning_rate=-1"])
 
 
+@pytest.mark.parametrize(
+    "item, message",
+    [
+        ("ppo.learning_rate=inf", "ppo.learning_rate must be a finite number, got inf"),
+        ("ppo.clip_eps=nan", "ppo.clip_eps must be a finite number, got nan"),
+        ("ppo.max_grad_norm=-inf", "ppo.max_grad_norm must be a finite number, got -inf"),
+        ("network.pair=1,inf", r"network.pair\[1\] must be a finite number, got inf"),
+    ],
+)
+def test_non_finite_floats_are_rejected_everywhere(item, message):
+    """`x > 0` checks let inf through (a run then diverged with exit 0)."""
+    with pytest.raises(ValueError, match=message):
+        configlib.apply_overrides(_Train(), [item])
+
+
+def test_non_finite_floats_in_a_json_config_are_rejected(tmp_path: Path):
+    path = tmp_path / "config.json"
+    path.write_text('{"ppo": {"learning_rate": NaN}}')  # Python's json reads NaN
+    with pytest.raises(ValueError, match="ppo.learning_rate must be a finite number, got nan"):
+        configlib.load_json(_Train, path)
+
+
 def test_parse_argv_splits_config_overrides_and_reserved():
     name, overrides, extra = configlib.parse_argv(
         ["config=moe_dense.py", "ppo.learning_rate=1e-4", "resume=runs/a", "seed=3"],
@@ -193,6 +215,24 @@ def test_load_config_errors(configs_dir: Path, tmp_path: Path):
         configlib.load_config_file("no_get_config", configs_dir)
     with pytest.raises(ValueError, match="does not exist"):
         configlib.load_config_file(str(tmp_path / "nope.py"), configs_dir)
+
+
+@pytest.mark.parametrize(
+    "body, message",
+    [
+        (
+            "def get_config():\n    x = 1\n    raise ValueError('num_envs must be > 0')\n",
+            r"raising\.py', line 3: get_config\(\) raised ValueError: num_envs must be > 0",
+        ),
+        ("import no_such_module\n", r"line 1: running it raised ModuleNotFoundError: No module"),
+        ("def get_config(:\n", r"line 1: running it raised SyntaxError"),
+    ],
+)
+def test_a_config_file_that_raises_is_named(configs_dir: Path, body, message):
+    """Before, the traceback was raw, and a ValueError from the file printed as if it were ours."""
+    (configs_dir / "raising.py").write_text(body)
+    with pytest.raises(configlib.ConfigError, match=message):
+        configlib.load_config_file("raising", configs_dir)
 
 
 def test_json_round_trip(tmp_path: Path):

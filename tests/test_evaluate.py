@@ -187,6 +187,21 @@ def test_training_terrains_setup_and_table():
         evaluate.benchmark_setup(cfg, "rocky_field", "quick")
 
 
+def test_time_limits_that_would_overflow_or_give_no_step_are_refused(capsys):
+    """time_limit_s=inf raised OverflowError; below one control step (0.02 s) it scored
+    0 policy steps as "0 % success" with exit 0."""
+    cfg = smoke.get_config()
+    for limit in (0.01, 0.0, -3.0, float("inf"), float("nan")):
+        with pytest.raises(ValueError, match="time_limit_s must be a finite number of seconds"):
+            evaluate.benchmark_setup(cfg, "rocky_field", "report", 2, limit)
+    assert evaluate.benchmark_setup(cfg, "rocky_field", "report", 2, 0.02)[2] == 0.02
+    with pytest.raises(ValueError, match="num_robots must be >= 1, got 0"):
+        evaluate.benchmark_setup(cfg, "rocky_field", "report", 0, 1.0)
+    for value in ("inf", "nan"):
+        assert evaluate.main(["checkpoint=run", f"time_limit_s={value}"]) == 2
+        assert f"time_limit_s must be a finite number, got '{value}'" in capsys.readouterr().err
+
+
 @dataclasses.dataclass
 class _Fixture:
     cfg: object
@@ -243,7 +258,7 @@ def test_rollout_resets_exits_freezes_finishers_and_compiles_once(smoke_eval):
     assert ev.run._cache_size() == 1
 
 
-def _save_fresh_run(run_dir: Path, cfg, saved_cfg, env) -> dict:
+def _save_fresh_run(run_dir: Path, cfg, saved_cfg, env, step: int = 0) -> dict:
     """A checkpoint of an untrained Carry (env state zeros) without compiling the env."""
     agent = ppo.init_agent(train.make_networks(cfg), jax.random.key(7), cfg.ppo)
     shapes = jax.eval_shape(lambda k: wrappers.reset(env, k, cfg.env.num_envs), jax.random.key(0))
@@ -259,7 +274,7 @@ def _save_fresh_run(run_dir: Path, cfg, saved_cfg, env) -> dict:
         key=jax.random.key(1),
         iteration=jnp.zeros((), jnp.int32),
     )
-    checkpoint.save(run_dir, 0, carry, saved_cfg)
+    checkpoint.save(run_dir, step, carry, saved_cfg)
     return agent.params
 
 
@@ -334,3 +349,18 @@ def test_checkpoint_restore_cli_and_bad_checkpoints(smoke_eval, tmp_path, capsys
         capsys.readouterr()
         assert evaluate.main(args) == 2, args
         assert re.search(message, capsys.readouterr().err), args
+
+    # A damaged newest step: named, and the previous complete one evaluated; step= of it fails.
+    _save_fresh_run(run_dir, cfg, cfg, env, step=5)
+    damaged = run_dir / "checkpoints" / "5"
+    for p in (damaged / "state").rglob("*"):
+        if p.is_file() and p.parent.name == "d":
+            p.write_bytes(p.read_bytes()[:10])
+    capsys.readouterr()
+    assert evaluate.main([*argv, f"out={out}"]) == 0
+    assert json.loads(out.read_text().splitlines()[-1])["step"] == 0
+    assert f"skipping damaged checkpoint {damaged}" in capsys.readouterr().err
+    assert evaluate.main([*argv, "step=5"]) == 2
+    err = capsys.readouterr().err
+    assert "checkpoint step 5 is incomplete or damaged" in err and "complete steps: 0" in err
+    assert "Traceback" not in err and "Exception ignored" not in err

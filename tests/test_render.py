@@ -114,3 +114,17 @@ def test_cli_takes_the_harder_field_and_names_bad_values():
         render.parse_args(["checkpoint=run", "rock_height_scale=tall"])
     with pytest.raises(ValueError, match="valid keys: .*rock_height_scale"):
         render.parse_args(["checkpoint=run", "rock_scale=2"])
+
+
+def test_bad_seconds_are_reported_as_seconds(capsys):
+    """seconds=-1 was reported as time_limit_s, the evaluator's name for it."""
+    for value, message in [
+        ("-1", "seconds must be > 0, got -1.0"),
+        ("inf", "seconds must be a finite number, got 'inf'"),
+    ]:
+        assert render.main(["checkpoint=run", f"seconds={value}", "out=none"]) == 2
+        err = capsys.readouterr().err
+        assert f"error: {message}" in err and "time_limit_s" not in err
+    cfg = smoke.get_config()  # shorter than a control step: caught once the config is known
+    with pytest.raises(ValueError, match="seconds must be a finite number of seconds, at least"):
+        evaluate.benchmark_setup(cfg, "rocky_field", "report", 3, 0.01, limit_key="seconds")

@@ -171,23 +171,6 @@ def test_a_fresh_run_into_a_run_dir_with_checkpoints_is_refused(trainer, tmp_pat
     assert checkpoint.all_steps(tmp_path) == [2]  # nothing saved was lost
 
 
-def test_resume_at_or_past_num_iterations_says_so(trainer, tmp_path, monkeypatch):
-    cfg, _, fresh = trainer
-    _save_run(tmp_path, fresh(), cfg, 4)
-    monkeypatch.setattr(parkour_env, "ParkourEnv", None)  # fails before the env is built
-    for n in (4, 2):
-        with pytest.raises(ValueError, match=f"already at iteration 4 of num_iterations={n}"):
-            train.train(dataclasses.replace(cfg, num_iterations=n), tmp_path, resume=True)
-
-
-def test_resume_refuses_a_setting_that_makes_the_state_meaningless(trainer, tmp_path):
-    cfg, _, fresh = trainer
-    _save_run(tmp_path, fresh(), cfg, 2)
-    other = dataclasses.replace(cfg, seed=7)
-    with pytest.raises(ValueError, match="seed cannot change on resume \\(1 -> 7\\)"):
-        train.train(other, tmp_path, resume=True)
-
-
 def test_resume_with_another_iterations_per_chunk_realigns_to_its_schedule(
     trainer, tmp_path, stand_in
 ):

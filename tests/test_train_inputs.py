@@ -1,0 +1,130 @@
+"""Inputs the trainer refuses before it builds the env (that takes ~25 s): each with one clear
+line and exit status 2, and nothing on disk changed. No env is built or compiled here."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax.numpy as jnp
+import pytest
+
+from envs import parkour_env
+from mjx_parkour import checkpoint, config, configlib, train
+
+REPO = Path(__file__).resolve().parents[1]
+TINY = ["config=smoke", "env.num_envs=8", "unroll_length=8", "iterations_per_chunk=2"]
+TINY += ["num_iterations=4", "checkpoint_every=2"]
+
+
+@pytest.fixture(autouse=True)
+def no_env(monkeypatch):
+    def built(*args, **kwargs):
+        raise AssertionError("the env was built before the input was checked")
+
+    monkeypatch.setattr(parkour_env, "ParkourEnv", built)
+
+
+def _run_with_checkpoint(run_dir: Path, step: int, **overrides) -> config.TrainConfig:
+    """A run directory with config.json and a (stand-in state) checkpoint at ``step``."""
+    cfg, _ = config.load([*TINY, *(f"{k}={v}" for k, v in overrides.items())])
+    checkpoint.save(run_dir, step, {"w": jnp.ones(3)}, configlib.to_dict(cfg))
+    return cfg
+
+
+def _main(argv, capsys) -> tuple[int, str]:
+    """train.main's exit status and its error line; there must be one and no traceback."""
+    code = train.main(argv)
+    err = capsys.readouterr().err
+    errors = [line for line in err.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1 and "Traceback" not in err, err
+    return code, errors[0]
+
+
+def test_an_unwritable_run_dir_is_one_line(tmp_path, capsys):
+    (tmp_path / "file").write_text("")
+    code, err = _main([*TINY, f"run_dir={tmp_path / 'file' / 'run'}"], capsys)
+    assert code == 2 and err.startswith("error: run directory") and "is not writable" in err
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only directories")
+def test_a_read_only_run_dir_is_one_line(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    run_dir.chmod(0o555)
+    try:
+        code, err = _main([*TINY, f"run_dir={run_dir}"], capsys)
+    finally:
+        run_dir.chmod(0o755)
+    assert code == 2 and "is not writable: Permission denied" in err
+
+
+def test_a_full_disk_is_found_before_the_env_is_built(tmp_path, capsys, monkeypatch):
+    real = train.shutil.disk_usage
+    monkeypatch.setattr(
+        train.shutil, "disk_usage", lambda path: real(path)._replace(free=5 * 2**20)
+    )
+    code, err = _main([*TINY, f"run_dir={tmp_path / 'run'}"], capsys)
+    assert code == 2 and "not enough free space for run directory" in err
+    assert "5 MiB free" in err
+
+
+def test_resume_at_or_past_num_iterations_says_so(tmp_path, capsys):
+    _run_with_checkpoint(tmp_path, 4)
+    for n in (4, 2):
+        code, err = _main([f"resume={tmp_path}", f"num_iterations={n}"], capsys)
+        assert code == 2 and f"already at iteration 4 of num_iterations={n}: nothing" in err
+    assert checkpoint.complete_steps(tmp_path) == [4]
+
+
+def test_resume_refuses_settings_that_make_the_saved_state_meaningless(tmp_path, capsys):
+    _run_with_checkpoint(tmp_path, 2)
+    for item, message in [
+        ("seed=7", "seed cannot change on resume (1 -> 7): the saved state holds"),
+        ("env.num_envs=16", "env.num_envs cannot change on resume (8 -> 16)"),
+    ]:
+        code, err = _main([f"resume={tmp_path}", item], capsys)
+        assert code == 2 and message in err, err
+
+
+def test_resume_with_a_malformed_metrics_line_names_it(tmp_path, capsys):
+    _run_with_checkpoint(tmp_path, 2)
+    rows = '{"iteration": 1, "step": 64}\n{"iteration": 2,, "step": 128}\n{"iteration": 3}\n'
+    (tmp_path / "metrics.jsonl").write_text(rows)
+    code, err = _main([f"resume={tmp_path}"], capsys)
+    assert code == 2 and "metrics.jsonl:2: not a JSON object" in err
+    assert "fix or delete that line" in err
+    assert (tmp_path / "metrics.jsonl").read_text() == rows  # nothing rewritten
+
+
+def test_resume_of_a_missing_directory_names_it(tmp_path, capsys):
+    code, err = _main([f"resume={tmp_path / 'missing'}"], capsys)
+    assert code == 2 and "resume directory" in err and "missing' does not exist" in err
+    assert "config.json" not in err
+
+
+def test_resume_with_only_damaged_checkpoints_names_them(tmp_path, capsys):
+    _run_with_checkpoint(tmp_path, 2)
+    (tmp_path / "checkpoints" / "2" / "state" / "_METADATA").unlink()
+    code, err = _main([f"resume={tmp_path}"], capsys)
+    assert code == 2 and "no complete checkpoint in" in err and "_METADATA is missing" in err
+    code, err = _main([f"resume={tmp_path}", "resume_step=2"], capsys)
+    assert code == 2 and "checkpoint step 2 is incomplete or damaged" in err
+
+
+def test_a_config_file_that_raises_is_named(tmp_path, capsys):
+    path = tmp_path / "broken.py"
+    path.write_text("def get_config():\n    raise ValueError('unroll_length must be > 0')\n")
+    code, err = _main([f"config={path}"], capsys)
+    assert code == 2
+    assert f"config file {str(path)!r}, line 2: get_config() raised ValueError: unroll" in err
+
+
+def test_cli_imports_keep_stdout_clean():
+    """MJX prints "Failed to import warp" on stdout; the CLIs' stdout carries their results."""
+    code = "import mjx_parkour.train, mjx_parkour.evaluate, mjx_parkour.render, mjx_parkour.export"
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=REPO
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout == "" and "warp" not in out.stderr
