@@ -24,6 +24,10 @@
 #   eval:  rocky field of each final checkpoint: statistical (1024 robots x 75 s, timed, one at
 #          a time, EVAL_S each), then the report protocol for both side by side (REPORT_S;
 #          REPORT_CONFIGS= skips it).
+#   resume: resume_check.py (a run of RESUME_N + 1 iterations; its last one again, resumed from
+#          the checkpoint at RESUME_N in a new process; $RESUME_CONFIG, default smoke) without
+#          XLA flags, then with --xla_gpu_deterministic_ops=true, RESUME_S each, into
+#          resume_check.jsonl (its rows: benchmarks/results/resume_check.jsonl). Alone: PHASES=resume.
 # Before the call, here: git rev-parse --short HEAD > .device_commit, and carry [".whl",
 # ".device_commit"] (the copy there has no .git; see benchmarks/common.py commit()). .whl holds
 # ../shared/tools/device-wheels.sh --peers plus decorator (tfp-nightly imports it and the device
@@ -101,5 +105,11 @@ if has eval; then
   done
   wait
 fi
-for f in /tmp/env.log /tmp/tt.log /tmp/prof.log /tmp/prof_ab.log /tmp/train_*.log /tmp/export_*.log /tmp/eval_*.log; do [ -f "$f" ] || continue; echo "== $f"; quiet < $f | tail -n 25; done > $OUT/logs.txt
+if has resume; then
+  for f in "" "--xla_gpu_deterministic_ops=true"; do  # the second: the iteration must be bitwise equal
+    XLA_FLAGS="$f" timeout ${RESUME_S:-420} python3 benchmarks/resume_check.py --config ${RESUME_CONFIG:-smoke} \
+        --iterations ${RESUME_N:-4} --out $OUT/resume_check.jsonl 2>&1 | quiet >> /tmp/resume.log
+  done
+fi
+for f in /tmp/env.log /tmp/tt.log /tmp/prof.log /tmp/prof_ab.log /tmp/train_*.log /tmp/export_*.log /tmp/eval_*.log /tmp/resume.log; do [ -f "$f" ] || continue; echo "== $f"; quiet < $f | tail -n 25; done > $OUT/logs.txt
 tail -n 3 /tmp/train_*.log 2>/dev/null; cut -c1-400 $OUT/*.jsonl | grep -v '"iteration"' | head -30

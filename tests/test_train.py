@@ -268,8 +268,8 @@ def test_a_second_ctrl_c_waits_for_the_row_and_its_checkpoint(trainer, tmp_path,
     sinks = metrics.MultiSink(SignallingSink(), metrics.JsonlSink(tmp_path / "metrics.jsonl"))
     with pytest.raises(KeyboardInterrupt):
         train.train(cfg, tmp_path, sinks=sinks)
-    assert checkpoint.complete_steps(tmp_path) == [2] and _iterations(tmp_path) == [2]
-    assert stand_in.lengths == [2]
+    assert checkpoint.all_steps(tmp_path) == [2] and _iterations(tmp_path) == [2]
+    assert checkpoint.verify(tmp_path, 2) is None and stand_in.lengths == [2]
 
 
 def test_summarize_averages_over_finished_episodes():
