@@ -615,11 +615,12 @@ def attach_log_file(path: Path) -> None:
     logging.getLogger().addHandler(handler)
 
 
-def _interrupted_message(run_dir: Path) -> str:
+def _stopped_message(run_dir: Path, what: str) -> str:
+    """What is left to continue: offers resume= only if a complete checkpoint exists."""
     complete = checkpoint.complete_steps(run_dir) if run_dir.is_dir() else []
     if not complete:
-        return f"interrupted before any checkpoint was saved in {run_dir}; nothing to continue"
-    return f"interrupted; continue with resume={run_dir} (from iteration {complete[-1]})"
+        return f"{what} before any checkpoint was saved in {run_dir}; nothing to continue"
+    return f"{what}; continue with resume={run_dir} (from iteration {complete[-1]})"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -659,9 +660,11 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as e:
         log.info("the error in full:", exc_info=True, extra={"file_only": True})
         print(f"error: {e}", file=sys.stderr)
+        if isinstance(e, checkpoint.CheckpointWriteError):
+            print(_stopped_message(run_dir, "stopped"), file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(_interrupted_message(run_dir), file=sys.stderr)
+        print(_stopped_message(run_dir, "interrupted"), file=sys.stderr)
         return 130
     return 0
 

@@ -145,8 +145,8 @@ def test_divergence_is_flagged_inside_the_compiled_step(trainer):
     """lr = 1e30 (a state leaf, so the same compiled chunk): the first update's losses are NaN."""
     _, chunk, fresh = trainer
     carry = fresh()
-    carry = carry.replace(agent=carry.agent.replace(learning_rate=jnp.float32(1e30)))
-    _, m = chunk(carry)
+    lr = jax.device_put(jnp.float32(1e30), jax.devices()[0])  # committed, as the chunk's inputs
+    _, m = chunk(carry.replace(agent=carry.agent.replace(learning_rate=lr)))
     assert np.asarray(m[train.FINITE_KEY])[0] == 0
     message = train.divergence(m, first_iteration=5)
     assert message.startswith("training diverged at iteration 5: loss/")
@@ -241,6 +241,33 @@ def test_divergence_stops_the_run_and_keeps_the_last_finite_checkpoint(
     assert f"continue from it with resume={run_dir}" in err
     assert checkpoint.complete_steps(run_dir) == [2]
     assert _iterations(run_dir) == [2, 4]  # the diverged chunk's row says what happened
+
+
+def test_a_full_disk_during_a_save_is_one_line_and_keeps_the_earlier_checkpoint(
+    tmp_path, stand_in, capsys, monkeypatch
+):
+    """ENOSPC in orbax's finalize of checkpoint 4 (its noise goes to train.log only)."""
+    import errno
+
+    from orbax.checkpoint._src.path import atomicity
+
+    real_finalize = atomicity.AtomicRenameTemporaryPath.finalize
+
+    async def finalize(self):
+        if self.get_final().name == "4":
+            raise OSError(errno.ENOSPC, "No space left on device")
+        await real_finalize(self)
+
+    monkeypatch.setattr(atomicity.AtomicRenameTemporaryPath, "finalize", finalize)
+    run_dir = tmp_path / "run"
+    assert train.main([*_TINY_ARGV, f"run_dir={run_dir}"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err[-2].startswith("error: could not write checkpoint 4 to")
+    assert err[-2].endswith("No space left on device")
+    assert err[-1] == f"stopped; continue with resume={run_dir} (from iteration 2)"
+    assert not any("Traceback" in line or "orbax" in line for line in err)
+    assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == ["2"]
+    assert "Traceback" in (run_dir / "train.log").read_text()  # the details, for a bug report
 
 
 def test_an_interrupt_before_any_checkpoint_does_not_offer_resume(
@@ -372,20 +399,21 @@ print(json.dumps({{"devices": len(leaf.sharding.device_set), "shape": list(leaf.
     assert np.isfinite(result["value_loss"])
 
 
-def test_interrupt_saves_the_last_finished_chunk(tmp_path):
-    """Ctrl-C between chunks keeps the finished iterations, off the checkpoint schedule too."""
-    cfg = dataclasses.replace(tiny_config(), num_iterations=6, checkpoint_every=4)
+def test_a_row_that_is_not_written_gets_no_checkpoint(tmp_path, stand_in):
+    """A sink that raises (KeyboardInterrupt here, as a Ctrl-C inside it once did) stops the run
+    before that chunk's checkpoint, which would be left without its metrics row."""
+    cfg = dataclasses.replace(tiny_config(), num_iterations=6, checkpoint_every=2)
 
     class InterruptingSink:
         def write(self, step, metrics):
-            raise KeyboardInterrupt  # arrives after the first chunk (iteration 2)
+            raise KeyboardInterrupt  # during the first chunk's row (iteration 2)
 
         def close(self):
             pass
 
     with pytest.raises(KeyboardInterrupt):
         train.train(cfg, tmp_path, sinks=InterruptingSink())
-    assert checkpoint.all_steps(tmp_path) == [2]
+    assert checkpoint.all_steps(tmp_path) == []
     assert checkpoint.read_config(tmp_path)["num_iterations"] == 6
 
 
