@@ -474,7 +474,7 @@ def train(
             total_env_steps=env_steps + (cfg.num_iterations - start) * cfg.batch_size
         ),
         metrics.JsonlSink(run_dir / METRICS_FILE),
-        metrics.TensorBoardSink(run_dir / "tb", purge_step=start + 1 if start else None),
+        metrics.TensorBoardSink(run_dir / "tb", purge_step=start + 1 if resume else None),
     )
     if start == 0:
         configlib.save_json(cfg, run_dir / checkpoint.CONFIG_FILE)

@@ -62,8 +62,9 @@ class StandIn:
 
 @pytest.fixture
 def stand_in(tiny_env, monkeypatch):
-    """train.train with the module's env and, instead of the compiled chunk (a minute to compile
-    another length on CPU), a stand-in that only advances the iteration: for the host loop."""
+    """train.train with the module's env and, instead of the compiled chunk (another length or
+    config would compile again), a stand-in that only advances the iteration: for the host
+    loop."""
     stand_in = StandIn(lengths=[])
 
     def make_train_chunk(env, networks, cfg, sharding=None, length=None):

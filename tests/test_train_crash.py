@@ -1,9 +1,9 @@
 """Crash injection: `python -m mjx_parkour.train` killed with SIGKILL around its saves, resumed
 each time, ends with the metrics rows and the final checkpoint of an uninterrupted run.
 
-Each process costs about 25 s on a 2-core CPU (imports, env, tracing); the chunk is compiled
-once a session through the compilation cache of tests/conftest.py: the tiny config of
-tests/test_train.py, whose fixture has compiled the same program by the time this file runs.
+Each process imports, builds the env and traces; the chunk is compiled once a session through
+the compilation cache of tests/conftest.py: the tiny config of tests/test_train.py, whose
+fixture has compiled the same program by the time this file runs.
 """
 
 import json

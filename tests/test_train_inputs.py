@@ -1,5 +1,5 @@
-"""Inputs the trainer refuses before it builds the env (that takes ~25 s): each with one clear
-line and exit status 2, and nothing on disk changed. No env is built or compiled here."""
+"""Inputs the trainer refuses before it builds the env (the slow part of a start): each with one
+clear line and exit status 2, and nothing on disk changed. No env is built or compiled here."""
 
 import os
 import subprocess
