@@ -82,7 +82,15 @@ def parkour_train_split(name: str, num_envs: int, rows: int, cols: int, env=None
     cfg, env, networks, carry = _setup(name, num_envs, 1, rows, cols, env)
 
     def roll(state, key, params):
-        state, batch, _ = rollout.unroll(env, networks, params, state, key, cfg.unroll_length)
+        state, batch, _ = rollout.unroll(
+            env,
+            networks,
+            params,
+            state,
+            key,
+            cfg.unroll_length,
+            estimates=cfg.ppo.rollout_estimates,
+        )
         return state, jax.random.fold_in(key, 1), params, batch
 
     def upd(agent, key, batch):

@@ -18,6 +18,9 @@ CONFIGS_DIR = Path(__file__).resolve().parents[1] / "configs"
 RESERVED_KEYS = ("resume", "resume_step", "run_dir")
 
 
+DR_SCHEDULES = ("report", "original")
+
+
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class TrainConfig:
     """One training run.
@@ -30,6 +33,9 @@ class TrainConfig:
         checkpoint_every: iterations between checkpoints (a multiple of iterations_per_chunk).
         dr_start_iteration: domain randomisation switches on at this iteration, inside the
             same compiled function.
+        dr_schedule: "report" (physics DR, pushes and the action delay all from
+            dr_start_iteration, the report's reading) or "original" (Extreme Parkour's code:
+            physics DR and pushes from iteration 0, the action delay from dr_start_iteration).
         runs_dir: parent of the run directory when run_dir is not given.
     """
 
@@ -44,6 +50,7 @@ class TrainConfig:
     checkpoint_every: int = 500
     keep_checkpoints: int = 3
     dr_start_iteration: int = 8000
+    dr_schedule: str = "report"
     runs_dir: str = "runs"
 
     @property
@@ -77,6 +84,8 @@ class TrainConfig:
             )
         if self.dr_start_iteration < 0:
             raise ValueError(f"dr_start_iteration must be >= 0, got {self.dr_start_iteration}")
+        if self.dr_schedule not in DR_SCHEDULES:
+            raise ValueError(f"dr_schedule must be one of {DR_SCHEDULES}, got {self.dr_schedule!r}")
 
 
 def load(argv: Sequence[str]) -> tuple[TrainConfig, dict[str, str]]:

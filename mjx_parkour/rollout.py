@@ -52,7 +52,7 @@ def unroll(
             truncated=next_state.truncated,
             gate_noise=info.gate_noise,
         )
-        return next_state, (transition, step_metrics(next_state, step_info))
+        return next_state, (transition, step_metrics(next_state, step_info, env.num_cols))
 
     env_state, (batch, per_step) = jax.lax.scan(step, env_state, jax.random.split(key, length))
     metrics = reduce_metrics(per_step)
@@ -69,14 +69,21 @@ def _estimated_inputs(networks, params, obs, history) -> dict[str, jax.Array]:
 
 
 _SUMMED = ("env/nan_resets", "episode/count", "episode/return_sum", "episode/length_sum")
+NAN_BY_COL = "env/nan_resets/col"
 
 
 def step_metrics(
-    next_state: parkour_env.EnvState, step_info: wrappers.StepInfo
+    next_state: parkour_env.EnvState, step_info: wrappers.StepInfo, num_cols: int = 0
 ) -> dict[str, jax.Array]:
-    """One batched step's metrics: env means, NaN resets and finished-episode sums."""
+    """One batched step's metrics: env means, NaN resets (in all and, given num_cols, per terrain
+    column, to show any that grow with the distance from the world origin) and finished-episode
+    sums."""
     per_step = {k: jnp.mean(v) for k, v in next_state.metrics.items()}
-    per_step["env/nan_resets"] = jnp.sum(next_state.metrics["env/nan_resets"])
+    nan = next_state.metrics["env/nan_resets"]
+    per_step["env/nan_resets"] = jnp.sum(nan)
+    by_col = jax.ops.segment_sum(nan, next_state.col, num_segments=num_cols) if num_cols else []
+    for j, count in enumerate(by_col):
+        per_step[f"{NAN_BY_COL}{j:02d}"] = count
     per_step["episode/count"] = jnp.sum(step_info.done.astype(jnp.float32))
     per_step["episode/return_sum"] = jnp.sum(step_info.episode_return)
     per_step["episode/length_sum"] = jnp.sum(step_info.episode_length.astype(jnp.float32))
@@ -86,4 +93,7 @@ def step_metrics(
 
 def reduce_metrics(per_step: dict[str, jax.Array]) -> dict[str, jax.Array]:
     """A rollout's metrics from stacked ``step_metrics``: sums of counts, means of the rest."""
-    return {k: (jnp.sum(v) if k in _SUMMED else jnp.mean(v)) for k, v in per_step.items()}
+    return {
+        k: (jnp.sum(v) if k in _SUMMED or k.startswith(NAN_BY_COL) else jnp.mean(v))
+        for k, v in per_step.items()
+    }

@@ -164,10 +164,18 @@ def train_step(
     (params, and the optimizer states, which hold the gradients' moments) are finite.
     """
     key, key_unroll, key_update = jax.random.split(carry.key, 3)
-    dr_on = carry.iteration >= cfg.dr_start_iteration
-    env_state = wrappers.set_domain_randomization(carry.env_state, dr_on)
+    delay_on = carry.iteration >= cfg.dr_start_iteration
+    dr_on = delay_on | (cfg.dr_schedule == "original")
+    env_state = wrappers.set_domain_randomization(carry.env_state, dr_on, delay_on)
     env_state, batch, roll_metrics = rollout.unroll(
-        env, networks, carry.agent.params, env_state, key_unroll, cfg.unroll_length
+        env,
+        networks,
+        carry.agent.params,
+        env_state,
+        key_unroll,
+        cfg.unroll_length,
+        estimates=cfg.ppo.rollout_estimates,
+        history=ppo.use_history_latent(carry.agent.num_updates, cfg.ppo),
     )
     agent, update_metrics = ppo.update(networks, carry.agent, batch, key_update, cfg.ppo)
     step_metrics = {
@@ -175,6 +183,7 @@ def train_step(
         **{f"loss/{k}" if "/" not in k else k: v for k, v in update_metrics.items()},
         "env/terrain_level": wrappers.terrain_level(env_state),
         "env/dr_on": dr_on.astype(jnp.float32),
+        "env/delay_on": delay_on.astype(jnp.float32),
         FINITE_KEY: all_finite((update_metrics, agent)).astype(jnp.float32),
     }
     new = Carry(agent=agent, env_state=env_state, key=key, iteration=carry.iteration + 1)
@@ -213,7 +222,9 @@ def summarize(chunk_metrics: dict[str, jax.Array]) -> dict[str, float]:
     count = float(m.pop("episode/count").sum())
     ret, length = float(m.pop("episode/return_sum").sum()), float(m.pop("episode/length_sum").sum())
     out = {k: float(v.mean()) for k, v in m.items()}
-    out["env/nan_resets"] = float(m["env/nan_resets"].sum())
+    for k in m:
+        if k.startswith("env/nan_resets"):  # counts, per column too: sums over the chunk
+            out[k] = float(m[k].sum())
     out["env/terrain_level"] = float(m["env/terrain_level"][-1])
     out["episode/count"] = count
     if count > 0:
