@@ -27,6 +27,9 @@ class TrainConfig:
 
     Attributes:
         name: label of the run (run directory name, plot legend).
+        seed: the run's PRNG seed (with num_seeds > 1, the first seed's).
+        num_seeds: independent runs trained together, of seeds seed, seed + 1, ...: every state
+            leaf gets a leading seed axis and one compiled step trains them all (vmapped).
         unroll_length: control steps per env per iteration (rollout length T).
         num_iterations: PPO iterations (one rollout + one update each).
         iterations_per_chunk: iterations scanned inside one jitted host call.
@@ -41,6 +44,7 @@ class TrainConfig:
 
     name: str = "run"
     seed: int = 1
+    num_seeds: int = 1
     env: parkour_env.EnvConfig = parkour_env.EnvConfig()
     network: network_config.NetworkConfig = network_config.NetworkConfig()
     ppo: ppo_config.PPOConfig = ppo_config.PPOConfig()
@@ -55,10 +59,17 @@ class TrainConfig:
 
     @property
     def batch_size(self) -> int:
+        """Env steps of one iteration of one seed."""
         return self.env.num_envs * self.unroll_length
+
+    @property
+    def seeds(self) -> tuple[int, ...]:
+        """The PRNG seeds of the run's num_seeds runs, in the order of the seed axis."""
+        return tuple(range(self.seed, self.seed + self.num_seeds))
 
     def validate(self) -> None:
         for name in (
+            "num_seeds",
             "unroll_length",
             "num_iterations",
             "iterations_per_chunk",

@@ -1,5 +1,6 @@
 """Host-side summaries of an evaluation: the result row's aggregates, the Wilson interval, the
-per-type table of the training grid and the terminal table. Re-exported by ``evaluate``."""
+per-type table of the training grid, the per-seed and across-seed figures of an N-seed run and
+the terminal table. Re-exported by ``evaluate``."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import jax
 import numpy as np
 
 from envs import terrain
+from mjx_parkour import metrics
 from mjx_parkour.course import Course, Outcome
 
 _Z95 = 1.959963984540054
@@ -29,13 +31,25 @@ def wilson_interval(successes: int, n: int, z: float = _Z95) -> tuple[float, flo
     return lo, hi
 
 
+SEED_CI_METHOD = (
+    "Student t over the per-seed success rates (n - 1 degrees of freedom, clipped to [0, 1]); "
+    "the seeds are the independent units, a seed's robots are not"
+)
+
+
 def summarize(outcome: Outcome, course: Course) -> dict[str, Any]:
-    """Host-side aggregates of an Outcome: counts, success rate, Wilson 95% interval, means."""
+    """Host-side aggregates of an Outcome: counts, success rate, Wilson 95% interval, means.
+
+    The outcome's arrays may hold the course's robots several times over (the seeds of a run,
+    concatenated): the lanes and tiles repeat with them.
+    """
     o = jax.tree.map(np.asarray, jax.device_get(outcome))
     n, k = int(o.success.size), int(o.success.sum())
     lo, hi = wilson_interval(k, n)
     first = int((o.success & (o.falls == 0) & (o.exits == 0)).sum())
     lengths = np.linalg.norm(np.asarray(course.lanes.goal_xy - course.lanes.start_xy), axis=-1)
+    repeats = n // lengths.size
+    lengths = np.tile(lengths, repeats)
     row: dict[str, Any] = {
         "num_robots": n,
         "successes": k,
@@ -53,8 +67,50 @@ def summarize(outcome: Outcome, course: Course) -> dict[str, Any]:
     }
     if course.tiles.field_extent_m is None:  # the training grid
         progress = np.clip(o.progress_m / np.maximum(lengths, 1e-6), 0.0, 1.0)
-        row["by_type"] = per_type_level(o.success, course.tiles, course.tile_ij, progress)
+        tile_ij = np.tile(np.asarray(course.tile_ij), (repeats, 1))
+        row["by_type"] = per_type_level(o.success, course.tiles, tile_ij, progress)
     return row
+
+
+_PER_SEED_KEYS = (
+    "successes",
+    "success_rate",
+    "ci95",
+    "first_try_successes",
+    "mean_time_to_goal_s",
+    "falls_per_robot",
+    "mean_progress_m",
+)
+
+
+def summarize_seeds(outcomes: list[Outcome], course: Course, seeds: tuple[int, ...]) -> dict:
+    """An N-seed run's row: the pooled aggregates of all its robots (:func:`summarize`, Wilson
+    interval), each seed's (``per_seed``) and the mean over seeds with its interval.
+
+    Args:
+        outcomes: one Outcome per seed, [num_robots] arrays, the same robots for every seed.
+        seeds: the seeds, in the order of ``outcomes``.
+    """
+    per_seed = [
+        {
+            metrics.SEED_KEY: seed,
+            **{k: v for k, v in summarize(o, course).items() if k in _PER_SEED_KEYS},
+        }
+        for o, seed in zip(outcomes, seeds, strict=True)
+    ]
+    pooled = jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]), *outcomes)
+    rates = [s["success_rate"] for s in per_seed]
+    mean, lo, hi = metrics.seed_interval(rates)
+    return {
+        **summarize(pooled, course),
+        "num_seeds": len(seeds),
+        "robots_per_seed": int(np.asarray(outcomes[0].success).size),
+        "per_seed": per_seed,
+        "seed_mean_success_rate": mean,
+        "seed_std_success_rate": float(np.std(rates, ddof=1)),
+        "seed_ci95": [max(lo, 0.0), min(hi, 1.0)],
+        "seed_ci_method": SEED_CI_METHOD,
+    }
 
 
 def per_type_level(
@@ -108,6 +164,14 @@ def format_table(row: dict[str, Any]) -> str:
         f"{row['falls_per_robot']:>11.2f} "
         f"{row['mean_progress_m']:>6.1f} / {row['course_length_m']:.1f} m",
     ]
+    if "per_seed" in row:
+        lo, hi = row["seed_ci95"]
+        lines[0] += f"  ({row['num_seeds']} seeds x {row['robots_per_seed']} robots, pooled)"
+        lines.append(
+            f"over {row['num_seeds']} seeds: mean {100 * row['seed_mean_success_rate']:.1f}% "
+            f"[{100 * lo:.1f}, {100 * hi:.1f}]% (t interval); per seed: "
+            + ", ".join(f"{s['seed']}: {100 * s['success_rate']:.1f}%" for s in row["per_seed"])
+        )
     by_type = row.get("by_type")
     if by_type:
         levels = sorted({lv for v in by_type.values() for lv in v["levels"]})

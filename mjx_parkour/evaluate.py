@@ -36,6 +36,12 @@ Two protocols: ``report`` (the report's: 10 robots on one field, 75 s, success %
 ``statistical`` (1024 robots on 4 x 8 fields, 75 s, success % with a 95% Wilson interval).
 ``benchmark=training_terrains`` runs robots from the tile origins of the training grid for the
 training episode length and reports last-waypoint success per terrain type and level.
+
+A run of ``num_seeds=N`` is evaluated seed by seed on the same course with the same robots and
+key (one compiled rollout): the row gives each seed's success (``per_seed``), the mean over the
+seeds with a Student-t 95% interval over the per-seed rates (``seed_ci95``: the seeds are the
+independent units), and beside it the pooled success of all N x num_robots robots with its Wilson
+interval (``success_rate``, ``ci95``), which treats every robot as independent.
 """
 
 from __future__ import annotations
@@ -80,7 +86,7 @@ from mjx_parkour.course import run_course as run_course
 from mjx_parkour.course import score_trajectory as score_trajectory
 from mjx_parkour.course import tally_step as tally_step
 from mjx_parkour.eval_report import format_table as format_table
-from mjx_parkour.eval_report import json_safe
+from mjx_parkour.eval_report import json_safe, summarize_seeds
 from mjx_parkour.eval_report import per_type_level as per_type_level
 from mjx_parkour.eval_report import summarize as summarize
 from mjx_parkour.eval_report import wilson_interval as wilson_interval
@@ -208,7 +214,9 @@ def load_config(run_dir: str | Path, step: int | None = None) -> tuple[TrainConf
     return cfg, step
 
 
-def restore_params(run_dir: str | Path, config: TrainConfig, step: int) -> networks_lib.Params:
+def restore_params(
+    run_dir: str | Path, config: TrainConfig, step: int, seed: int | None = None
+) -> networks_lib.Params:
     """Restores the agent params of a checkpoint; nothing is compiled or run for the target.
 
     Only the agent's params are matched (their target from ``jax.eval_shape`` of ``config``'s
@@ -216,10 +224,42 @@ def restore_params(run_dir: str | Path, config: TrainConfig, step: int) -> netwo
     model, are not needed to act, so a run saved under another contact budget evaluates too,
     and so does an agent-only export (mjx_parkour.export). A checkpoint saved with another
     network raises a ValueError naming the mismatching leaves.
+
+    Args:
+        seed: which seed's params of a ``num_seeds > 1`` run (one of ``config.seeds``); such a
+            run without it raises a ValueError that says how to export one seed.
     """
+    check_seed(run_dir, config, seed)
+    params = restore_seed_params(run_dir, config, step)
+    if config.num_seeds == 1:
+        return params
+    return jax.tree.map(lambda x: x[config.seeds.index(seed)], params)
+
+
+def check_seed(run_dir: str | Path, config: TrainConfig, seed: int | None) -> None:
+    """Raises ValueError unless ``seed`` picks one agent of the run (None: its only one)."""
+    seeds = ", ".join(map(str, config.seeds))
+    if seed is None and config.num_seeds > 1:
+        raise ValueError(
+            f"{run_dir} holds the agents of {config.num_seeds} seeds ({seeds}); pick one: "
+            f"python -m mjx_parkour.export checkpoint={run_dir} seed=S out=DIR writes seed S "
+            "alone to DIR"
+        )
+    if seed is not None and seed not in config.seeds:
+        raise ValueError(f"seed {seed} is not a seed of {run_dir}; its seeds: {seeds}")
+
+
+def restore_seed_params(run_dir: str | Path, config: TrainConfig, step: int) -> networks_lib.Params:
+    """The params of every seed of the run: leaves [num_seeds, ...] (a one-seed run: its own,
+    without a seed axis); see :func:`restore_params`."""
     networks = train.make_networks(config)
     agent = jax.eval_shape(lambda k: ppo.init_agent(networks, k, config.ppo), jax.random.key(0))
-    target = train.Carry(agent=params_only(agent.params), env_state=None, key=None, iteration=None)
+    params = agent.params
+    if config.num_seeds > 1:
+        params = jax.tree.map(
+            lambda x: jax.ShapeDtypeStruct((config.num_seeds, *x.shape), x.dtype), params
+        )
+    target = train.Carry(agent=params_only(params), env_state=None, key=None, iteration=None)
     return checkpoint.restore(run_dir, target, step, partial=True)[1].agent.params
 
 
@@ -312,15 +352,30 @@ def run_benchmark(
         cfg, benchmark, protocol, num_robots, time_limit_s, field_seed, rock_height_scale
     )
     log.info("building %s course for %d robots", benchmark, num_robots)
-    evaluator = make_evaluator(cfg, course, num_robots, time_limit_s)
-    params = restore_params(run_dir, cfg, step)
+    # Seeds share everything the rollout compiles for (networks, env): one evaluator for all.
+    evaluator = make_evaluator(
+        dataclasses.replace(cfg, num_seeds=1), course, num_robots, time_limit_s
+    )
+    params = restore_seed_params(run_dir, cfg, step)
+    per_seed = [
+        params if cfg.num_seeds == 1 else jax.tree.map(lambda x, i=i: x[i], params)
+        for i in range(cfg.num_seeds)
+    ]
     # Ahead-of-time compile, so the row tells compile time from run time.
-    args = evaluator.args(params, jax.random.key(seed))
+    args = evaluator.args(per_seed[0], jax.random.key(seed))
     t0 = time.perf_counter()
     compiled = evaluator.run.lower(*args).compile()
     t1 = time.perf_counter()
-    outcome = jax.block_until_ready(compiled(*args)[0])
+    outcomes = [  # every seed on the same robots, key and course
+        jax.block_until_ready(compiled(*evaluator.args(p, jax.random.key(seed)))[0])
+        for p in per_seed
+    ]
     t2 = time.perf_counter()
+    summary = (
+        summarize(outcomes[0], evaluator.course)
+        if cfg.num_seeds == 1
+        else summarize_seeds(outcomes, evaluator.course, cfg.seeds)
+    )
     row = {
         "benchmark": benchmark,
         "protocol": protocol,
@@ -333,12 +388,12 @@ def run_benchmark(
         "rock_height_m": course.rocky.height_m if benchmark == "rocky_field" else None,
         "goal_radius_m": course.goal_radius_m,
         "seed": seed,
-        **summarize(outcome, evaluator.course),
+        **summary,
         "compile_s": t1 - t0,
-        "run_s": t2 - t1,  # all robots, the whole time limit, after compile
+        "run_s": t2 - t1,  # all robots (of every seed), the whole time limit, after compile
         "wall_s": t2 - t0,
         "policy_steps": evaluator.scoring.limit_steps,
-        "robot_steps_per_s": num_robots * evaluator.scoring.limit_steps / (t2 - t1),
+        "robot_steps_per_s": num_robots * cfg.num_seeds * evaluator.scoring.limit_steps / (t2 - t1),
         "device": str(jax.devices()[0].device_kind),
     }
     return json_safe(row)

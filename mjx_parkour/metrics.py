@@ -4,7 +4,9 @@ The training loop hands each chunk's scalar metrics to a :class:`MetricsSink`; n
 inside compiled code. Values may be Python numbers, numpy scalars or 0-d jax arrays; sinks convert
 them with ``float()`` (ints stay ints in JSON). Rows are keyed by ``metrics["iteration"]``: a run
 resumed from a checkpoint drops the rows after its iteration (:func:`truncate_jsonl`) and purges
-the TensorBoard events after it, whatever the batch size was.
+the TensorBoard events after it, whatever the batch size was. The rows of an N-seed run carry
+``metrics["seed"]``: one per seed and chunk in ``metrics.jsonl``, TensorBoard events under
+``<logdir>/seed_<S>``, and one console line of the mean and [min, max] over the seeds.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from pathlib import Path
 from typing import IO, Any, Protocol, runtime_checkable
 
 ITERATION_KEY = "iteration"
+SEED_KEY = "seed"  # the PRNG seed of an N-seed run's row; absent from one-seed runs' rows
 TERRAIN_LEVEL_KEY = "env/terrain_level"
 REWARD_KEY = "episode/reward"
 EPISODE_LENGTH_KEY = "episode/length"
@@ -131,7 +134,8 @@ def truncate_jsonl(path: str | os.PathLike, keep_through: int) -> list[dict[str,
 class TensorBoardSink:
     """Writes every metric as a TensorBoard scalar (tensorboardX ``SummaryWriter``).
 
-    Events are keyed by ``metrics["iteration"]`` (else the ``step`` given).
+    Events are keyed by ``metrics["iteration"]`` (else the ``step`` given). A row with
+    ``metrics["seed"]`` goes to ``<logdir>/seed_<S>`` (one TensorBoard run per seed).
     """
 
     def __init__(self, logdir: str | os.PathLike, purge_step: int | None = None) -> None:
@@ -143,23 +147,35 @@ class TensorBoardSink:
         from tensorboardX import SummaryWriter  # heavy import, only for runs that use it
 
         self.logdir = Path(logdir)
+        self._purge_step = purge_step
         # The file name has the time in seconds only; a second writer in the same second would
         # overwrite the first one's file without this suffix (names also sort in time order).
-        suffix = f".{time.time_ns()}"
-        self._writer = SummaryWriter(
-            logdir=str(self.logdir), purge_step=purge_step, filename_suffix=suffix
+        self._suffix = f".{time.time_ns()}"
+        self._make = SummaryWriter
+        self._writers: dict[int | None, Any] = {None: self._writer_in(self.logdir)}
+
+    def _writer_in(self, logdir: Path) -> Any:
+        return self._make(
+            logdir=str(logdir), purge_step=self._purge_step, filename_suffix=self._suffix
         )
 
     def write(self, step: int, metrics: Mapping[str, float]) -> None:
         """Adds one scalar per metric at the iteration (else ``step``) and flushes."""
         global_step = int(_scalar(metrics.get(ITERATION_KEY, step)))
+        seed = metrics.get(SEED_KEY)
+        seed = None if seed is None else int(_scalar(seed))
+        if seed not in self._writers:
+            self._writers[seed] = self._writer_in(self.logdir / f"seed_{seed}")
+        writer = self._writers[seed]
         for key, value in metrics.items():
-            self._writer.add_scalar(str(key), float(_scalar(value)), global_step=global_step)
-        self._writer.flush()
+            if key != SEED_KEY:
+                writer.add_scalar(str(key), float(_scalar(value)), global_step=global_step)
+        writer.flush()
 
     def close(self) -> None:
-        """Flushes and closes the event file."""
-        self._writer.close()
+        """Flushes and closes the event files."""
+        for writer in self._writers.values():
+            writer.close()
 
 
 class ConsoleSink:
@@ -172,6 +188,11 @@ class ConsoleSink:
     ``it`` is ``metrics["iteration"]`` when present, else the number of writes so far. Steps per
     second come from the step and wall-time differences since the previous write, so the first
     line includes compilation time; the ETA uses the rate since the first write.
+
+    With ``num_seeds > 1`` a line is printed once every seed's row of a step has come: the mean
+    and [min, max] over the seeds, steps per seed and steps/s of all seeds together::
+
+        it 120 | 4 seeds | steps 3.07M | 182.40k sps | terrain 2.31 [2.10, 2.50] | ...
     """
 
     def __init__(
@@ -179,34 +200,52 @@ class ConsoleSink:
         total_env_steps: int | None = None,
         columns: Sequence[tuple[str, str, str]] = DEFAULT_CONSOLE_COLUMNS,
         stream: IO[str] | None = None,
+        num_seeds: int = 1,
     ) -> None:
         """Configures the line.
 
         Args:
-            total_env_steps: planned total, for the ETA; None leaves the ETA out.
+            total_env_steps: planned total (of each seed), for the ETA; None leaves it out.
             columns: ``(label, metric key, format spec)`` for each metric shown, in order.
             stream: where lines go; defaults to ``sys.stdout`` at write time.
+            num_seeds: rows (with ``metrics["seed"]``) that make up one line.
         """
         self.total_env_steps = total_env_steps
         self.columns = tuple(columns)
+        self.num_seeds = num_seeds
         self._stream = stream
         self._writes = 0
         self._start_time = time.monotonic()
         self._last: tuple[float, int] | None = None
         self._first: tuple[float, int] | None = None
+        self._seed_rows: list[Mapping[str, float]] = []
 
     def write(self, step: int, metrics: Mapping[str, float]) -> None:
-        """Prints the line for this step."""
+        """Prints the line for this step (an N-seed run's: after its last seed's row)."""
+        if self.num_seeds > 1:
+            self._seed_rows.append(metrics)
+            if len(self._seed_rows) < self.num_seeds:
+                return
+            rows, self._seed_rows = self._seed_rows, []
+        else:
+            rows = [metrics]
         now = time.monotonic()
         self._writes += 1
         iteration = metrics.get(ITERATION_KEY, self._writes)
-        parts = [f"it {int(_scalar(iteration))}", f"steps {_si(step)}"]
+        parts = [f"it {int(_scalar(iteration))}"]
+        if self.num_seeds > 1:
+            parts.append(f"{self.num_seeds} seeds")
+        parts.append(f"steps {_si(step)}")
         last_time, last_step = self._last or (self._start_time, 0)
         if now > last_time and step >= last_step:
-            parts.append(f"{_si((step - last_step) / (now - last_time))} sps")
+            parts.append(f"{_si(len(rows) * (step - last_step) / (now - last_time))} sps")
         for label, key, spec in self.columns:
-            if key in metrics:
-                parts.append(f"{label} {float(_scalar(metrics[key])):{spec}}")
+            values = [float(_scalar(row[key])) for row in rows if key in row]
+            if len(values) == 1:
+                parts.append(f"{label} {values[0]:{spec}}")
+            elif values:
+                mean = math.fsum(values) / len(values)
+                parts.append(f"{label} {mean:{spec}} [{min(values):{spec}}, {max(values):{spec}}]")
         eta = self._eta(now, step)
         if eta is not None:
             parts.append(f"ETA {eta}")
@@ -252,6 +291,30 @@ class MultiSink:
                 error = error or e
         if error is not None:
             raise error
+
+
+def seed_interval(values: Sequence[float], level: float = 0.95) -> tuple[float, float, float]:
+    """Mean over seeds and its Student-t interval: mean +- t(n - 1) * std / sqrt(n).
+
+    The seeds are the independent units (each a training run); with a handful of them a
+    bootstrap's percentile interval comes out too narrow, the t interval does not.
+
+    Args:
+        values: one value per seed (at least 2).
+        level: the interval's coverage.
+    Returns:
+        (mean, low, high).
+    """
+    from scipy import stats  # a jax dependency; imported by the callers that need it only
+
+    x = [float(v) for v in values]
+    if len(x) < 2:
+        raise ValueError(f"an interval over seeds needs at least 2 values, got {len(x)}")
+    n = len(x)
+    mean = math.fsum(x) / n
+    std = math.sqrt(math.fsum((v - mean) ** 2 for v in x) / (n - 1))
+    half = float(stats.t.ppf(0.5 + level / 2, n - 1)) * std / math.sqrt(n)
+    return mean, mean - half, mean + half
 
 
 def _scalar(value: Any) -> int | float:

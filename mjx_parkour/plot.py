@@ -1,10 +1,15 @@
 """Training curves of several runs, from each run's ``metrics.jsonl``.
 
-``python -m mjx_parkour.plot RUN_DIR [RUN_DIR ...] [--out curves.png] [--keys K ...] [--separate]``
-draws terrain level, mean episode reward and episode length against the iteration (one subplot
-per metric, one line per run), like the report's Figures 4-6. ``--separate`` writes one PNG per
-metric instead, named ``<out stem>_<metric>.png``. Exits with status 2 when a run directory or its
-``metrics.jsonl`` is missing or has a malformed line.
+``python -m mjx_parkour.plot RUN_DIR [RUN_DIR ...] [--out curves.png] [--keys K ...] [--separate]
+[--by-label]`` draws terrain level, mean episode reward and episode length against the iteration
+(one subplot per metric, one line per run), like the report's Figures 4-6. ``--separate`` writes
+one PNG per metric instead, named ``<out stem>_<metric>.png``. Exits with status 2 when a run
+directory or its ``metrics.jsonl`` is missing or has a malformed line.
+
+A run of ``num_seeds > 1`` (rows with ``seed``) is drawn as the mean over its seeds with a 95%
+band (Student t over the seeds, at the iterations every seed logged: ``metrics.seed_interval``).
+``--by-label`` pools the runs that share a label (say, one config trained seed by seed) the same
+way.
 """
 
 from __future__ import annotations
@@ -69,11 +74,14 @@ def load_run(run_dir: str | Path) -> Run:
     return Run(label=_label(run_dir), records=metrics.read_jsonl(path))
 
 
-def series(run: Run, key: str) -> tuple[list[float], list[float]]:
-    """``(x, y)`` for ``key``: x is ``iteration`` (else ``step``); records without key skipped."""
+def series(run: Run, key: str, seed: int | None = None) -> tuple[list[float], list[float]]:
+    """``(x, y)`` for ``key``: x is ``iteration`` (else ``step``); records without key skipped.
+
+    seed: only the rows of this seed (of an N-seed run; None: every row).
+    """
     xs, ys = [], []
     for index, record in enumerate(run.records):
-        if key not in record:
+        if key not in record or (seed is not None and record.get(metrics.SEED_KEY) != seed):
             continue
         x = record.get(X_KEY, record.get(X_FALLBACK_KEY, index))
         y = record[key]
@@ -82,33 +90,60 @@ def series(run: Run, key: str) -> tuple[list[float], list[float]]:
     return xs, ys
 
 
+def seeds(run: Run) -> list[int | None]:
+    """The seeds whose rows the run holds, in first-seen order; [None] for a one-seed run."""
+    return list(dict.fromkeys(record.get(metrics.SEED_KEY) for record in run.records)) or [None]
+
+
+def band(
+    members: Sequence[tuple[list[float], list[float]]],
+) -> tuple[list[float], list[float], list[float], list[float]]:
+    """``(x, mean, low, high)`` over ``members`` (one ``(x, y)`` series per seed) at the x that
+    every member has: the mean and its 95% Student-t interval (``metrics.seed_interval``)."""
+    by_x = [dict(zip(xs, ys, strict=True)) for xs, ys in members]
+    common = sorted(set.intersection(*(set(d) for d in by_x)))
+    stats = [metrics.seed_interval([d[x] for d in by_x]) for x in common]
+    return common, [m for m, _, _ in stats], [lo for _, lo, _ in stats], [h for _, _, h in stats]
+
+
+Line = tuple[str, list[float], list[float], tuple[list[float], list[float]] | None]
+
+
 def plot_runs(
-    runs: Sequence[Run], keys: Sequence[str], out: str | Path, *, separate: bool = False
+    runs: Sequence[Run],
+    keys: Sequence[str],
+    out: str | Path,
+    *,
+    separate: bool = False,
+    by_label: bool = False,
 ) -> list[Path]:
     """Draws every key for every run and saves PNG files.
 
     A key missing from a run is skipped for that run with a warning; a key missing from all runs
-    leaves an empty subplot (or no file with ``separate``).
+    leaves an empty subplot (or no file with ``separate``). A run with several seeds (or, with
+    ``by_label``, several runs of one label) is drawn as the mean with a 95% band (:func:`band`).
 
     Args:
-        runs: runs to overlay; labels are made unique.
+        runs: runs to overlay; labels are made unique (with ``by_label``: pooled).
         keys: metric keys, one subplot (or file) each.
         out: PNG path; with ``separate`` its stem prefixes one file per key.
         separate: one PNG per key instead of one PNG with a subplot per key.
+        by_label: the runs that share a label are the seeds of one curve.
     Returns:
         The files written.
     """
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    labels = _unique_labels([run.label for run in runs])
-    data = {
-        key: [(label, *series(run, key)) for run, label in zip(runs, labels, strict=True)]
-        for key in keys
-    }
+    if by_label:
+        groups = {run.label: [r for r in runs if r.label == run.label] for run in runs}
+    else:
+        labels = _unique_labels([run.label for run in runs])
+        groups = {label: [run] for run, label in zip(runs, labels, strict=True)}
+    data = {key: [_line(label, group, key) for label, group in groups.items()] for key in keys}
     has_iteration = any(X_KEY in record for run in runs for record in run.records)
     x_label = X_KEY if has_iteration else X_FALLBACK_KEY
     for key, lines in data.items():
-        for label, xs, _ in lines:
+        for label, xs, _, _ in lines:
             if not xs:
                 warnings.warn(f"run {label!r} has no metric {key!r}", stacklevel=2)
     if not separate:
@@ -120,7 +155,7 @@ def plot_runs(
         return [out]
     written = []
     for key in keys:
-        if not any(xs for _, xs, _ in data[key]):
+        if not any(xs for _, xs, _, _ in data[key]):
             continue
         fig = Figure(figsize=(6.0, 4.0), layout="constrained")
         _draw(fig.subplots(), key, data[key], x_label)
@@ -139,28 +174,43 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", default="curves.png", help="PNG path (default: curves.png)")
     parser.add_argument("--keys", nargs="+", default=list(DEFAULT_KEYS), help="metric keys")
     parser.add_argument("--separate", action="store_true", help="one PNG per metric key")
+    parser.add_argument(
+        "--by-label", action="store_true", help="pool runs of one label as the seeds of a curve"
+    )
     args = parser.parse_args(argv)
     try:
         runs = [load_run(d) for d in args.run_dirs]
     except (FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    for path in plot_runs(runs, args.keys, args.out, separate=args.separate):
+    paths = plot_runs(runs, args.keys, args.out, separate=args.separate, by_label=args.by_label)
+    for path in paths:
         print(path)
     return 0
 
 
-def _draw(
-    ax: Any, key: str, lines: list[tuple[str, list[float], list[float]]], x_label: str
-) -> None:
-    for label, xs, ys in lines:
+def _line(label: str, group: Sequence[Run], key: str) -> Line:
+    """One curve: a single series as it is, several seeds as their mean and band."""
+    members = [series(run, key, seed) for run in group for seed in seeds(run)]
+    members = [m for m in members if m[0]]
+    if len(members) <= 1:
+        xs, ys = members[0] if members else ([], [])
+        return label, xs, ys, None
+    xs, mean, lo, hi = band(members)
+    return f"{label} ({len(members)} seeds, 95% CI)", xs, mean, (lo, hi)
+
+
+def _draw(ax: Any, key: str, lines: list[Line], x_label: str) -> None:
+    for label, xs, ys, limits in lines:
         if xs:
-            ax.plot(xs, ys, label=label, linewidth=1.2)
+            (drawn,) = ax.plot(xs, ys, label=label, linewidth=1.2)
+            if limits is not None:
+                ax.fill_between(xs, *limits, color=drawn.get_color(), alpha=0.25, linewidth=0)
     ax.set_title(_TITLES.get(key, key))
     ax.set_xlabel(x_label)
     ax.set_ylabel(key)
     ax.grid(alpha=0.3)
-    if any(xs for _, xs, _ in lines):
+    if any(xs for _, xs, _, _ in lines):
         ax.legend(fontsize="small")
 
 

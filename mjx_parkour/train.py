@@ -5,8 +5,16 @@ One iteration = a rollout of `unroll_length` steps in every env + one PPO update
 jitted `lax.scan` per host call (`make_train_chunk`). The host loop only logs and checkpoints.
 With several local devices the env axis is sharded over them (the same code runs on one).
 
+``num_seeds=N`` trains N independent runs (seeds ``seed`` ... ``seed + N - 1``) at once: the
+carry's params, optimizer states, env states and keys get a leading seed axis, and the chunk
+vmaps ``train_step`` over it (``seeds_step``); seed k behaves as a run of that seed alone.
+Each chunk writes one metrics row per seed (with ``seed``), TensorBoard events per seed under
+``tb/seed_<S>``, and one console line of the mean and [min, max] over seeds. On several
+devices the seed axis is split over as many as divide it, the env axis over the rest.
+
   python -m mjx_parkour.train config=smoke                  # CPU, minutes
   python -m mjx_parkour.train config=moe_dense env.num_envs=4096 seed=2
+  python -m mjx_parkour.train config=moe_dense num_seeds=4      # seeds 1-4, one program
   python -m mjx_parkour.train resume=runs/moe_dense-20261213-120000 num_iterations=8000
   python -m mjx_parkour.train resume=RUN resume_step=500    # from an earlier checkpoint
 
@@ -23,6 +31,7 @@ import contextlib
 import functools
 import json
 import logging
+import math
 import os
 import shutil
 import signal
@@ -54,6 +63,7 @@ FINITE_KEY = "train/finite"  # 1.0 when the iteration's losses, params and optim
 # Settings a resume cannot change: the saved state was built for them.
 FIXED_ON_RESUME = {
     "seed": "the saved state holds the run's PRNG key",
+    "num_seeds": "the saved state holds one state per seed",
     "env.num_envs": "the saved env state holds one state per env",
     "env.terrain.num_rows": "the saved env state indexes the terrain grid's tiles",
     "env.terrain.num_cols": "the saved env state indexes the terrain grid's tiles",
@@ -135,14 +145,45 @@ def make_networks(cfg: TrainConfig) -> networks_lib.Networks:
     return networks_lib.make_networks(cfg.network, layout, action_size=12)
 
 
-def init_carry(
-    env: parkour_env.ParkourEnv, networks: networks_lib.Networks, cfg: TrainConfig
+# in_axes/out_axes of an N-seed Carry: one params, optimizer state, rate, env state and key per
+# seed; the iteration and the update counter are shared, as every seed is at the same one (and
+# DAgger's lax.cond on the counter stays a branch under vmap, not both branches).
+SEED_AXES = Carry(
+    agent=ppo.AgentState(
+        params=0,
+        actor_opt_state=0,
+        critic_opt_state=0,
+        estimator_opt_state=0,
+        history_opt_state=0,
+        learning_rate=0,
+        num_updates=None,
+    ),
+    env_state=0,
+    key=0,
+    iteration=None,
+)
+
+
+def init_seed(
+    env: parkour_env.ParkourEnv, networks: networks_lib.Networks, cfg: TrainConfig, key: jax.Array
 ) -> Carry:
-    key = jax.random.key(cfg.seed)
+    """One seed's carry at iteration 0, from the key ``jax.random.key(seed)``."""
     key, key_agent, key_env = jax.random.split(key, 3)
     agent = ppo.init_agent(networks, key_agent, cfg.ppo)
     env_state = jax.jit(lambda k: wrappers.reset(env, k, cfg.env.num_envs))(key_env)
     return Carry(agent=agent, env_state=env_state, key=key, iteration=jnp.zeros((), jnp.int32))
+
+
+def init_carry(
+    env: parkour_env.ParkourEnv, networks: networks_lib.Networks, cfg: TrainConfig
+) -> Carry:
+    """The carry at iteration 0: seed ``cfg.seed``'s, or with ``num_seeds > 1`` every seed's of
+    ``cfg.seeds`` along the leading axis of ``SEED_AXES``, each as its own run starts."""
+    if cfg.num_seeds == 1:
+        return init_seed(env, networks, cfg, jax.random.key(cfg.seed))
+    keys = jax.vmap(jax.random.key)(jnp.asarray(cfg.seeds))
+    init = functools.partial(init_seed, env, networks, cfg)
+    return jax.vmap(init, out_axes=SEED_AXES)(keys)
 
 
 def all_finite(tree) -> jax.Array:
@@ -190,22 +231,62 @@ def train_step(
     return new, step_metrics
 
 
-def carry_sharding(carry: Carry, mesh: jax.sharding.Mesh):
-    """Env-state leaves are split over the mesh's 'envs' axis; everything else is replicated."""
+def seeds_step(
+    env: parkour_env.ParkourEnv, networks: networks_lib.Networks, cfg: TrainConfig, carry: Carry
+) -> tuple[Carry, dict[str, jax.Array]]:
+    """``train_step`` of every seed of an N-seed carry (``SEED_AXES``) at once, vmapped; its
+    metrics are [num_seeds] each."""
+    step = functools.partial(train_step, env, networks, cfg)
+    return jax.vmap(step, in_axes=(SEED_AXES,), out_axes=(SEED_AXES, 0))(carry)
+
+
+def mesh_shape(num_seeds: int, num_envs: int, num_devices: int) -> tuple[int, int]:
+    """(devices along the seed axis, devices along the env axis): the seed axis is split over
+    as many devices as divide it, each seed's envs over the rest.
+
+    Raises:
+        ValueError: ``num_envs`` does not divide over the env axis's devices.
+    """
+    seed_devices = math.gcd(num_seeds, num_devices)
+    env_devices = num_devices // seed_devices
+    if num_envs % env_devices:
+        per_seed = f" (num_seeds={num_seeds} takes {seed_devices})" if num_seeds > 1 else ""
+        raise ValueError(
+            f"env.num_envs ({num_envs}) must divide over {env_devices} devices{per_seed}: "
+            f"give a multiple of {env_devices}"
+            + (f", or num_seeds a multiple of {num_devices}" if num_seeds > 1 else "")
+        )
+    return seed_devices, env_devices
+
+
+def carry_sharding(carry: Carry, mesh: jax.sharding.Mesh, num_seeds: int = 1):
+    """Env-state leaves are split over the mesh's 'envs' axis (and with ``num_seeds > 1`` the
+    seed axis of every per-seed leaf over 'seeds'); the rest is replicated."""
     replicated = NamedSharding(mesh, PartitionSpec())
-    envs = NamedSharding(mesh, PartitionSpec("envs"))
+    if num_seeds == 1:
+        envs = NamedSharding(mesh, PartitionSpec("envs"))
+        return Carry(
+            agent=jax.tree.map(lambda _: replicated, carry.agent),
+            env_state=jax.tree.map(lambda _: envs, carry.env_state),
+            key=replicated,
+            iteration=replicated,
+        )
+    seeds = NamedSharding(mesh, PartitionSpec("seeds"))
+    envs = NamedSharding(mesh, PartitionSpec("seeds", "envs"))
+    agent = jax.tree.map(lambda _: seeds, carry.agent).replace(num_updates=replicated)
     return Carry(
-        agent=jax.tree.map(lambda _: replicated, carry.agent),
+        agent=agent,
         env_state=jax.tree.map(lambda _: envs, carry.env_state),
-        key=replicated,
+        key=seeds,
         iteration=replicated,
     )
 
 
 def make_train_chunk(env, networks, cfg: TrainConfig, sharding=None, length: int | None = None):
-    """jit of a lax.scan of `length` (default `iterations_per_chunk`) train steps; the carry is
-    donated."""
-    step = functools.partial(train_step, env, networks, cfg)
+    """jit of a lax.scan of `length` (default `iterations_per_chunk`) train steps (``seeds_step``
+    with ``num_seeds > 1``: metrics [length, num_seeds]); the carry is donated."""
+    one_step = train_step if cfg.num_seeds == 1 else seeds_step
+    step = functools.partial(one_step, env, networks, cfg)
     length = cfg.iterations_per_chunk if length is None else length
 
     def chunk(carry: Carry):
@@ -233,14 +314,45 @@ def summarize(chunk_metrics: dict[str, jax.Array]) -> dict[str, float]:
     return out
 
 
-def divergence(chunk_metrics: dict, first_iteration: int) -> str | None:
+def seed_summaries(chunk_metrics: dict[str, jax.Array], seeds: tuple[int, ...]) -> list[dict]:
+    """:func:`summarize` of each seed of an N-seed chunk (metrics [length, num_seeds]), in the
+    order of ``seeds``, each row with its ``metrics.SEED_KEY``."""
+    m = {k: np.asarray(v) for k, v in jax.device_get(chunk_metrics).items()}
+    return [
+        {metrics.SEED_KEY: seed, **summarize({k: v[:, i] for k, v in m.items()})}
+        for i, seed in enumerate(seeds)
+    ]
+
+
+def divergence(
+    chunk_metrics: dict, first_iteration: int, seeds: tuple[int, ...] | None = None
+) -> str | None:
     """None if every iteration of the chunk was finite, else which one was not and how.
 
     Args:
-        chunk_metrics: a chunk's metrics, [length] each, with ``FINITE_KEY``.
+        chunk_metrics: a chunk's metrics, [length] each (with ``seeds``: [length, num_seeds]),
+            with ``FINITE_KEY``.
         first_iteration: the iteration number of the chunk's first step.
+        seeds: an N-seed chunk's seeds; the message names the seed that diverged first.
     """
     m = {k: np.asarray(v) for k, v in jax.device_get(chunk_metrics).items()}
+    if seeds is None:
+        found = _first_not_finite(m)
+        return None if found is None else _diverged_at(first_iteration + found[0], found[1])
+    per_seed = [
+        (_first_not_finite({k: v[:, j] for k, v in m.items()}), s) for j, s in enumerate(seeds)
+    ]
+    bad = sorted((found[0], s, found[1]) for found, s in per_seed if found is not None)
+    if not bad:
+        return None
+    i, seed, what = bad[0]
+    others = [s for _, s, _ in bad[1:]]
+    also = f"; seeds {', '.join(map(str, others))} diverged too" if others else ""
+    return _diverged_at(first_iteration + i, what, f" in seed {seed}") + also
+
+
+def _first_not_finite(m: dict[str, np.ndarray]) -> tuple[int, str] | None:
+    """(chunk index, what) of a seed's first non-finite iteration; metrics [length] each."""
     bad = np.flatnonzero(m[FINITE_KEY] < 1)
     if not bad.size:
         return None
@@ -253,14 +365,22 @@ def divergence(chunk_metrics: dict, first_iteration: int) -> str | None:
         if named
         else "the params or optimizer state are not finite (the losses were)"
     )
-    return f"training diverged at iteration {first_iteration + i}: {what}"
+    return i, what
 
 
-def _mesh() -> jax.sharding.Mesh | None:
+def _diverged_at(iteration: int, what: str, where: str = "") -> str:
+    return f"training diverged at iteration {iteration}{where}: {what}"
+
+
+def _mesh(cfg: TrainConfig) -> jax.sharding.Mesh | None:
     n = jax.device_count()
+    if n == 1:
+        return None
     # Auto axes: XLA propagates the env-axis sharding through the vmapped env and the update.
-    auto = (jax.sharding.AxisType.Auto,)
-    return None if n == 1 else jax.make_mesh((n,), ("envs",), axis_types=auto)
+    if cfg.num_seeds == 1:
+        return jax.make_mesh((n,), ("envs",), axis_types=(jax.sharding.AxisType.Auto,))
+    shape = mesh_shape(cfg.num_seeds, cfg.env.num_envs, n)
+    return jax.make_mesh(shape, ("seeds", "envs"), axis_types=(jax.sharding.AxisType.Auto,) * 2)
 
 
 def _flat(d: dict, prefix: str = "") -> dict:
@@ -356,7 +476,7 @@ def prepare_run(
     size = (
         checkpoint.directory_bytes(run_dir / checkpoint.CHECKPOINT_DIR / str(step))
         if step is not None
-        else cfg.env.num_envs * _BYTES_PER_ENV + _AGENT_BYTES
+        else cfg.num_seeds * (cfg.env.num_envs * _BYTES_PER_ENV + _AGENT_BYTES)
     )
     check_run_dir(run_dir, 2 * size)
     return step
@@ -411,7 +531,7 @@ def _restore(cfg: TrainConfig, run_dir: Path, carry: Carry, step: int, resume_st
         listed = ", ".join(f"{k} {old} -> {new}" for k, (old, new) in changes.items())
         raise ValueError(f"{e}. Settings changed since that checkpoint: {listed}") from e
     if cfg.ppo.schedule == "fixed":  # the rate is state; a resume may set another one
-        lr = jnp.asarray(cfg.ppo.learning_rate, jnp.float32)
+        lr = jnp.full_like(carry.agent.learning_rate, cfg.ppo.learning_rate, jnp.float32)
         carry = carry.replace(agent=carry.agent.replace(learning_rate=lr))
     return carry
 
@@ -462,8 +582,8 @@ def train(
     """
     run_dir = Path(run_dir)
     step = prepare_run(cfg, run_dir, resume, resume_step)
-    mesh = _mesh()
-    if mesh is not None and cfg.env.num_envs % mesh.size:
+    mesh = _mesh(cfg)
+    if mesh is not None and cfg.num_seeds == 1 and cfg.env.num_envs % mesh.size:
         raise ValueError(f"env.num_envs ({cfg.env.num_envs}) must divide over {mesh.size} devices")
     env = parkour_env.ParkourEnv(cfg.env)
     networks = make_networks(cfg)
@@ -473,7 +593,7 @@ def train(
         log.info("resumed %s at iteration %d", run_dir, int(carry.iteration))
     start = int(carry.iteration)
     env_steps = _resume_records(run_dir, start, cfg.batch_size) if resume else 0
-    sharding = None if mesh is None else carry_sharding(carry, mesh)
+    sharding = None if mesh is None else carry_sharding(carry, mesh, cfg.num_seeds)
     # Commit every leaf to its device(s): a restored carry is committed and a fresh one is not,
     # and jit would compile once more when the chunk's (committed) output comes back.
     carry = jax.device_put(carry, jax.devices()[0] if sharding is None else sharding)
@@ -482,7 +602,8 @@ def train(
     )
     sinks = sinks or metrics.MultiSink(
         metrics.ConsoleSink(
-            total_env_steps=env_steps + (cfg.num_iterations - start) * cfg.batch_size
+            total_env_steps=env_steps + (cfg.num_iterations - start) * cfg.batch_size,
+            num_seeds=cfg.num_seeds,
         ),
         metrics.JsonlSink(run_dir / METRICS_FILE),
         metrics.TensorBoardSink(run_dir / "tb", purge_step=start + 1 if resume else None),
@@ -509,12 +630,14 @@ def run_loop(
 
     A chunk ends on a multiple of ``iterations_per_chunk`` (the first one is shorter after a
     resume from another multiple), so the checkpoint schedule is kept and the run ends exactly at
-    ``num_iterations``. Each chunk's metrics row is written before its checkpoint.
+    ``num_iterations``. Each chunk's metrics row (one per seed) is written before its
+    checkpoint.
 
     Args:
         chunk_for: length -> a jitted chunk of that many iterations (carry -> carry, metrics).
-        env_steps: env steps done by ``carry.iteration``.
+        env_steps: env steps done by ``carry.iteration`` (by each seed).
     """
+    seeds = cfg.seeds if cfg.num_seeds > 1 else None
     config_dict = configlib.to_dict(cfg)
     iteration = logged = saved = int(carry.iteration)
     with _sigint_handling() as interrupts:
@@ -523,17 +646,22 @@ def run_loop(
                 length = cfg.iterations_per_chunk - iteration % cfg.iterations_per_chunk
                 t0 = time.perf_counter()
                 carry, chunk_metrics = chunk_for(length)(carry)
-                summary = summarize(chunk_metrics)
+                rows = (
+                    [summarize(chunk_metrics)]
+                    if seeds is None
+                    else seed_summaries(chunk_metrics, seeds)
+                )
                 seconds = time.perf_counter() - t0
                 with interrupts.critical():
                     first, iteration = iteration + 1, int(carry.iteration)
                     env_steps += length * cfg.batch_size
-                    summary[metrics.ITERATION_KEY] = iteration
-                    summary["perf/env_steps_per_s"] = length * cfg.batch_size / seconds
-                    summary["perf/chunk_s"] = seconds
-                    sinks.write(env_steps, summary)
+                    for summary in rows:  # each seed's env steps, and its share of the time
+                        summary[metrics.ITERATION_KEY] = iteration
+                        summary["perf/env_steps_per_s"] = length * cfg.batch_size / seconds
+                        summary["perf/chunk_s"] = seconds
+                        sinks.write(env_steps, summary)
                     logged = iteration
-                    problem = divergence(chunk_metrics, first)
+                    problem = divergence(chunk_metrics, first, seeds)
                     if problem is not None:
                         raise TrainingDiverged(_diverged_message(problem, ckpt, saved))
                     if iteration % cfg.checkpoint_every == 0 or iteration >= cfg.num_iterations:
