@@ -347,7 +347,7 @@ def divergence(
         return None
     i, seed, what = bad[0]
     others = [s for _, s, _ in bad[1:]]
-    also = f"; seeds {', '.join(map(str, others))} diverged too" if others else ""
+    also = f"; seed {', '.join(map(str, others))} diverged too" if others else ""
     return _diverged_at(first_iteration + i, what, f" in seed {seed}") + also
 
 
@@ -655,7 +655,7 @@ def run_loop(
                 with interrupts.critical():
                     first, iteration = iteration + 1, int(carry.iteration)
                     env_steps += length * cfg.batch_size
-                    for summary in rows:  # each seed's env steps, and its share of the time
+                    for summary in rows:  # per seed: its env steps, and its steps/s
                         summary[metrics.ITERATION_KEY] = iteration
                         summary["perf/env_steps_per_s"] = length * cfg.batch_size / seconds
                         summary["perf/chunk_s"] = seconds
