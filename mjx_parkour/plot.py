@@ -139,7 +139,7 @@ def plot_runs(
     else:
         labels = _unique_labels([run.label for run in runs])
         groups = {label: [run] for run, label in zip(runs, labels, strict=True)}
-    data = {key: [_line(label, group, key) for label, group in groups.items()] for key in keys}
+    data = {key: [curve(label, group, key) for label, group in groups.items()] for key in keys}
     has_iteration = any(X_KEY in record for run in runs for record in run.records)
     x_label = X_KEY if has_iteration else X_FALLBACK_KEY
     for key, lines in data.items():
@@ -189,8 +189,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def _line(label: str, group: Sequence[Run], key: str) -> Line:
-    """One curve: a single series as it is, several seeds as their mean and band."""
+def curve(label: str, group: Sequence[Run], key: str) -> Line:
+    """``(legend label, x, y, (low, high) or None)`` of ``key`` for a group of runs: one series
+    as it is, several seeds (of one run or, pooled, of several) as their mean and band."""
     members = [series(run, key, seed) for run in group for seed in seeds(run)]
     members = [m for m in members if m[0]]
     if len(members) <= 1:

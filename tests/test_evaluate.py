@@ -17,7 +17,7 @@ import pytest
 from agents import ppo
 from configs import smoke
 from envs import terrain, wrappers
-from mjx_parkour import checkpoint, evaluate, export, train
+from mjx_parkour import checkpoint, eval_report, evaluate, export, metrics, train
 
 NUM_ROBOTS = 2
 TIME_LIMIT_S = 1.0  # 50 control steps
@@ -364,3 +364,112 @@ def test_checkpoint_restore_cli_and_bad_checkpoints(smoke_eval, tmp_path, capsys
     err = capsys.readouterr().err
     assert "checkpoint step 5 is incomplete or damaged" in err and "complete steps: 0" in err
     assert "Traceback" not in err and "Exception ignored" not in err
+
+
+def _save_two_seed_run(run_dir: Path, step: int = 3, wild: float = 1.0) -> tuple[object, dict]:
+    """A two-seed training checkpoint (agents of seeds 1 and 2, no env state), like train's;
+    ``wild`` scales seed 2's actor weights (30: its robots fall within a second)."""
+    cfg = dataclasses.replace(smoke.get_config(), num_seeds=2)
+    networks = train.make_networks(cfg)
+    keys = jax.random.split(jax.random.key(9), 2)
+    init = lambda k: ppo.init_agent(networks, k, cfg.ppo)  # noqa: E731
+    agent = jax.vmap(init, out_axes=train.SEED_AXES.agent)(keys)
+    actor = jax.tree.map(lambda x: x.at[1].multiply(wild), agent.params["actor"])
+    agent = agent.replace(params={**agent.params, "actor": actor})
+    carry = train.Carry(agent=agent, env_state=None, key=None, iteration=jnp.int32(step))
+    checkpoint.save(run_dir, step, carry, cfg)
+    return cfg, agent.params
+
+
+def _assert_same(a, b) -> None:
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_export_of_a_two_seed_run_writes_one_seed_or_all(tmp_path, capsys):
+    run = tmp_path / "run"
+    cfg, params = _save_two_seed_run(run)
+    assert evaluate.load_config(run) == (cfg, 3)
+    # What render and distill's teacher= read: one agent, which a two-seed run must be told.
+    with pytest.raises(ValueError, match=r"holds the agents of 2 seeds \(1, 2\); pick one: "):
+        evaluate.restore_params(run, cfg, 3)
+    _assert_same(evaluate.restore_params(run, cfg, 3, seed=2), jax.tree.map(lambda x: x[1], params))
+
+    assert export.main([f"checkpoint={run}", f"out={tmp_path / 's2'}", "seed=2"]) == 0
+    one, step = evaluate.load_config(tmp_path / "s2")
+    assert (one, step) == (dataclasses.replace(cfg, seed=2, num_seeds=1), 3)
+    _assert_same(
+        evaluate.restore_params(tmp_path / "s2", one, step), jax.tree.map(lambda x: x[1], params)
+    )
+    assert export.main([f"checkpoint={run}", f"out={tmp_path / 'all'}"]) == 0
+    assert evaluate.load_config(tmp_path / "all") == (cfg, 3)
+    _assert_same(evaluate.restore_seed_params(tmp_path / "all", cfg, 3), params)
+    for seed, message in [
+        ("5", f"seed 5 is not a seed of {run}; its seeds: 1, 2"),
+        ("x", "seed must be one of the run's seeds (an int) or all, got 'x'"),
+    ]:
+        capsys.readouterr()
+        assert export.main([f"checkpoint={run}", f"out={tmp_path / 'x'}", f"seed={seed}"]) == 2
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+    with pytest.raises(ValueError, match="seed 1 is not a seed of .*; its seeds: 2$"):
+        evaluate.restore_params(tmp_path / "s2", one, step, seed=1)
+
+
+def test_an_n_seed_row_has_each_seed_the_seed_mean_and_the_pooled_wilson_interval():
+    lanes = types.SimpleNamespace(
+        start_xy=jnp.zeros((4, 2)), goal_xy=jnp.tile(jnp.array([12.0, 0.0]), (4, 1))
+    )
+    course = types.SimpleNamespace(lanes=lanes, tiles=types.SimpleNamespace(field_extent_m=(3, 11)))
+
+    def outcome(successes):
+        success = jnp.arange(4) < successes
+        return evaluate.Outcome(
+            success=success,
+            time_to_goal_s=jnp.where(success, 20.0, jnp.inf),
+            falls=jnp.zeros(4, jnp.int32),
+            exits=jnp.zeros(4, jnp.int32),
+            progress_m=jnp.where(success, 12.0, 6.0),
+        )
+
+    row = eval_report.summarize_seeds([outcome(k) for k in (1, 2, 4)], course, (1, 2, 3))
+    assert [(s["seed"], s["successes"]) for s in row["per_seed"]] == [(1, 1), (2, 2), (3, 4)]
+    assert row["per_seed"][0]["ci95"] == list(evaluate.wilson_interval(1, 4))
+    assert (row["num_robots"], row["successes"], row["robots_per_seed"]) == (12, 7, 4)
+    assert row["ci95"] == list(evaluate.wilson_interval(7, 12))  # pooled over every robot
+    mean, lo, hi = metrics.seed_interval([0.25, 0.5, 1.0])
+    assert row["seed_mean_success_rate"] == pytest.approx(mean) == pytest.approx(7 / 12)
+    assert row["seed_ci95"] == [max(lo, 0.0), min(hi, 1.0)] and row["seed_ci95"][1] == 1.0
+    assert "Student t over the per-seed success rates" in row["seed_ci_method"]
+    table = evaluate.format_table(
+        {"benchmark": "rocky_field", "protocol": "report", "checkpoint": "run", "step": 3, **row}
+    )
+    assert "(3 seeds x 4 robots, pooled)" in table
+    assert (
+        "over 3 seeds: mean 58.3% [" in table and "per seed: 1: 25.0%, 2: 50.0%, 3: 100.0%" in table
+    )
+
+
+@pytest.mark.slow
+def test_a_two_seed_run_evaluates_each_seed_with_one_compiled_rollout(smoke_eval, tmp_path):
+    run = tmp_path / "run"
+    cfg, params = _save_two_seed_run(run, wild=30.0)
+    hits = evaluate.make_evaluator.cache_info().hits
+    row = evaluate.run_benchmark(run, num_robots=NUM_ROBOTS, time_limit_s=TIME_LIMIT_S, seed=4)
+    assert evaluate.make_evaluator.cache_info().hits == hits + 1  # the fixture's evaluator
+    assert [s["seed"] for s in row["per_seed"]] == [1, 2] and row["num_seeds"] == 2
+    assert row["num_robots"] == 2 * NUM_ROBOTS and row["robots_per_seed"] == NUM_ROBOTS
+    for k, entry in enumerate(row["per_seed"]):  # each seed's own policy, same robots and key
+        alone = evaluate.evaluate(
+            jax.tree.map(lambda x, k=k: x[k], params),
+            smoke_eval.cfg,
+            jax.random.key(4),
+            NUM_ROBOTS,
+            TIME_LIMIT_S,
+        )
+        want = evaluate.summarize(alone, smoke_eval.evaluator.course)
+        for name in ("successes", "falls_per_robot", "mean_progress_m"):
+            assert entry[name] == pytest.approx(want[name], rel=1e-6), name
+    falls = [s["falls_per_robot"] for s in row["per_seed"]]
+    assert falls[0] == 0 and falls[1] > 0  # two policies, not one evaluated twice
+    assert row["falls_per_robot"] == pytest.approx(sum(falls) / 2)  # pooled

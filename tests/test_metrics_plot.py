@@ -226,3 +226,68 @@ del coroutine  # closed while suspended: its error is "Exception ignored in: <co
     logged = (tmp_path / "train.log").read_text()
     for text in ("orbax-style warning", "asyncio-style error", "our progress line", "closed"):
         assert text in logged
+
+
+def test_seed_rows_make_one_console_line_and_a_tensorboard_run_per_seed(tmp_path: Path):
+    stream = io.StringIO()
+    console = metrics.ConsoleSink(total_env_steps=8_000, stream=stream, num_seeds=2)
+    tb = metrics.TensorBoardSink(tmp_path / "tb")
+    for it in (1, 2):
+        for seed, scale in ((3, 1.0), (4, 2.0)):
+            row = {"iteration": it, "seed": seed, metrics.TERRAIN_LEVEL_KEY: scale * it}
+            console.write(2_000 * it, row)
+            tb.write(2_000 * it, row)
+    tb.close()
+    first, second = stream.getvalue().splitlines()
+    assert first.startswith("it 1 | 2 seeds | steps 2.00k | ")
+    assert "terrain 1.50 [1.00, 2.00]" in first and "terrain 3.00 [2.00, 4.00]" in second
+    for seed in (3, 4):
+        shown = _tensorboard_scalars(tmp_path / "tb" / f"seed_{seed}")
+        assert "seed" not in {tag for tag, _ in shown}
+        assert [s for tag, s in shown if tag == metrics.TERRAIN_LEVEL_KEY] == [1, 2]
+
+
+def test_seed_interval_is_the_student_t_interval_of_the_mean():
+    values = [0.2, 0.4, 0.3, 0.5]
+    mean, lo, hi = metrics.seed_interval(values)
+    t_975_3 = 3.182446305284263  # Student t, 3 degrees of freedom, 97.5th percentile
+    half = t_975_3 * np.std(values, ddof=1) / 2
+    assert mean == pytest.approx(0.35)
+    assert (lo, hi) == pytest.approx((0.35 - half, 0.35 + half))
+    with pytest.raises(ValueError, match="at least 2 values, got 1"):
+        metrics.seed_interval([0.5])
+
+
+def _fake_seed_run(run_dir: Path, name: str, scales: dict, iterations: int = 4) -> None:
+    """An N-seed run's metrics: one row per seed and iteration, level = scale * iteration."""
+    sink = metrics.JsonlSink(run_dir / plot.METRICS_FILE)
+    for it in range(1, iterations + 1):
+        for seed, scale in scales.items():
+            sink.write(
+                it * 100, {"iteration": it, "seed": seed, metrics.TERRAIN_LEVEL_KEY: scale * it}
+            )
+    sink.close()
+    (run_dir / plot.CONFIG_FILE).write_text(json.dumps({"name": name}))
+
+
+def test_plot_draws_the_mean_and_band_over_seeds(tmp_path: Path):
+    _fake_seed_run(tmp_path / "seeds", "moe_dense", {1: 1.0, 2: 2.0, 3: 3.0})
+    run = plot.load_run(tmp_path / "seeds")
+    assert plot.seeds(run) == [1, 2, 3]
+    label, xs, ys, (lo, hi) = plot.curve(run.label, [run], metrics.TERRAIN_LEVEL_KEY)
+    assert label == "moe_dense (3 seeds, 95% CI)" and xs == [1.0, 2.0, 3.0, 4.0]
+    assert ys == pytest.approx([2.0 * x for x in xs])  # the mean of 1x, 2x and 3x
+    want = [metrics.seed_interval([x, 2 * x, 3 * x]) for x in xs]
+    assert lo == pytest.approx([w[1] for w in want]) and hi == pytest.approx([w[2] for w in want])
+
+    # Two one-seed runs of one config, pooled by label: the band where both have logged.
+    _fake_run(tmp_path / "a", name="mlp", scale=1.0, iterations=5)
+    _fake_run(tmp_path / "b", name="mlp", scale=3.0, iterations=3)
+    runs = [plot.load_run(tmp_path / d) for d in ("a", "b")]
+    label, xs, ys, limits = plot.curve("mlp", runs, metrics.TERRAIN_LEVEL_KEY)
+    assert label == "mlp (2 seeds, 95% CI)" and xs == [0.0, 1.0, 2.0] and ys == [0.0, 2.0, 4.0]
+    assert plot.curve("mlp", runs[:1], metrics.TERRAIN_LEVEL_KEY)[3] is None  # one: a line
+    out = tmp_path / "bands.png"
+    dirs = [str(tmp_path / d) for d in ("seeds", "a", "b")]
+    assert plot.main([*dirs, "--by-label", "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
