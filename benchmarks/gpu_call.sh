@@ -41,6 +41,20 @@
 #          the checkpoint at RESUME_N in a new process; $RESUME_CONFIG, default smoke) without
 #          XLA flags, then with --xla_gpu_deterministic_ops=true, RESUME_S each, into
 #          resume_check.jsonl (its rows: benchmarks/results/resume_check.jsonl). Alone: PHASES=resume.
+#   seeds: num_seeds=N throughput (seeds_throughput.py): env steps/s over all seeds of each layout
+#          SEEDSxENVS of $SEEDS_LAYOUTS (default "1x8192 4x2048 16x2048") for $SEEDS_CONFIGS
+#          (default baseline_modified moe_dense), layout by layout, each in a process of its own
+#          with its peak and compiled memory (the README's seeds x envs on one card; a layout that
+#          does not fit is a row with oom), 4x2048's ratio to 1x8192 in its row; into
+#          seeds_throughput.jsonl. SEEDS_S (default 560) in all, SEEDS_LAYOUT_S (240) a layout;
+#          SEEDS_MEM (default 0.95) is its XLA_PYTHON_CLIENT_MEM_FRACTION. Alone: PHASES=seeds.
+#   seeds_learn: the learning check of num_seeds=$SEEDS_N (default 4) x 2048 envs of
+#          $SEEDS_RUNS (default baseline_modified moe_dense) side by side for SEEDS_TRAIN_S
+#          seconds (default 480; SIGINT, checkpoint every 20 iterations; a run whose
+#          /tmp/seed_runs/<config> exists resumes instead), then learning_summary.py (each seed,
+#          the mean and band, terrain level's spread across seeds at matched iterations) into
+#          seeds_learning.jsonl, the metrics as seeds_<config>_metrics.jsonl and the curves with
+#          their bands (mjx_parkour.plot) as seeds_learning.png. Alone: PHASES=seeds_learn.
 # Before the call, here: git rev-parse --short HEAD > .device_commit, and carry [".whl",
 # ".device_commit"] (the copy there has no .git; see benchmarks/common.py commit()). .whl holds
 # ../shared/tools/device-wheels.sh --peers plus decorator (tfp-nightly imports it and the device
@@ -151,5 +165,28 @@ if has resume; then
         --iterations ${RESUME_N:-4} --out $OUT/resume_check.jsonl 2>&1 | quiet >> /tmp/resume.log
   done
 fi
-for f in /tmp/env.log /tmp/tt.log /tmp/prof.log /tmp/prof_ab.log /tmp/train_*.log /tmp/export_*.log /tmp/eval_*.log /tmp/profile_*.log /tmp/depth.log /tmp/distill_*.log /tmp/resume.log; do [ -f "$f" ] || continue; echo "== $f"; quiet < $f | tail -n 25; done > $OUT/logs.txt
-tail -n 3 /tmp/train_*.log 2>/dev/null; cut -c1-400 $OUT/*.jsonl | grep -v '"iteration"' | head -30
+if has seeds; then
+  export XLA_PYTHON_CLIENT_MEM_FRACTION=${SEEDS_MEM:-0.95}
+  timeout ${SEEDS_S:-560} python3 benchmarks/seeds_throughput.py --configs ${SEEDS_CONFIGS:-baseline_modified moe_dense} \
+      --layouts ${SEEDS_LAYOUTS:-1x8192 4x2048 16x2048} --iterations 2 --timeout-s ${SEEDS_LAYOUT_S:-240} \
+      --out $OUT/seeds_throughput.jsonl 2>&1 | quiet > /tmp/seeds.log
+fi
+if has seeds_learn; then
+  export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45
+  seed_runs=${SEEDS_RUNS:-baseline_modified moe_dense}
+  for c in $seed_runs; do
+    start="config=$c run_dir=/tmp/seed_runs/$c num_seeds=${SEEDS_N:-4} env.num_envs=2048"
+    [ -d /tmp/seed_runs/$c/checkpoints ] && start="resume=/tmp/seed_runs/$c"  # a later call continues
+    timeout -s INT ${SEEDS_TRAIN_S:-480} python3 -m mjx_parkour.train $start checkpoint_every=20 \
+        num_iterations=100000 > /tmp/seeds_train_$c.log 2>&1 &
+  done
+  wait
+  for c in $seed_runs; do cp /tmp/seed_runs/$c/metrics.jsonl $OUT/seeds_${c}_metrics.jsonl; done
+  python3 benchmarks/learning_summary.py $(for c in $seed_runs; do echo /tmp/seed_runs/$c; done) \
+      --note "SEEDS_TRAIN_S=${SEEDS_TRAIN_S:-480}, num_seeds=${SEEDS_N:-4} x 2048 envs, the runs side by side on one GPU" \
+      --out $OUT/seeds_learning.jsonl > /dev/null 2>> /tmp/seeds_summary.log
+  python3 -m mjx_parkour.plot $(for c in $seed_runs; do echo /tmp/seed_runs/$c; done) --out $OUT/seeds_learning.png \
+      >> /tmp/seeds_summary.log 2>&1
+fi
+for f in /tmp/env.log /tmp/tt.log /tmp/prof.log /tmp/prof_ab.log /tmp/train_*.log /tmp/export_*.log /tmp/eval_*.log /tmp/profile_*.log /tmp/depth.log /tmp/distill_*.log /tmp/resume.log /tmp/seeds.log /tmp/seeds_train_*.log /tmp/seeds_summary.log; do [ -f "$f" ] || continue; echo "== $f"; quiet < $f | tail -n 25; done > $OUT/logs.txt
+tail -n 3 /tmp/train_*.log /tmp/seeds_train_*.log 2>/dev/null; cut -c1-400 $OUT/*.jsonl | grep -v '"iteration"' | head -30

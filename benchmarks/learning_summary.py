@@ -3,7 +3,10 @@
 Reads each run directory's config.json and metrics.jsonl (written by `python -m mjx_parkour.train`)
 and prints, with the usual provenance, the config, env count, iterations and wall time reached,
 the mean terrain level at the first and last logged chunk and its minimum in between, and the
-curve of terrain level, episode reward and episode length at every logged chunk.
+curve of terrain level, episode reward and episode length at every logged chunk. A run of
+num_seeds > 1 gives one "learning_check_seeds" row: each seed's figures, and at the iterations
+every seed logged the mean with its 95% Student-t band (as `mjx_parkour.plot` draws it) and the
+spread of terrain level across seeds (min, max, standard deviation).
 
   python benchmarks/learning_summary.py RUN_DIR [RUN_DIR ...] [--device "cpu: 2 cores"] \
       --out benchmarks/results/learning.jsonl
@@ -17,6 +20,8 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
 
 from benchmarks import common  # noqa: E402
 from mjx_parkour import metrics  # noqa: E402
@@ -33,9 +38,8 @@ def summarize(run_dir: Path, device: str | None = None, note: str | None = None)
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     if not rows:
         raise ValueError(f"{run_dir}/metrics.jsonl has no rows")
-    level = [r[metrics.TERRAIN_LEVEL_KEY] for r in rows]
-    row = common.row(
-        "learning_check",
+    seeds = list(dict.fromkeys(r[metrics.SEED_KEY] for r in rows if metrics.SEED_KEY in r))
+    run = dict(
         run_dir=str(run_dir),
         config=cfg["name"],
         actor=cfg["network"]["actor"],
@@ -44,6 +48,23 @@ def summarize(run_dir: Path, device: str | None = None, note: str | None = None)
         iterations=rows[-1][metrics.ITERATION_KEY],
         env_steps=rows[-1]["step"],
         train_wall_s=round(rows[-1]["wall_time"] - rows[0]["wall_time"] + rows[0]["perf/chunk_s"]),
+        robot={k: cfg["env"]["robot"][k] for k in ("trunk_shape", "leg_collisions")},
+    )
+    if seeds:
+        row = common.row("learning_check_seeds", **run, **_seed_fields(rows, seeds))
+    else:
+        row = common.row("learning_check", **run, **_curve_fields(rows))
+    if device:  # the training ran elsewhere than this summary (e.g. a CPU run summarised later)
+        row["device"] = device
+    if note:
+        row["note"] = note
+    return row
+
+
+def _curve_fields(rows: list[dict]) -> dict:
+    """One seed's figures and its curve at every logged chunk."""
+    level = [r[metrics.TERRAIN_LEVEL_KEY] for r in rows]
+    return dict(
         terrain_level_first=round(level[0], 3),
         terrain_level_min=round(min(level), 3),
         terrain_level_last=round(level[-1], 3),
@@ -56,18 +77,50 @@ def summarize(run_dir: Path, device: str | None = None, note: str | None = None)
             )
             for k in (1, 2, 3, 4, 5)
         },
-        robot={k: cfg["env"]["robot"][k] for k in ("trunk_shape", "leg_collisions")},
         episode_reward_last=round(rows[-1][metrics.REWARD_KEY], 3),
         curve={
             "iteration": [r[metrics.ITERATION_KEY] for r in rows],
             **{name: [round(r[key], 4) for r in rows] for name, key in CURVE_KEYS.items()},
         },
     )
-    if device:  # the training ran elsewhere than this summary (e.g. a CPU run summarised later)
-        row["device"] = device
-    if note:
-        row["note"] = note
-    return row
+
+
+def _seed_fields(rows: list[dict], seeds: list[int]) -> dict:
+    """Each seed's figures; the mean, band and terrain-level spread at matched iterations."""
+    by_seed = {s: [r for r in rows if r.get(metrics.SEED_KEY) == s] for s in seeds}
+    at = {s: {r[metrics.ITERATION_KEY]: r for r in rs} for s, rs in by_seed.items()}
+    matched = sorted(set.intersection(*(set(a) for a in at.values())))
+    curve: dict = {"iteration": matched}
+    for name, key in CURVE_KEYS.items():
+        stats = [metrics.seed_interval([at[s][i].get(key, np.nan) for s in seeds]) for i in matched]
+        curve[name] = {
+            part: [round(x[j], 4) for x in stats] for j, part in enumerate(("mean", "low", "high"))
+        }
+    levels = np.array([[at[s][i][metrics.TERRAIN_LEVEL_KEY] for s in seeds] for i in matched])
+    per_seed = {}
+    for s, rs in by_seed.items():
+        fields = _curve_fields(rs)
+        fields.pop("curve")
+        per_seed[str(s)] = fields
+    return dict(
+        num_seeds=len(seeds),
+        seeds=seeds,
+        per_seed=per_seed,
+        # Across seeds at each matched iteration: how far apart the curricula are.
+        terrain_level_spread={
+            "iteration": matched,
+            "min": np.round(levels.min(1), 4).tolist(),
+            "max": np.round(levels.max(1), 4).tolist(),
+            "std": np.round(levels.std(1, ddof=1), 4).tolist(),
+        },
+        terrain_level_last_matched={
+            "iteration": matched[-1],
+            "mean": round(curve["terrain_level"]["mean"][-1], 4),
+            "ci95": [curve["terrain_level"]["low"][-1], curve["terrain_level"]["high"][-1]],
+            "by_seed": np.round(levels[-1], 4).tolist(),
+        },
+        curve=curve,
+    )
 
 
 def main() -> None:
