@@ -247,76 +247,42 @@ class ParkourEnv:
         steps count on the goal held before this step), but the reward and observation of a step
         already use the advanced goal, where the original shows the previous one for one more step.
         """
-        cfg = self.cfg
         key, key_push, key_cmd = jax.random.split(state.key, 3)
-        dr = self.effective_dr(state)
-        clipped = jnp.clip(action, -cfg.clip_actions, cfg.clip_actions)
-        delayed = jnp.clip(state.last_action, -cfg.clip_actions, cfg.clip_actions)
-        delay_on = (state.delay_on > 0) & cfg.dr.action_delay
-        applied = jnp.where(delay_on, delayed, clipped)
-        target = self.default_pose + cfg.action_scale * applied
+        applied, target = self._control(state, action)
         model = self.model_for(state)
-        kp, kd = cfg.kp * dr["kp_factor"], cfg.kd * dr["kd_factor"]
-        data, taus = self.physics(model, state.data, target, kp, kd)
-        finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
-        data = jax.tree.map(lambda new, old: jnp.where(finite, new, old), data, state.data)
-        step_count = state.step_count + 1
-
-        push_steps = int(round(cfg.dr.push_interval_s / cfg.ctrl_dt))
-        push = (state.dr_on > 0) & (step_count % push_steps == 0)
-        push_vel = jax.random.uniform(key_push, (2,), minval=-1, maxval=1) * cfg.dr.push_vel_m_s
-        data = data.replace(qvel=data.qvel.at[:2].set(jnp.where(push, push_vel, data.qvel[:2])))
-
-        resample = step_count % int(round(cfg.resample_command_s / cfg.ctrl_dt)) == 0
-        new_cmd = jax.random.uniform(
-            key_cmd, (), minval=cfg.v_cmd_range[0], maxval=cfg.v_cmd_range[1]
-        )
-        v_cmd = jnp.where(resample, new_cmd, state.v_cmd)
-
-        base_xy = data.qpos[:2]
-        goal = self._goals_local(state)[jnp.minimum(state.goal_idx, self.num_goals - 1)]
-        advance = state.goal_timer > cfg.reach_goal_steps
-        goal_idx = state.goal_idx + advance.astype(jnp.int32)
-        near = jnp.linalg.norm(goal - base_xy) < cfg.next_goal_threshold_m
-        goal_timer = jnp.where(advance, 0, state.goal_timer) + near.astype(jnp.int32)
-
+        data, torques, finite = self._simulate(state, model, target)
+        data, v_cmd = self._events(state, data, key_push, key_cmd)
+        goal_idx, goal_timer = self._waypoints(state, data)
         contact = self._contacts(model, data)
         contact["filtered"] = contact["now"] | state.last_contact
         state = state.replace(
             data=data,
-            step_count=step_count,
+            step_count=state.step_count + 1,
             episode_steps=state.episode_steps + 1,
             v_cmd=v_cmd,
             goal_idx=goal_idx,
             goal_timer=goal_timer,
             key=key,
         )
-        rpy = _euler(data.qpos[3:7])
-        terminated = (
-            (jnp.abs(rpy[0]) > cfg.max_tilt_rad)
-            | (jnp.abs(rpy[1]) > cfg.max_tilt_rad)
-            | (data.qpos[2] < cfg.fall_height_m)
-            | ~finite
-        )
-        truncated = (step_count >= cfg.max_episode_steps) | (goal_idx >= self.num_goals)
-        inputs = self._reward_inputs(state, data, applied, taus[-1], contact)
-        reward, terms = rewards.compute(inputs, cfg.rewards)
+        terminated, truncated = self._termination(state, finite)
+        goal = self._goals_local(state)[jnp.minimum(goal_idx, self.num_goals - 1)]
+        inputs = self._reward_inputs(state, applied, torques, contact, goal)
+        reward, terms = rewards.compute(inputs, self.cfg.rewards)
         reward = jnp.where(finite, reward, 0.0)
         observed, proprio, obs = self._observe(
             state.replace(last_action=action), data, contact["filtered"]
         )
-        obs = jnp.where(finite, obs, 0.0)
         metrics = {f"reward/{k}": jnp.where(finite, v, 0.0) for k, v in terms.items()}
         metrics["env/nan_resets"] = (~finite).astype(jnp.float32)
         return state.replace(
-            obs=obs,
+            obs=jnp.where(finite, obs, 0.0),
             reward=reward,
             terminated=terminated,
             truncated=truncated & ~terminated,
             last_action=jnp.where(finite, action, 0.0),
             last_applied=applied,
             last_dof_vel=data.qvel[6:],
-            last_torques=taus[-1],
+            last_torques=torques,
             last_contact=contact["now"],
             history=observation.push_history(state.history, proprio),
             held_scan=observed.held_scan,
@@ -324,6 +290,60 @@ class ParkourEnv:
             episode_return=state.episode_return + reward,
             metrics=metrics,
         )
+
+    def _control(self, state: EnvState, action: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """(the action applied [12]: clipped, one step late under the delay; the PD target)."""
+        cfg = self.cfg
+        clipped = jnp.clip(action, -cfg.clip_actions, cfg.clip_actions)
+        delayed = jnp.clip(state.last_action, -cfg.clip_actions, cfg.clip_actions)
+        delay_on = (state.delay_on > 0) & cfg.dr.action_delay
+        applied = jnp.where(delay_on, delayed, clipped)
+        return applied, self.default_pose + cfg.action_scale * applied
+
+    def _simulate(self, state: EnvState, model: mjx.Model, target: jax.Array):
+        """(data after the substeps, the last substep's torques [12], finite); a non-finite
+        result keeps the step's starting data."""
+        dr = self.effective_dr(state)
+        kp, kd = self.cfg.kp * dr["kp_factor"], self.cfg.kd * dr["kd_factor"]
+        data, taus = self.physics(model, state.data, target, kp, kd)
+        finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+        data = jax.tree.map(lambda new, old: jnp.where(finite, new, old), data, state.data)
+        return data, taus[-1], finite
+
+    def _events(self, state: EnvState, data: mjx.Data, key_push, key_cmd):
+        """Pushes (under DR) and command resampling, on the step count after this step."""
+        cfg = self.cfg
+        step_count = state.step_count + 1
+        push_steps = int(round(cfg.dr.push_interval_s / cfg.ctrl_dt))
+        push = (state.dr_on > 0) & (step_count % push_steps == 0)
+        push_vel = jax.random.uniform(key_push, (2,), minval=-1, maxval=1) * cfg.dr.push_vel_m_s
+        data = data.replace(qvel=data.qvel.at[:2].set(jnp.where(push, push_vel, data.qvel[:2])))
+        resample = step_count % int(round(cfg.resample_command_s / cfg.ctrl_dt)) == 0
+        new_cmd = jax.random.uniform(
+            key_cmd, (), minval=cfg.v_cmd_range[0], maxval=cfg.v_cmd_range[1]
+        )
+        return data, jnp.where(resample, new_cmd, state.v_cmd)
+
+    def _waypoints(self, state: EnvState, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
+        """(goal index, timer) after this step: the held goal advances after reach_goal_steps."""
+        goal = self._goals_local(state)[jnp.minimum(state.goal_idx, self.num_goals - 1)]
+        advance = state.goal_timer > self.cfg.reach_goal_steps
+        near = jnp.linalg.norm(goal - data.qpos[:2]) < self.cfg.next_goal_threshold_m
+        goal_idx = state.goal_idx + advance.astype(jnp.int32)
+        return goal_idx, jnp.where(advance, 0, state.goal_timer) + near.astype(jnp.int32)
+
+    def _termination(self, state: EnvState, finite: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """(terminated: tilted, fallen or not finite; truncated: time limit or last goal)."""
+        cfg, qpos = self.cfg, state.data.qpos
+        rpy = _euler(qpos[3:7])
+        terminated = (
+            (jnp.abs(rpy[0]) > cfg.max_tilt_rad)
+            | (jnp.abs(rpy[1]) > cfg.max_tilt_rad)
+            | (qpos[2] < cfg.fall_height_m)
+            | ~finite
+        )
+        truncated = (state.step_count >= cfg.max_episode_steps) | (state.goal_idx >= self.num_goals)
+        return terminated, truncated
 
     def physics(self, model: mjx.Model, data: mjx.Data, target, kp, kd):
         """The decimation physics substeps under explicit PD control towards `target` [12].
@@ -373,12 +393,11 @@ class ParkourEnv:
             "foot_xy": data.geom_xpos[self.foot_geoms, :2],
         }
 
-    def _reward_inputs(self, state, data, applied, torques, contact) -> rewards.RewardInputs:
+    def _reward_inputs(self, state, applied, torques, contact, goal) -> rewards.RewardInputs:
+        data = state.data
         quat = data.qpos[3:7]
         rpy = _euler(quat)
-        base_xy = data.qpos[:2]
-        goal = self._goals_local(state)[jnp.minimum(state.goal_idx, self.num_goals - 1)]
-        rel = goal - base_xy
+        rel = goal - data.qpos[:2]
         foot_xy = contact["foot_xy"] + self.frame_xy(state)
         on_edge = terrain.edge_at(self.heightmap, foot_xy) & contact["filtered"]
         return rewards.RewardInputs(
