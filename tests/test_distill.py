@@ -11,13 +11,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from agents import network_config
 from agents import networks as nw
 from agents import student as st
 from envs import depth, parkour_env
 from mjx_parkour import checkpoint, config, configlib, distill, evaluate, train
 from tests.conftest import NUM_ENVS, tiny_env_config
 
-LAYOUT = nw.ObsLayout(n_proprio=10, n_scan=8, n_priv_explicit=3, n_priv_latent=4, history_len=6)
+LAYOUT = network_config.ObsLayout(
+    n_proprio=10, n_scan=8, n_priv_explicit=3, n_priv_latent=4, history_len=6
+)
 TINY_NET = dict(actor_hidden=(8,), critic_hidden=(8,), scan_hidden=(8,), scan_latent_size=4)
 TINY_STUDENT = st.StudentConfig(
     conv_channels=(4, 4), backbone_hidden=8, backbone_out=4, combination_hidden=8, gru_size=6
@@ -25,7 +28,7 @@ TINY_STUDENT = st.StudentConfig(
 
 
 def test_a_frame_step_sees_the_previous_frame_and_the_new_one_after_a_reset():
-    networks = nw.make_networks(nw.NetworkConfig(**TINY_NET), LAYOUT, 4)
+    networks = nw.make_networks(network_config.NetworkConfig(**TINY_NET), LAYOUT, 4)
     student = st.make_student(TINY_STUDENT, networks, (12, 16))
     params = student.init(jax.random.key(0), networks.init(jax.random.key(1)))
     cfg = distill.DistillConfig(

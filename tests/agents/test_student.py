@@ -9,10 +9,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from agents import network_config
 from agents import networks as nw
 from agents import student as st
 
-LAYOUT = nw.ObsLayout(n_proprio=10, n_scan=8, n_priv_explicit=3, n_priv_latent=4, history_len=6)
+LAYOUT = network_config.ObsLayout(
+    n_proprio=10, n_scan=8, n_priv_explicit=3, n_priv_latent=4, history_len=6
+)
 IMAGE = (12, 16)
 SMALL = dict(
     actor_hidden=(16,),
@@ -33,7 +36,9 @@ CFG = st.StudentConfig(
 
 @functools.cache
 def _setup(actor: str):
-    networks = nw.make_networks(nw.NetworkConfig(actor=actor, num_experts=3, **SMALL), LAYOUT, 4)
+    networks = nw.make_networks(
+        network_config.NetworkConfig(actor=actor, num_experts=3, **SMALL), LAYOUT, 4
+    )
     teacher = networks.init(jax.random.key(0))
     student = st.make_student(CFG, networks, IMAGE)
     return networks, teacher, student, student.init(jax.random.key(1), teacher)
