@@ -299,7 +299,7 @@ _SECTIONS: list[tuple[str, str, str, Callable[[list[Row]], list[str]]]] = [
         "collider_check.jsonl",
         "Collider and contact cap",
         "One CPU-trained policy on its training grid under each sphere collider and contact cap "
-        "(`robot.sphere_collider`, `robot.max_contacts`).",
+        "(`robot.sphere_collider`, since renamed `robot.terrain_collider`, and `robot.max_contacts`).",
         _eval_section,
     ),
 ]
