@@ -74,7 +74,7 @@ _UPDATE_COUNT_COLS = [
     result_rows.col("MFLOP per sample", "mflop_per_sample", 3),
 ]
 _CONTACT_COLS = [
-    ("collider", lambda r: r.get("sphere_collider", "mjx")),
+    ("collider", lambda r: r.get("terrain_collider", r.get("sphere_collider", "mjx"))),
     result_rows.col("actions", "actions"),
     ("foot touching", lambda r: result_rows.pct(r["foot"]["touching_fraction"])),
     (
@@ -299,7 +299,7 @@ _SECTIONS: list[tuple[str, str, str, Callable[[list[Row]], list[str]]]] = [
         "collider_check.jsonl",
         "Collider and contact cap",
         "One CPU-trained policy on its training grid under each sphere collider and contact cap "
-        "(`robot.sphere_collider`, since renamed `robot.terrain_collider`, and `robot.max_contacts`).",
+        "(`robot.sphere_collider`, now `robot.terrain_collider`, and `robot.max_contacts`).",
         _eval_section,
     ),
 ]

@@ -316,19 +316,21 @@ def distill(
     cfg, env, student, carry = _setup(cfg, run_dir, resume)
     chunk_fn = make_distill_chunk(env, student, cfg)
     saved = int(carry.iteration)
+    if resume:  # rows after the checkpoint's iteration are logged again
+        metrics.truncate_jsonl(run_dir / "metrics.jsonl", saved)
     columns = (("action", "loss/action", ".4f"), ("yaw", "loss/yaw", ".4f"))
     sinks = sinks or metrics.MultiSink(
         metrics.ConsoleSink(
             total_env_steps=cfg.num_iterations * cfg.batch_size,
             columns=columns + metrics.DEFAULT_CONSOLE_COLUMNS,
         ),
-        metrics.JsonlSink(run_dir / "metrics.jsonl", keep_until=saved * cfg.batch_size),
-        metrics.TensorBoardSink(run_dir / "tb"),
+        metrics.JsonlSink(run_dir / "metrics.jsonl"),
+        metrics.TensorBoardSink(run_dir / "tb", purge_step=saved + 1 if resume else None),
     )
     ckpt = checkpoint.Checkpointer(run_dir, keep=cfg.keep_checkpoints)
     config_dict = configlib.to_dict(cfg)
     try:
-        with train._graceful_sigint() as stop:
+        with train._sigint_handling() as interrupts:
             iteration = saved
             while iteration < cfg.num_iterations:
                 t0 = time.perf_counter()
@@ -345,7 +347,7 @@ def distill(
                 if iteration % cfg.checkpoint_every == 0 or iteration >= cfg.num_iterations:
                     ckpt.save(iteration, carry, config_dict)
                     saved = iteration
-                if stop.is_set() and iteration < cfg.num_iterations:
+                if interrupts.stop.is_set() and iteration < cfg.num_iterations:
                     raise KeyboardInterrupt
     except KeyboardInterrupt:
         if int(carry.iteration) > saved:  # keep the last finished chunk
