@@ -29,7 +29,7 @@ import numpy as np  # noqa: E402
 
 from benchmarks import common, train_throughput  # noqa: E402
 from envs import depth, parkour_env, terrain  # noqa: E402
-from mjx_parkour import distill  # noqa: E402
+from mjx_parkour import depth_student, distill  # noqa: E402
 
 
 def _poses(grid: terrain.TerrainGrid, hm: terrain.HeightMap, num_envs: int, key: jax.Array):
@@ -92,11 +92,11 @@ def distill_iteration(name: str, num_envs: int, rows: int, cols: int) -> dict:
         num_envs=num_envs,
         terrain=dataclasses.replace(teacher_cfg.env.terrain, num_rows=rows, num_cols=cols),
     )
-    cfg = distill.DistillConfig(
+    cfg = depth_student.DistillConfig(
         env=env_cfg, num_iterations=1, iterations_per_chunk=1, checkpoint_every=1
     )
     env = parkour_env.ParkourEnv(cfg.env)
-    student = distill.make_student(teacher_cfg, cfg)
+    student = depth_student.make_student(teacher_cfg, cfg)
     teacher = student.networks.init(jax.random.key(0))
     carry = distill.init_carry(env, student, teacher, cfg)
     chunk = distill.make_distill_chunk(env, student, cfg)

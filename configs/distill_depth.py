@@ -11,11 +11,11 @@ one frame step at a time) stay a few GB.
 """
 
 from envs import parkour_env
-from mjx_parkour import distill
+from mjx_parkour import depth_student
 
 
-def get_config() -> distill.DistillConfig:
-    return distill.DistillConfig(
+def get_config() -> depth_student.DistillConfig:
+    return depth_student.DistillConfig(
         name="distill_depth",
         env=parkour_env.EnvConfig(num_envs=1024),
         num_iterations=5000,

@@ -4,7 +4,9 @@
 spreads the robots over them in lanes and builds the env on a 1 x R lane grid. ``run_course``
 runs every robot on its lane in one ``lax.scan`` with resets after falls and exits, scoring each
 control step with ``tally_step``; ``score_trajectory`` rescores a recorded trajectory with the
-same rules. The protocols (robots, limits, fields) are in ``mjx_parkour.evaluate``.
+same rules. The policy is a function of the observation (a trained teacher) or a
+``StatefulPolicy`` with per-robot memory (the depth student, ``mjx_parkour.depth_student``). The
+protocols (robots, limits, fields) are in ``mjx_parkour.evaluate``.
 """
 
 from __future__ import annotations
@@ -24,6 +26,33 @@ from envs import parkour_env, terrain
 
 BENCHMARKS = ("rocky_field", "training_terrains")
 PolicyFn = Callable[[jax.Array], jax.Array]  # obs [R, O] -> action [R, 12]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class StatefulPolicy:
+    """A policy with memory for ``run_course``; hashable by identity (a static jit argument).
+
+    Attributes:
+        init: (key, env state [R]) -> the policy state before the first step.
+        step: (policy state, env state [R]) -> (action [R, 12], policy state).
+        reset: (policy state, restart [R] bool) -> policy state, after the course has sent the
+            ``restart`` robots back to their starts (the env states are the new episodes').
+        view: policy state -> what ``record`` keeps of it every step; None keeps nothing.
+    """
+
+    init: Callable[[jax.Array, parkour_env.EnvState], Any]
+    step: Callable[[Any, parkour_env.EnvState], tuple[jax.Array, Any]]
+    reset: Callable[[Any, jax.Array], Any]
+    view: Callable[[Any], Any] | None = None
+
+
+def stateless(policy_fn: PolicyFn) -> StatefulPolicy:
+    """``policy_fn`` as a StatefulPolicy whose state is None."""
+    return StatefulPolicy(
+        init=lambda key, env_state: None,
+        step=lambda state, env_state: (policy_fn(env_state.obs), state),
+        reset=lambda state, restart: state,
+    )
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -170,37 +199,56 @@ def _tree_where(mask: jax.Array, a: Any, b: Any) -> Any:
     return jax.vmap(lambda m, x, y: jax.tree.map(lambda u, v: jnp.where(m, u, v), x, y))(mask, a, b)
 
 
+def _lane_reset(env: parkour_env.ParkourEnv, delay_on: bool) -> Callable[..., Any]:
+    """(key, level, col) -> a new episode on nominal physics, the action delay on or off."""
+    if delay_on:
+        return lambda key, level, col: env.reset_to(key, level, col, 0.0, 1.0)
+    return env.reset_to
+
+
 def run_course(
     env: parkour_env.ParkourEnv,
     lanes: Lanes,
-    policy_fn: PolicyFn,
+    policy: PolicyFn | StatefulPolicy,
     key: jax.Array,
     scoring: Scoring,
     record: bool = False,
-) -> tuple[Outcome, jax.Array | None]:
+    delay_on: bool = False,
+) -> tuple[Outcome, Any]:
     """Runs every robot on its lane for ``scoring.limit_steps`` control steps in one scan.
 
     Robot r starts at lane r (the env grid's tile (0, r)); a fall or exit resets it there, and a
-    robot that has reached the goal is frozen. Pure; jit it with env, policy_fn and scoring fixed.
+    robot that has reached the goal is frozen. A StatefulPolicy acts on its own state, which
+    ``policy.reset`` is told of every restart; a frozen robot's policy state is not frozen (its
+    actions are discarded). Pure; jit it with env, policy, scoring, record and delay_on fixed.
 
     Args:
         env: env on a lane grid with one (0, r) entry per robot.
         lanes: [R] course geometry matching the env's lanes.
-        policy_fn: obs [R, O] -> action [R, 12].
-        key: PRNG key (joint noise and velocity commands of every attempt).
+        policy: obs [R, O] -> action [R, 12], or a StatefulPolicy.
+        key: PRNG key (joint noise and velocity commands of every attempt); the policy's init
+            gets ``fold_in(key, 1)``, so a policy with state sees the same robots as one without.
         scoring: goal radius, control period and limit.
-        record: also return the base and joint positions of every step.
+        record: also return the joint positions (and the policy's view) of every step.
+        delay_on: every attempt with the one-step action delay (physics DR stays off).
     Returns:
-        (Outcome, qpos [T, R, nq] in world coordinates, time-major, if record else None).
+        (Outcome, record): None unless ``record``; else qpos [T, R, nq] in world coordinates,
+        time-major, row t after control step t + 1, or (qpos, views [T, ...]) for a policy
+        with a view (row t: its state as it acted at control step t + 1).
     """
+    if not isinstance(policy, StatefulPolicy):
+        policy = stateless(policy)
+    reset = _lane_reset(env, delay_on)
     num_robots = lanes.start_xy.shape[0]
     cols = jnp.arange(num_robots, dtype=jnp.int32)
     rows = jnp.zeros(num_robots, jnp.int32)
-    state = jax.vmap(env.reset_to)(jax.random.split(key, num_robots), rows, cols)
+    state = jax.vmap(reset)(jax.random.split(key, num_robots), rows, cols)
+    policy_state = policy.init(jax.random.fold_in(key, 1), state)
 
     def body(carry, step):
-        state, tally = carry
-        stepped = jax.vmap(env.step)(state, policy_fn(state.obs))
+        state, policy_state, tally = carry
+        action, policy_state = policy.step(policy_state, state)
+        stepped = jax.vmap(env.step)(state, action)
         last_waypoint = stepped.goal_idx >= env.num_goals
         world = jax.vmap(env.world_qpos)(stepped)
         new_tally, restart = tally_step(
@@ -208,13 +256,20 @@ def run_course(
         )
         keys = jax.vmap(jax.random.split)(stepped.key)
         stepped = stepped.replace(key=keys[:, 0])
-        fresh = jax.vmap(env.reset_to)(keys[:, 1], stepped.level, stepped.col)
+        fresh = jax.vmap(reset)(keys[:, 1], stepped.level, stepped.col)
         nxt = _tree_where(tally.success, state, _tree_where(restart, fresh, stepped))
-        return (nxt, new_tally), (jax.vmap(env.world_qpos)(nxt) if record else None)
+        views = None
+        if record:
+            views = jax.vmap(env.world_qpos)(nxt)
+            if policy.view is not None:
+                views = (views, policy.view(policy_state))
+        policy_state = policy.reset(policy_state, restart)
+        return (nxt, policy_state, new_tally), views
 
     steps = jnp.arange(1, scoring.limit_steps + 1, dtype=jnp.int32)
-    (_, outcome), qpos = jax.lax.scan(body, (state, init_outcome(num_robots)), steps)
-    return outcome, qpos
+    carry = (state, policy_state, init_outcome(num_robots))
+    (_, _, outcome), recorded = jax.lax.scan(body, carry, steps)
+    return outcome, recorded
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -20,7 +20,8 @@ episode acts on the previous episode's held latent, as the original's student do
 
 The teacher's actor and history encoder are read as ``mjx_parkour.evaluate`` reads a run's params
 and kept in the checkpointed carry (with the teacher's config in ``teacher_config.json``), so a
-resumed run needs nothing from the teacher's directory.
+resumed run needs nothing from the teacher's directory. The run's config, state pytrees and
+frame step are in ``mjx_parkour.depth_student``, which evaluation reads without this loop.
 """
 
 from __future__ import annotations
@@ -33,114 +34,15 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-from flax import struct
 
 from agents import student as student_lib
-from envs import depth, observation, parkour_env, wrappers
-from mjx_parkour import checkpoint, configlib, evaluate, metrics, rollout, train
+from envs import depth, parkour_env, wrappers
+from mjx_parkour import checkpoint, configlib, depth_student, evaluate, metrics, rollout, train
 from mjx_parkour.config import CONFIGS_DIR, TrainConfig
+from mjx_parkour.depth_student import Carry, DistillConfig
 
 log = logging.getLogger("mjx_parkour.distill")
-TEACHER_CONFIG = "teacher_config.json"
 RESERVED_KEYS = ("resume", "run_dir")
-
-
-@dataclasses.dataclass(frozen=True, kw_only=True)
-class DistillConfig:
-    """One distillation run.
-
-    Attributes:
-        teacher: run directory of ``mjx_parkour.train`` (or an export) holding the teacher.
-        teacher_step: its checkpoint; None takes the latest (config.json records the one used).
-        frames_per_iteration: frame periods (GRU steps) per iteration.
-    """
-
-    name: str = "distill"
-    teacher: str = ""
-    teacher_step: int | None = None
-    seed: int = 1
-    env: parkour_env.EnvConfig = parkour_env.EnvConfig()
-    depth: depth.DepthConfig = depth.DepthConfig()
-    student: student_lib.StudentConfig = student_lib.StudentConfig()
-    frames_per_iteration: int = 24
-    num_iterations: int = 5000
-    iterations_per_chunk: int = 10
-    checkpoint_every: int = 500
-    keep_checkpoints: int = 3
-    runs_dir: str = "runs"
-
-    @property
-    def steps_per_iteration(self) -> int:
-        return self.frames_per_iteration * self.depth.update_interval
-
-    @property
-    def batch_size(self) -> int:
-        return self.env.num_envs * self.steps_per_iteration
-
-    def validate(self) -> None:
-        for name in ("frames_per_iteration", "num_iterations", "iterations_per_chunk"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be an int >= 1, got {getattr(self, name)}")
-        for name in ("num_iterations", "checkpoint_every"):
-            if getattr(self, name) % self.iterations_per_chunk or getattr(self, name) < 1:
-                raise ValueError(
-                    f"{name} ({getattr(self, name)}) must be a positive multiple of "
-                    f"iterations_per_chunk ({self.iterations_per_chunk})"
-                )
-        if self.keep_checkpoints < 1:
-            raise ValueError(f"keep_checkpoints must be >= 1, got {self.keep_checkpoints}")
-        if not self.env.dr.action_delay:
-            raise ValueError("env.dr.action_delay must stay true: the student acts with delay")
-        if self.student.yaw_index != observation.DELTA_YAW.start:
-            raise ValueError(
-                f"student.yaw_index must be {observation.DELTA_YAW.start}, the observation's "
-                f"heading slots, got {self.student.yaw_index}"
-            )
-
-
-@struct.dataclass
-class DepthState:
-    """The student's camera buffer and recurrent state, per env."""
-
-    frame: jax.Array  # [B, H, W] the newest processed frame
-    fresh: jax.Array  # [B] bool: an episode began since the last frame step
-    hidden: jax.Array  # [B, G] GRU state
-    latent: jax.Array  # [B, L] depth latent, held between frame steps
-    yaw: jax.Array  # [B, 2] predicted headings, held likewise
-    pitch: jax.Array  # [B] camera pitch in radians, fixed per env
-
-
-@struct.dataclass
-class Carry:
-    """Everything a distillation run needs to continue exactly: the checkpointed pytree."""
-
-    student: student_lib.StudentState
-    teacher: student_lib.Params  # the teacher's actor and history encoder, fixed
-    env_state: parkour_env.EnvState
-    depth: DepthState
-    key: jax.Array
-    iteration: jax.Array  # [] int32, completed iterations
-
-
-def make_student(teacher_cfg: TrainConfig, cfg: DistillConfig) -> student_lib.Student:
-    return student_lib.make_student(
-        cfg.student, train.make_networks(teacher_cfg), cfg.depth.resized_px
-    )
-
-
-def init_depth_state(
-    student: student_lib.Student, cfg: DistillConfig, key: jax.Array
-) -> DepthState:
-    """Empty buffer (the first frame fills it), zero GRU state, pitch U(cfg.depth.pitch_deg)."""
-    n = cfg.env.num_envs
-    return DepthState(
-        frame=jnp.zeros((n, *cfg.depth.resized_px)),
-        fresh=jnp.ones(n, bool),
-        hidden=student.initial_hidden(n),
-        latent=jnp.zeros((n, student.networks.cfg.scan_latent_size)),
-        yaw=jnp.zeros((n, 2)),
-        pitch=depth.sample_pitch(key, (n,), cfg.depth),
-    )
 
 
 def init_carry(
@@ -157,33 +59,10 @@ def init_carry(
         student=student_lib.init_state(student, key_student, teacher_params),
         teacher={k: teacher_params[k] for k in student_lib.ACTOR_KEYS},
         env_state=jax.jit(reset)(key_env),
-        depth=init_depth_state(student, cfg, key_pitch),
+        depth=depth_student.init_depth_state(student, cfg.env.num_envs, key_pitch, cfg.depth),
         key=key,
         iteration=jnp.zeros((), jnp.int32),
     )
-
-
-def observe_frame(
-    student: student_lib.Student,
-    params: student_lib.Params,
-    state: DepthState,
-    new_frame: jax.Array,
-    proprio: jax.Array,
-) -> tuple[DepthState, jax.Array, jax.Array]:
-    """A frame step: the encoder sees the previous frame (the new one after a reset).
-
-    Args:
-        new_frame: [B, H, W] rendered now; proprio: [B, P] the current observation's.
-    Returns:
-        (state with new_frame buffered and the new latent and headings, the frame seen
-        [B, H, W], fresh [B]: where the GRU state was zeroed first).
-    """
-    fresh = state.fresh
-    seen = jnp.where(fresh[:, None, None], new_frame, state.frame)
-    hidden = jnp.where(fresh[:, None], 0.0, state.hidden)
-    hidden, latent, yaw = student.encode(params, hidden, seen, proprio)
-    new = state.replace(frame=new_frame, fresh=jnp.zeros_like(fresh), hidden=hidden)
-    return new.replace(latent=latent, yaw=yaw), seen, fresh
 
 
 def unroll(
@@ -191,7 +70,7 @@ def unroll(
     student: student_lib.Student,
     cfg: DistillConfig,
     carry: Carry,
-) -> tuple[parkour_env.EnvState, DepthState, student_lib.Batch, dict[str, jax.Array]]:
+) -> tuple[parkour_env.EnvState, depth_student.DepthState, student_lib.Batch, dict[str, jax.Array]]:
     """One iteration's rollout of the student with the teacher labelling every step.
 
     Returns:
@@ -212,7 +91,8 @@ def unroll(
     def period(c, _):
         env_state, ds = c
         new = depth.frames(env.heightmap, jax.vmap(env.world_qpos)(env_state), ds.pitch, cfg.depth)
-        ds, seen, fresh = observe_frame(student, params, ds, new, env_state.obs[:, :n_proprio])
+        proprio = env_state.obs[:, :n_proprio]
+        ds, seen, fresh = depth_student.observe_frame(student, params, ds, new, proprio)
         c, (obs, target, m) = jax.lax.scan(
             control, (env_state, ds), length=cfg.depth.update_interval
         )
@@ -261,26 +141,11 @@ def load_teacher(run_dir: str | Path, step: int | None) -> tuple[TrainConfig, in
     return teacher_cfg, step, evaluate.restore_params(run_dir, teacher_cfg, step)
 
 
-def load_student(
-    run_dir: str | Path, step: int | None = None
-) -> tuple[DistillConfig, student_lib.Student, student_lib.Params, int]:
-    """A distillation run's config, student and params at ``step`` (default: the latest), for
-    evaluation: only the student's params are read from the checkpoint."""
-    run_dir = Path(run_dir)
-    cfg = configlib.load_json(DistillConfig, run_dir / checkpoint.CONFIG_FILE)
-    student = make_student(configlib.load_json(TrainConfig, run_dir / TEACHER_CONFIG), cfg)
-    teacher = jax.eval_shape(student.networks.init, jax.random.key(0))
-    params = jax.eval_shape(student.init, jax.random.key(0), teacher)
-    target = Carry(student_lib.StudentState(params, None), None, None, None, None, None)
-    step, restored = checkpoint.restore(run_dir, target, step, partial=True)
-    return cfg, student, restored.student.params, step
-
-
 def _setup(cfg: DistillConfig, run_dir: Path, resume: bool):
     """(teacher config, env, student, carry) of a fresh or a resumed run."""
     if resume:
-        teacher_cfg = configlib.load_json(TrainConfig, run_dir / TEACHER_CONFIG)
-        student = make_student(teacher_cfg, cfg)
+        teacher_cfg = configlib.load_json(TrainConfig, run_dir / depth_student.TEACHER_CONFIG)
+        student = depth_student.make_student(teacher_cfg, cfg)
         teacher_params = student.networks.init(jax.random.key(0))  # a target; restored below
     else:
         existing = checkpoint.latest_step(run_dir)
@@ -291,7 +156,7 @@ def _setup(cfg: DistillConfig, run_dir: Path, resume: bool):
             )
         teacher_cfg, step, teacher_params = load_teacher(cfg.teacher, cfg.teacher_step)
         cfg = dataclasses.replace(cfg, teacher_step=step)
-        student = make_student(teacher_cfg, cfg)
+        student = depth_student.make_student(teacher_cfg, cfg)
         if teacher_cfg.env.robot != cfg.env.robot:
             log.warning("the student's env.robot differs from the teacher's: %s", cfg.env.robot)
     env = parkour_env.ParkourEnv(cfg.env)
@@ -300,7 +165,7 @@ def _setup(cfg: DistillConfig, run_dir: Path, resume: bool):
         step, carry = checkpoint.restore(run_dir, carry)
         log.info("resumed %s at iteration %d", run_dir, step)
     else:
-        configlib.save_json(teacher_cfg, run_dir / TEACHER_CONFIG)
+        configlib.save_json(teacher_cfg, run_dir / depth_student.TEACHER_CONFIG)
         configlib.save_json(cfg, run_dir / checkpoint.CONFIG_FILE)
     return cfg, env, student, jax.device_put(carry, jax.devices()[0])
 
@@ -402,7 +267,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    # Run the imported module's main, so config files and this run share one DistillConfig class.
-    from mjx_parkour import distill as _module
-
-    sys.exit(_module.main())
+    sys.exit(main())

@@ -60,7 +60,7 @@ import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp messa
 from agents import networks as networks_lib
 from agents import ppo
 from envs import terrain
-from mjx_parkour import checkpoint, configlib, train
+from mjx_parkour import checkpoint, configlib, student_eval, train
 from mjx_parkour.config import TrainConfig
 
 # Re-exported (`x as x`): callers use evaluate.CourseConfig, evaluate.Outcome, ... as before.
@@ -395,6 +395,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if any(a in ("-h", "--help") for a in argv):
         print(__doc__)
         return 0
+    if student_eval.is_student_argv(argv):  # a depth student of mjx_parkour.distill
+        return student_eval.main(argv, benchmark_setup, parse_kv)
     try:
         args = parse_kv(argv, _CLI_KEYS)
         log_to_run_dir(args["checkpoint"])

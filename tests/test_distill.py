@@ -11,13 +11,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from agents import network_config
 from agents import networks as nw
 from agents import student as st
 from envs import depth, parkour_env
-from mjx_parkour import checkpoint, config, configlib, distill, evaluate, train
+from mjx_parkour import checkpoint, config, configlib, depth_student, distill, evaluate, train
 from tests.conftest import NUM_ENVS, tiny_env_config
 
-LAYOUT = nw.ObsLayout(n_proprio=10, n_scan=8, n_priv_explicit=3, n_priv_latent=4, history_len=6)
+LAYOUT = network_config.ObsLayout(
+    n_proprio=10, n_scan=8, n_priv_explicit=3, n_priv_latent=4, history_len=6
+)
 TINY_NET = dict(actor_hidden=(8,), critic_hidden=(8,), scan_hidden=(8,), scan_latent_size=4)
 TINY_STUDENT = st.StudentConfig(
     conv_channels=(4, 4), backbone_hidden=8, backbone_out=4, combination_hidden=8, gru_size=6
@@ -25,29 +28,29 @@ TINY_STUDENT = st.StudentConfig(
 
 
 def test_a_frame_step_sees_the_previous_frame_and_the_new_one_after_a_reset():
-    networks = nw.make_networks(nw.NetworkConfig(**TINY_NET), LAYOUT, 4)
+    networks = nw.make_networks(network_config.NetworkConfig(**TINY_NET), LAYOUT, 4)
     student = st.make_student(TINY_STUDENT, networks, (12, 16))
     params = student.init(jax.random.key(0), networks.init(jax.random.key(1)))
-    cfg = distill.DistillConfig(
+    cfg = depth_student.DistillConfig(
         env=parkour_env.EnvConfig(num_envs=2), depth=depth.DepthConfig(resized_px=(12, 16))
     )
-    state = distill.init_depth_state(student, cfg, jax.random.key(2))
+    state = depth_student.init_depth_state(student, 2, jax.random.key(2), cfg.depth)
     frames = [jnp.full((2, 12, 16), v) for v in (-0.4, 0.1, 0.3)]
     proprio = jnp.ones((2, LAYOUT.n_proprio))
     encode = lambda h, f: student.encode(params, h, f, proprio)[0]  # noqa: E731
 
-    state, seen, fresh = distill.observe_frame(student, params, state, frames[0], proprio)
+    state, seen, fresh = depth_student.observe_frame(student, params, state, frames[0], proprio)
     np.testing.assert_array_equal(seen, frames[0])  # the first frame fills the buffer
     assert fresh.all() and not state.fresh.any()
     np.testing.assert_allclose(state.hidden, encode(jnp.zeros((2, 6)), frames[0]), atol=1e-6)
     h1 = state.hidden
-    state, seen, _ = distill.observe_frame(student, params, state, frames[1], proprio)
+    state, seen, _ = depth_student.observe_frame(student, params, state, frames[1], proprio)
     np.testing.assert_array_equal(seen, frames[0])  # one frame old
     np.testing.assert_array_equal(state.frame, frames[1])
     np.testing.assert_allclose(state.hidden, encode(h1, frames[0]), atol=1e-6)  # carried
     h2 = state.hidden
     state = state.replace(fresh=jnp.array([True, False]))  # env 0's episode ended meanwhile
-    state, seen, fresh = distill.observe_frame(student, params, state, frames[2], proprio)
+    state, seen, fresh = depth_student.observe_frame(student, params, state, frames[2], proprio)
     np.testing.assert_array_equal(seen[0], frames[2][0])  # its new episode's first frame
     np.testing.assert_array_equal(seen[1], frames[1][1])
     np.testing.assert_array_equal(fresh, [True, False])
@@ -60,9 +63,9 @@ def test_a_frame_step_sees_the_previous_frame_and_the_new_one_after_a_reset():
 def test_config_and_command_line_errors(tmp_path):
     with pytest.raises(ValueError, match="action_delay"):
         dr = dataclasses.replace(parkour_env.EnvConfig().dr, action_delay=False)
-        distill.DistillConfig(env=parkour_env.EnvConfig(dr=dr)).validate()
+        depth_student.DistillConfig(env=parkour_env.EnvConfig(dr=dr)).validate()
     with pytest.raises(ValueError, match="yaw_index must be 6"):
-        distill.DistillConfig(student=st.StudentConfig(yaw_index=5)).validate()
+        depth_student.DistillConfig(student=st.StudentConfig(yaw_index=5)).validate()
     with pytest.raises(configlib.ConfigError, match="multiple of iterations_per_chunk"):
         distill.load(["config=distill_depth", "num_iterations=15"])
     with pytest.raises(configlib.ConfigError, match="must return a DistillConfig"):
@@ -87,7 +90,7 @@ def tiny_run(tmp_path_factory, compiled_env):
     teacher_dir = tmp_path_factory.mktemp("teacher")
     agent = train.Carry(evaluate.params_only(params), None, None, None)
     checkpoint.save(teacher_dir, 3, agent, teacher_cfg)
-    cfg = distill.DistillConfig(
+    cfg = depth_student.DistillConfig(
         teacher=str(teacher_dir),
         env=compiled_env.env.cfg,
         student=dataclasses.replace(TINY_STUDENT, remat=False),
@@ -102,7 +105,7 @@ def tiny_run(tmp_path_factory, compiled_env):
 
 
 def _carry_like(compiled_env, teacher_cfg, cfg):
-    student = distill.make_student(teacher_cfg, cfg)
+    student = depth_student.make_student(teacher_cfg, cfg)
     teacher = student.networks.init(jax.random.key(9))
     return student, distill.init_carry(compiled_env.env, student, teacher, cfg)
 
@@ -136,7 +139,7 @@ def test_distill_runs_logs_and_resumes_exactly(tiny_run, compiled_env):
     same = jax.tree.map(np.array_equal, at1.teacher["actor"], params["actor"])
     assert jax.tree.all(same)
     # What an evaluation reads: the student's params alone.
-    _, _, student_params, step = distill.load_student(run_dir)
+    _, _, student_params, step = depth_student.load_student(run_dir)
     assert step == 3
     same = jax.tree.map(np.array_equal, student_params, at3.student.params)
     assert jax.tree.all(same)

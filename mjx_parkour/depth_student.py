@@ -1,0 +1,235 @@
+"""The depth student of a distillation run: its config, state pytrees, loading and acting.
+
+``mjx_parkour.distill`` trains a student with these pieces; ``mjx_parkour.student_eval`` (and
+through it ``evaluate`` and ``render``) reads a finished run with ``load_student`` and drives it
+on the evaluation course as ``course_policy``, without the training loop.
+
+A frame step (``observe_frame``) is Extreme Parkour's (§12.1): the encoder sees the previous
+frame, about 100 ms old, except at an episode's first frame step, where it sees the new one and
+starts from a zero GRU state; its latent and headings are held until the next frame step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from agents import student as student_lib
+from envs import depth, observation, parkour_env
+from mjx_parkour import checkpoint, configlib, course, train
+from mjx_parkour.config import TrainConfig
+
+TEACHER_CONFIG = "teacher_config.json"  # the teacher's TrainConfig, beside config.json
+EVAL_PITCH_DEG = (0.0, 1.0)  # the camera pitch of the original's play and evaluate scripts
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class DistillConfig:
+    """One distillation run.
+
+    Attributes:
+        teacher: run directory of ``mjx_parkour.train`` (or an export) holding the teacher.
+        teacher_step: its checkpoint; None takes the latest (config.json records the one used).
+        frames_per_iteration: frame periods (GRU steps) per iteration.
+    """
+
+    name: str = "distill"
+    teacher: str = ""
+    teacher_step: int | None = None
+    seed: int = 1
+    env: parkour_env.EnvConfig = parkour_env.EnvConfig()
+    depth: depth.DepthConfig = depth.DepthConfig()
+    student: student_lib.StudentConfig = student_lib.StudentConfig()
+    frames_per_iteration: int = 24
+    num_iterations: int = 5000
+    iterations_per_chunk: int = 10
+    checkpoint_every: int = 500
+    keep_checkpoints: int = 3
+    runs_dir: str = "runs"
+
+    @property
+    def steps_per_iteration(self) -> int:
+        return self.frames_per_iteration * self.depth.update_interval
+
+    @property
+    def batch_size(self) -> int:
+        return self.env.num_envs * self.steps_per_iteration
+
+    def validate(self) -> None:
+        for name in ("frames_per_iteration", "num_iterations", "iterations_per_chunk"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {getattr(self, name)}")
+        for name in ("num_iterations", "checkpoint_every"):
+            if getattr(self, name) % self.iterations_per_chunk or getattr(self, name) < 1:
+                raise ValueError(
+                    f"{name} ({getattr(self, name)}) must be a positive multiple of "
+                    f"iterations_per_chunk ({self.iterations_per_chunk})"
+                )
+        if self.keep_checkpoints < 1:
+            raise ValueError(f"keep_checkpoints must be >= 1, got {self.keep_checkpoints}")
+        if not self.env.dr.action_delay:
+            raise ValueError("env.dr.action_delay must stay true: the student acts with delay")
+        if self.student.yaw_index != observation.DELTA_YAW.start:
+            raise ValueError(
+                f"student.yaw_index must be {observation.DELTA_YAW.start}, the observation's "
+                f"heading slots, got {self.student.yaw_index}"
+            )
+
+
+@struct.dataclass
+class DepthState:
+    """The student's camera buffer and recurrent state, per env."""
+
+    frame: jax.Array  # [B, H, W] the newest processed frame
+    fresh: jax.Array  # [B] bool: an episode began since the last frame step
+    hidden: jax.Array  # [B, G] GRU state
+    latent: jax.Array  # [B, L] depth latent, held between frame steps
+    yaw: jax.Array  # [B, 2] predicted headings, held likewise
+    pitch: jax.Array  # [B] camera pitch in radians, fixed per env
+
+
+@struct.dataclass
+class Carry:
+    """Everything a distillation run needs to continue exactly: the checkpointed pytree."""
+
+    student: student_lib.StudentState
+    teacher: student_lib.Params  # the teacher's actor and history encoder, fixed
+    env_state: parkour_env.EnvState
+    depth: DepthState
+    key: jax.Array
+    iteration: jax.Array  # [] int32, completed iterations
+
+
+def make_student(teacher_cfg: TrainConfig, cfg: DistillConfig) -> student_lib.Student:
+    return student_lib.make_student(
+        cfg.student, train.make_networks(teacher_cfg), cfg.depth.resized_px
+    )
+
+
+def init_depth_state(
+    student: student_lib.Student, num_envs: int, key: jax.Array, cfg: depth.DepthConfig
+) -> DepthState:
+    """Empty buffer (the first frame fills it), zero GRU state, pitch U(cfg.pitch_deg)."""
+    return DepthState(
+        frame=jnp.zeros((num_envs, *cfg.resized_px)),
+        fresh=jnp.ones(num_envs, bool),
+        hidden=student.initial_hidden(num_envs),
+        latent=jnp.zeros((num_envs, student.networks.cfg.scan_latent_size)),
+        yaw=jnp.zeros((num_envs, 2)),
+        pitch=depth.sample_pitch(key, (num_envs,), cfg),
+    )
+
+
+def observe_frame(
+    student: student_lib.Student,
+    params: student_lib.Params,
+    state: DepthState,
+    new_frame: jax.Array,
+    proprio: jax.Array,
+) -> tuple[DepthState, jax.Array, jax.Array]:
+    """A frame step: the encoder sees the previous frame (the new one after a reset).
+
+    Args:
+        new_frame: [B, H, W] rendered now; proprio: [B, P] the current observation's.
+    Returns:
+        (state with new_frame buffered and the new latent and headings, the frame seen
+        [B, H, W], fresh [B]: where the GRU state was zeroed first).
+    """
+    fresh = state.fresh
+    seen = jnp.where(fresh[:, None, None], new_frame, state.frame)
+    hidden = jnp.where(fresh[:, None], 0.0, state.hidden)
+    hidden, latent, yaw = student.encode(params, hidden, seen, proprio)
+    new = state.replace(frame=new_frame, fresh=jnp.zeros_like(fresh), hidden=hidden)
+    return new.replace(latent=latent, yaw=yaw), seen, fresh
+
+
+def is_student_run(run_dir: str | Path) -> bool:
+    """Whether run_dir was written by ``mjx_parkour.distill`` (it holds the teacher's config)."""
+    return (Path(run_dir) / TEACHER_CONFIG).is_file()
+
+
+def load_configs(run_dir: str | Path) -> tuple[DistillConfig, TrainConfig]:
+    """A distillation run's DistillConfig and its teacher's TrainConfig."""
+    run_dir = Path(run_dir)
+    cfg = configlib.load_json(DistillConfig, run_dir / checkpoint.CONFIG_FILE)
+    return cfg, configlib.load_json(TrainConfig, run_dir / TEACHER_CONFIG)
+
+
+def load_student(
+    run_dir: str | Path, step: int | None = None
+) -> tuple[DistillConfig, student_lib.Student, student_lib.Params, int]:
+    """A distillation run's config, student and params at ``step`` (default: the latest), for
+    evaluation: only the student's params are read from the checkpoint."""
+    cfg, teacher_cfg = load_configs(run_dir)
+    student = make_student(teacher_cfg, cfg)
+    teacher = jax.eval_shape(student.networks.init, jax.random.key(0))
+    params = jax.eval_shape(student.init, jax.random.key(0), teacher)
+    target = Carry(student_lib.StudentState(params, None), None, None, None, None, None)
+    step, restored = checkpoint.restore(run_dir, target, step, partial=True)
+    return cfg, student, restored.student.params, step
+
+
+def load_teacher(
+    run_dir: str | Path, student: student_lib.Student, step: int
+) -> student_lib.Params:
+    """The teacher kept in a distillation run's checkpoint: its actor and history encoder."""
+    shapes = jax.eval_shape(student.networks.init, jax.random.key(0))
+    teacher = {k: shapes[k] for k in student_lib.ACTOR_KEYS}
+    target = Carry(None, teacher, None, None, None, None)
+    return checkpoint.restore(run_dir, target, step, partial=True)[1].teacher
+
+
+@struct.dataclass
+class CourseState:
+    """The student's state on an evaluation course (``course_policy``)."""
+
+    depth: DepthState  # [R]
+    seen: jax.Array  # [R, H, W] the frame the encoder saw at the last frame step
+    steps: jax.Array  # [] int32 control steps taken; a frame step where steps % interval == 0
+
+
+def course_policy(
+    env: parkour_env.ParkourEnv,
+    student: student_lib.Student,
+    params: student_lib.Params,
+    cfg: depth.DepthConfig,
+) -> course.StatefulPolicy:
+    """The student as ``course.run_course``'s policy, with the frame timing of distillation.
+
+    Every ``cfg.update_interval`` control steps, from the first, a frame is rendered from the
+    robots' world qpos and the encoder takes a frame step (``observe_frame``); a robot that the
+    course restarts is ``fresh``: its next frame step sees the new frame from a zero GRU state,
+    and until then it acts on its previous latent, as in distillation. The camera pitch is
+    drawn per robot from ``cfg.pitch_deg`` (``EVAL_PITCH_DEG`` for the original's evaluation).
+    The view (what ``record`` keeps) is the frame the first robot's encoder last saw.
+    """
+    n_proprio = student.networks.layout.n_proprio
+
+    def init(key: jax.Array, env_state: parkour_env.EnvState) -> CourseState:
+        ds = init_depth_state(student, env_state.obs.shape[0], key, cfg)
+        return CourseState(depth=ds, seen=ds.frame, steps=jnp.zeros((), jnp.int32))
+
+    def frame_step(state: CourseState, env_state: parkour_env.EnvState) -> CourseState:
+        qpos = jax.vmap(env.world_qpos)(env_state)
+        new = depth.frames(env.heightmap, qpos, state.depth.pitch, cfg)
+        proprio = env_state.obs[:, :n_proprio]
+        ds, seen, _ = observe_frame(student, params, state.depth, new, proprio)
+        return state.replace(depth=ds, seen=seen)
+
+    def step(state: CourseState, env_state: parkour_env.EnvState):
+        due = state.steps % cfg.update_interval == 0
+        state = jax.lax.cond(due, frame_step, lambda s, _: s, state, env_state)
+        ds = state.depth
+        action = student_lib.act(student, params, env_state.obs, ds.latent, ds.yaw)
+        return action, state.replace(steps=state.steps + 1)
+
+    def reset(state: CourseState, restart: jax.Array) -> CourseState:
+        return state.replace(depth=state.depth.replace(fresh=state.depth.fresh | restart))
+
+    return course.StatefulPolicy(
+        init=init, step=step, reset=reset, view=lambda state: state.seen[0]
+    )

@@ -1,0 +1,258 @@
+"""A depth student (a run of ``mjx_parkour.distill``) on the evaluation course, beside its teacher.
+
+  python -m mjx_parkour.evaluate checkpoint=STUDENT_RUN [with_teacher=true]
+      [benchmark=rocky_field|training_terrains] [protocol=report|statistical] [num_robots=N]
+      [time_limit_s=T] [step=N] [seed=S] [field_seed=F] [rock_height_scale=1.0] [out=FILE]
+
+``mjx_parkour.evaluate`` hands a student run to ``main``. The course, robots, time limit and
+scoring are evaluate's for the same benchmark and protocol (``evaluate.benchmark_setup``, on the
+student's env config), so the fields and lanes are those a teacher is scored on. The student
+runs with the original's evaluation settings: the camera pitch U(0, 1) degrees per robot, the
+one-step action delay on, physics DR and pushes off, a frame every 5 control steps of which the
+encoder sees the previous one (``depth_student.course_policy``).
+
+``with_teacher=true`` adds a row for the teacher that the run's checkpoint keeps, on the same
+course, robots, PRNG key and delay, acting as it labelled the student: scandots and the history
+latent (the original's play script). ``evaluate checkpoint=TEACHER_RUN`` scores a teacher its
+own way instead: the privileged latent and no delay. Each row is one JSON line, as evaluate's.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import datetime
+import functools
+import json
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+
+from agents import student as student_lib
+from mjx_parkour import course, depth_student, eval_report, train
+from mjx_parkour.config import TrainConfig
+from mjx_parkour.depth_student import DistillConfig
+
+POLICIES = ("student", "teacher")
+CLI_KEYS = {
+    "checkpoint": str,
+    "with_teacher": str,
+    "benchmark": str,
+    "protocol": str,
+    "num_robots": int,
+    "time_limit_s": float,
+    "step": int,
+    "seed": int,
+    "field_seed": int,
+    "rock_height_scale": float,
+    "out": str,
+}
+# evaluate.benchmark_setup and evaluate.parse_kv: evaluate passes them in when it dispatches
+# here, so this module stays below evaluate in the import graph.
+SetupFn = Callable[..., tuple[course.CourseConfig, int, float]]
+ParseFn = Callable[[Sequence[str], dict[str, type]], dict[str, Any]]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class CourseEvaluator:
+    """A course and the jitted rollout of one policy on it.
+
+    ``run(params, key, lanes) -> (Outcome, record)``, as ``course.run_course`` returns them.
+    """
+
+    course: course.Course
+    scoring: course.Scoring
+    policy: str  # "student" or "teacher"
+    run: Callable[..., tuple[course.Outcome, Any]]
+
+    def __call__(self, params: student_lib.Params, key: jax.Array) -> tuple[course.Outcome, Any]:
+        return self.run(*self.args(params, key))
+
+    def args(self, params: student_lib.Params, key: jax.Array) -> tuple:
+        """run's arguments for the course's own lanes, committed to the first device."""
+        return jax.device_put((params, key, self.course.lanes), jax.devices()[0])
+
+
+def setup_config(cfg: DistillConfig, teacher_cfg: TrainConfig) -> TrainConfig:
+    """The teacher's TrainConfig on the student's env: what ``evaluate.benchmark_setup`` reads."""
+    return dataclasses.replace(teacher_cfg, env=cfg.env)
+
+
+@functools.lru_cache(maxsize=4)
+def make_evaluator(
+    cfg: DistillConfig,
+    teacher_cfg: TrainConfig,
+    course_cfg: course.CourseConfig,
+    num_robots: int,
+    time_limit_s: float,
+    policy: str = "student",
+    record: bool = False,
+) -> CourseEvaluator:
+    """Builds (once per process for the same arguments) the course and a policy's rollout.
+
+    Args:
+        cfg, teacher_cfg: the run's configs (``depth_student.load_configs``).
+        course_cfg, num_robots, time_limit_s: the course (``evaluate.benchmark_setup``).
+        policy: "student" (params: the student's) or "teacher" (params: ``load_teacher``'s).
+        record: keep the joint positions; the student's record also holds the frames its
+            first robot saw, (qpos [T, R, nq], frames [T, H, W]).
+    """
+    if policy not in POLICIES:
+        raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
+    built = course.build_course(cfg.env, course_cfg, num_robots, float(time_limit_s))
+    scoring = course.Scoring(
+        goal_radius_m=course_cfg.goal_radius_m,
+        ctrl_dt=built.env.cfg.ctrl_dt,
+        limit_steps=course.limit_steps(time_limit_s, built.env.cfg.ctrl_dt),
+    )
+    student = depth_student.make_student(teacher_cfg, cfg)
+    camera = dataclasses.replace(cfg.depth, pitch_deg=depth_student.EVAL_PITCH_DEG)
+
+    def run(params: student_lib.Params, key: jax.Array, lanes: course.Lanes):
+        if policy == "student":
+            acting = depth_student.course_policy(built.env, student, params, camera)
+        else:
+            acting = functools.partial(student_lib.teacher_action, student.networks, params)
+        return course.run_course(built.env, lanes, acting, key, scoring, record, delay_on=True)
+
+    return CourseEvaluator(course=built, scoring=scoring, policy=policy, run=jax.jit(run))
+
+
+def _timed(evaluator: CourseEvaluator, params: student_lib.Params, seed: int) -> dict[str, Any]:
+    """Compiles ahead of time (so the row tells compile from run time), runs and summarises."""
+    args = evaluator.args(params, jax.random.key(seed))
+    t0 = time.perf_counter()
+    compiled = evaluator.run.lower(*args).compile()
+    t1 = time.perf_counter()
+    outcome = jax.block_until_ready(compiled(*args)[0])
+    t2 = time.perf_counter()
+    num_robots, steps = evaluator.course.lanes.start_xy.shape[0], evaluator.scoring.limit_steps
+    return {
+        **eval_report.summarize(outcome, evaluator.course),
+        "compile_s": t1 - t0,
+        "run_s": t2 - t1,
+        "wall_s": t2 - t0,
+        "policy_steps": steps,
+        "robot_steps_per_s": num_robots * steps / (t2 - t1),
+        "device": str(jax.devices()[0].device_kind),
+    }
+
+
+def run_benchmark(
+    run_dir: str | Path,
+    setup: SetupFn,
+    *,
+    with_teacher: bool = False,
+    benchmark: str = "rocky_field",
+    protocol: str = "report",
+    num_robots: int | None = None,
+    time_limit_s: float | None = None,
+    step: int | None = None,
+    seed: int = 0,
+    field_seed: int = 0,
+    rock_height_scale: float = 1.0,
+) -> list[dict[str, Any]]:
+    """Loads a student run and evaluates it (and its teacher); returns the JSON rows.
+
+    Args:
+        run_dir: a run directory of ``mjx_parkour.distill``.
+        setup: ``evaluate.benchmark_setup``.
+        with_teacher: add the teacher's row, same course, robots and key.
+        benchmark ... rock_height_scale: as ``evaluate.run_benchmark``'s.
+    Raises:
+        FileNotFoundError, ValueError: bad run directory, step, config or checkpoint.
+    """
+    cfg, teacher_cfg = depth_student.load_configs(run_dir)
+    course_cfg, num_robots, time_limit_s = setup(
+        setup_config(cfg, teacher_cfg),
+        benchmark,
+        protocol,
+        num_robots,
+        time_limit_s,
+        field_seed,
+        rock_height_scale,
+    )
+    _, student, params, step = depth_student.load_student(run_dir, step)
+    policies = {"student": params}
+    if with_teacher:
+        policies["teacher"] = depth_student.load_teacher(run_dir, student, step)
+    rocky = benchmark == "rocky_field"
+    rows = []
+    for policy, policy_params in policies.items():
+        evaluator = make_evaluator(
+            cfg, teacher_cfg, course_cfg, num_robots, time_limit_s, policy=policy
+        )
+        row = {
+            "benchmark": benchmark,
+            "protocol": protocol,
+            "checkpoint": str(run_dir),
+            "step": step,
+            "policy": policy,
+            "config": cfg.name,
+            "teacher": cfg.teacher,
+            "teacher_step": cfg.teacher_step,
+            "teacher_config": teacher_cfg.name,
+            "actor": teacher_cfg.network.actor,
+            "time_limit_s": time_limit_s,
+            "field_seeds": course_cfg.field_seeds if rocky else None,
+            "rock_height_m": course_cfg.rocky.height_m if rocky else None,
+            "goal_radius_m": course_cfg.goal_radius_m,
+            "seed": seed,
+            "action_delay": True,
+            "camera_pitch_deg": depth_student.EVAL_PITCH_DEG if policy == "student" else None,
+            **_timed(evaluator, policy_params, seed),
+        }
+        rows.append(eval_report.json_safe(row))
+    return rows
+
+
+def is_student_argv(argv: Sequence[str]) -> bool:
+    """Whether the ``checkpoint=`` of a command line is a run of ``mjx_parkour.distill``."""
+    paths = [a.partition("=")[2] for a in argv if a.partition("=")[0] == "checkpoint"]
+    return bool(paths) and depth_student.is_student_run(paths[-1])
+
+
+def parse_flag(args: dict[str, Any], key: str) -> bool:
+    """``args[key]`` ("true"/"false"/"1"/"0", default false) as a bool; ValueError names it."""
+    value = str(args.get(key, "false")).lower()
+    if value not in ("true", "false", "1", "0"):
+        raise ValueError(f"{key} must be true or false, got {args[key]!r}")
+    return value in ("true", "1")
+
+
+def main(argv: Sequence[str], setup: SetupFn, parse_kv: ParseFn) -> int:
+    """The student's evaluate CLI (see the module doc); returns the exit code (2: bad input).
+
+    Args:
+        argv: the command line after the program name.
+        setup, parse_kv: ``evaluate.benchmark_setup`` and ``evaluate.parse_kv``.
+    """
+    try:
+        args = parse_kv(argv, CLI_KEYS)
+        run_dir = args.pop("checkpoint")
+        with_teacher = parse_flag(args, "with_teacher")
+        args.pop("with_teacher", None)
+        out = args.pop("out", None)
+        if Path(run_dir).is_dir():  # orbax's lines; dropped where the run is read-only
+            with contextlib.suppress(OSError):
+                train.attach_log_file(Path(run_dir) / "evaluate.log")
+        rows = run_benchmark(run_dir, setup, with_teacher=with_teacher, **args)
+    except (OSError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    date = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d")
+    command = " ".join(["python -m mjx_parkour.evaluate", *argv])
+    for row in rows:
+        print(f"{row['policy']} ({row['actor']} teacher {row['teacher_config']})")
+        print(eval_report.format_table(row))
+    lines = [json.dumps({**row, "date": date, "command": command}) for row in rows]
+    print("\n".join(lines))
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        with open(out, "a") as f:
+            f.write("".join(line + "\n" for line in lines))
+    return 0
