@@ -2,13 +2,18 @@
 
   MUJOCO_GL=egl python -m mjx_parkour.render checkpoint=RUN_DIR [benchmark=rocky_field]
       [out=video.mp4] [gif=true] [png=course.png] [num_robots=3] [seconds=20] [step=N] [seed=S]
-      [field_seed=F] [rock_height_scale=1.0] [width=640] [height=480] [fps=25]
+      [field_seed=F] [rock_height_scale=1.0] [width=640] [height=480] [fps=25] [depth=false]
 
 The trajectory is simulated by the jitted MJX rollout of ``mjx_parkour.evaluate`` (same course,
 lanes, deterministic policy and scoring, with the joint positions recorded), then replayed into
 C MuJoCo ``MjData`` and drawn with ``mujoco.Renderer`` from a camera that follows the robots;
 the other robots are added to the first one's scene with ``mjv_addGeoms``, each robot tinted
 with its colour in the picture. ``out=none`` skips the video and writes only the picture.
+
+A run of ``mjx_parkour.distill`` (a depth student) is simulated by ``mjx_parkour.student_eval``'s
+rollout (the student's evaluation settings: action delay on, camera pitch U(0, 1) degrees), and
+``depth=true`` tiles, right of each video frame, the depth frame the first robot's encoder saw
+at that step (near bright, 2 m and beyond black; a new one every 5 control steps, 100 ms old).
 
 OpenGL: MuJoCo reads ``MUJOCO_GL`` once, when it is first imported, so set it in the shell:
 
@@ -37,7 +42,7 @@ import numpy as np
 
 import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp message off stdout)
 from envs import a1, terrain
-from mjx_parkour import evaluate, train
+from mjx_parkour import depth_student, evaluate, student_eval, train
 from mjx_parkour.course import Course, Outcome
 from mjx_parkour.course_picture import course_png, robot_colors  # render.course_png: notebooks
 
@@ -65,6 +70,7 @@ class Recording:
     outcome: Outcome  # numpy leaves
     ctrl_dt: float
     goal_radius_m: float
+    depth_frames: np.ndarray | None = None  # [T, H, W] the first robot's seen frames (students)
 
 
 def simulate(
@@ -78,20 +84,36 @@ def simulate(
     field_seed: int = 0,
     rock_height_scale: float = 1.0,
 ) -> Recording:
-    """Loads a checkpoint and records its robots on the course (report fields, given robots)."""
-    cfg, step = evaluate.load_config(run_dir, step)
-    course, num_robots, seconds = evaluate.benchmark_setup(
-        cfg, benchmark, "report", num_robots, seconds, field_seed, rock_height_scale, "seconds"
-    )
-    evaluator = evaluate.make_evaluator(cfg, course, num_robots, seconds, record=True)
-    params = evaluate.restore_params(run_dir, cfg, step)
-    outcome, qpos = jax.device_get(evaluator(params, jax.random.key(seed)))
+    """Loads a checkpoint and records its robots on the course (report fields, given robots).
+
+    A depth student's run records the frames its first robot saw too (``depth_frames``).
+    """
+    setup = (benchmark, "report", num_robots, seconds, field_seed, rock_height_scale, "seconds")
+    frames = None
+    if depth_student.is_student_run(run_dir):
+        cfg, teacher_cfg = depth_student.load_configs(run_dir)
+        course, num_robots, seconds = evaluate.benchmark_setup(
+            student_eval.setup_config(cfg, teacher_cfg), *setup
+        )
+        evaluator = student_eval.make_evaluator(
+            cfg, teacher_cfg, course, num_robots, seconds, record=True
+        )
+        params = depth_student.load_student(run_dir, step)[2]
+        outcome, (qpos, frames) = jax.device_get(evaluator(params, jax.random.key(seed)))
+        frames = np.asarray(frames)
+    else:
+        cfg, step = evaluate.load_config(run_dir, step)
+        course, num_robots, seconds = evaluate.benchmark_setup(cfg, *setup)
+        evaluator = evaluate.make_evaluator(cfg, course, num_robots, seconds, record=True)
+        params = evaluate.restore_params(run_dir, cfg, step)
+        outcome, qpos = jax.device_get(evaluator(params, jax.random.key(seed)))
     return Recording(
         course=evaluator.course,
         qpos=np.asarray(qpos),
         outcome=jax.tree.map(np.asarray, outcome),
         ctrl_dt=evaluator.scoring.ctrl_dt,
         goal_radius_m=course.goal_radius_m,
+        depth_frames=frames,
     )
 
 
@@ -189,6 +211,28 @@ def render_frames(
         renderer.close()
 
 
+def depth_image(frame: np.ndarray, height: int) -> np.ndarray:
+    """A processed depth frame [h, w] in [-0.5, 0.5] as a grey [height, W, 3] uint8 image.
+
+    Near is bright and ``far_m`` black; pixels are scaled up by the whole factor that fits
+    ``height`` and the image padded with black to ``height`` rows and an even width.
+    """
+    scale = max(1, height // frame.shape[0])
+    grey = (255 * np.clip(0.5 - frame, 0.0, 1.0)).astype(np.uint8)
+    grey = np.repeat(np.repeat(grey, scale, 0), scale, 1)[:height]
+    top = (height - grey.shape[0]) // 2
+    pad = ((top, height - grey.shape[0] - top), (0, grey.shape[1] % 2))
+    return np.repeat(np.pad(grey, pad)[..., None], 3, -1)
+
+
+def beside(
+    frames: Iterable[np.ndarray], depth_frames: Iterable[np.ndarray]
+) -> Iterator[np.ndarray]:
+    """Each video frame [H, W, 3] with its depth frame (``depth_image``) tiled on the right."""
+    for frame, depth_frame in zip(frames, depth_frames, strict=True):
+        yield np.concatenate([frame, depth_image(depth_frame, frame.shape[0])], axis=1)
+
+
 def _mp4_writer(path: Path, width: int, height: int, fps: float):
     try:
         import imageio_ffmpeg
@@ -275,16 +319,20 @@ _CLI_KEYS = {
     "width": int,
     "height": int,
     "fps": float,
+    "depth": str,
 }
 
 
 def parse_args(argv: Sequence[str]) -> dict[str, Any]:
     """Parses ``key=value`` arguments (see the module doc); ValueError names the bad one."""
     args = evaluate.parse_kv(argv, _CLI_KEYS)
-    gif = args.get("gif", "false").lower()
-    if gif not in ("true", "false", "1", "0"):
-        raise ValueError(f"gif must be true or false, got {args['gif']!r}")
-    args["gif"] = gif in ("true", "1")
+    for key in ("gif", "depth"):
+        args[key] = student_eval.parse_flag(args, key)
+    if args["depth"] and not depth_student.is_student_run(args["checkpoint"]):
+        raise ValueError(
+            f"depth=true needs a depth student's run (mjx_parkour.distill), and "
+            f"{args['checkpoint']!r} holds no {depth_student.TEACHER_CONFIG}"
+        )
     out = args.get("out", "video.mp4")
     args["out"] = None if out.lower() == "none" else Path(out)
     default_png = (args["out"] or Path("course.mp4")).with_suffix(".png")
@@ -338,13 +386,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         if video:
             every = max(1, round(1.0 / (args.get("fps", 25.0) * rec.ctrl_dt)))
             model = mj_model(rec.course.env.grid, rec.course.env.cfg.robot)
+            shown = slice(0, active_steps(rec), every)
             frames = render_frames(
                 model,
-                rec.qpos[: active_steps(rec)],
+                rec.qpos[: shown.stop],
                 every=every,
                 width=args["width"],
                 height=args["height"],
             )
+            if args["depth"]:
+                frames = beside(frames, rec.depth_frames[shown])
             gif_path = (args["out"] or args["png"]).with_suffix(".gif") if args["gif"] else None
             count = write_video(
                 frames, 1.0 / (every * rec.ctrl_dt), mp4_path=args["out"], gif_path=gif_path

@@ -247,7 +247,7 @@ def main(argv: Sequence[str], setup: SetupFn, parse_kv: ParseFn) -> int:
     date = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d")
     command = " ".join(["python -m mjx_parkour.evaluate", *argv])
     for row in rows:
-        print(f"{row['policy']} ({row['actor']} teacher {row['teacher_config']})")
+        print(f"== {row['policy']}  (teacher config {row['teacher_config']}, {row['actor']} actor)")
         print(eval_report.format_table(row))
     lines = [json.dumps({**row, "date": date, "command": command}) for row in rows]
     print("\n".join(lines))
