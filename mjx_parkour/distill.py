@@ -182,18 +182,20 @@ def distill(
     chunk_fn = make_distill_chunk(env, student, cfg)
     saved = int(carry.iteration)
     columns = (("action", "loss/action", ".4f"), ("yaw", "loss/yaw", ".4f"))
+    if resume:  # no iteration logged twice
+        metrics.truncate_jsonl(run_dir / "metrics.jsonl", saved)
     sinks = sinks or metrics.MultiSink(
         metrics.ConsoleSink(
             total_env_steps=cfg.num_iterations * cfg.batch_size,
             columns=columns + metrics.DEFAULT_CONSOLE_COLUMNS,
         ),
-        metrics.JsonlSink(run_dir / "metrics.jsonl", keep_until=saved * cfg.batch_size),
+        metrics.JsonlSink(run_dir / "metrics.jsonl"),
         metrics.TensorBoardSink(run_dir / "tb"),
     )
     ckpt = checkpoint.Checkpointer(run_dir, keep=cfg.keep_checkpoints)
     config_dict = configlib.to_dict(cfg)
     try:
-        with train._graceful_sigint() as stop:
+        with train._sigint_handling() as interrupts:
             iteration = saved
             while iteration < cfg.num_iterations:
                 t0 = time.perf_counter()
@@ -206,11 +208,12 @@ def distill(
                     cfg.iterations_per_chunk * cfg.batch_size / seconds
                 )
                 summary["perf/chunk_s"] = seconds
-                sinks.write(iteration * cfg.batch_size, summary)
-                if iteration % cfg.checkpoint_every == 0 or iteration >= cfg.num_iterations:
-                    ckpt.save(iteration, carry, config_dict)
-                    saved = iteration
-                if stop.is_set() and iteration < cfg.num_iterations:
+                with interrupts.critical():  # a row and its checkpoint, both or neither
+                    sinks.write(iteration * cfg.batch_size, summary)
+                    if iteration % cfg.checkpoint_every == 0 or iteration >= cfg.num_iterations:
+                        ckpt.save(iteration, carry, config_dict)
+                        saved = iteration
+                if interrupts.stop.is_set() and iteration < cfg.num_iterations:
                     raise KeyboardInterrupt
     except KeyboardInterrupt:
         if int(carry.iteration) > saved:  # keep the last finished chunk
