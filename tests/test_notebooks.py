@@ -1,9 +1,10 @@
 """The Colab notebooks run top to bottom on CPU with their tiny settings (MJX_PARKOUR_TINY=1).
 
 Each notebook is executed with nbclient from the repository root in a fresh kernel, writing
-into one temporary MJX_PARKOUR_WORKDIR shared by the three (notebook 03 evaluates notebook 01's
-checkpoint when it finds one, else trains its own). A failing cell fails the test with the
-cell's traceback. The committed notebooks must have their outputs cleared.
+into one temporary MJX_PARKOUR_WORKDIR shared by them all (notebook 03 evaluates, and notebook
+04 distils, notebook 01's checkpoint when it finds one, else each trains its own). A failing
+cell fails the test with the cell's traceback. The committed notebooks must have their outputs
+cleared.
 
 The kernels inherit tests/conftest.py's speed knobs (XLA CPU backend optimisation off, the
 session's persistent compilation cache). NOTEBOOK_CELL_TIMEOUT_S sets the
@@ -17,6 +18,8 @@ from pathlib import Path
 
 import nbformat
 import pytest
+
+from mjx_parkour import checkpoint
 
 pytestmark = pytest.mark.slow
 
@@ -70,11 +73,12 @@ def errors(nb: nbformat.NotebookNode) -> list[str]:
     ]
 
 
-def test_three_notebooks_are_there():
+def test_the_four_notebooks_are_there():
     assert [p.name for p in NOTEBOOKS] == [
         "01_quickstart.ipynb",
         "02_moe_vs_mlp.ipynb",
         "03_custom_terrain.ipynb",
+        "04_depth_student.ipynb",
     ]
 
 
@@ -122,7 +126,18 @@ def _artifacts_03(workdir: Path) -> None:
     assert set(row["by_type"]) == {"stairs"} and row["num_robots"] == 4
 
 
-ARTIFACTS = {"01": _artifacts_01, "02": _artifacts_02, "03": _artifacts_03}
+def _artifacts_04(workdir: Path) -> None:
+    out = workdir / "depth_student"
+    for name in ("frames.png", "course.png"):
+        assert (out / name).stat().st_size > 0, name
+    run = next(out.glob("distill_depth-*/"))
+    assert checkpoint.all_steps(run) == [1, 2] and (run / "teacher_config.json").is_file()
+    rows = [json.loads(line) for line in (out / "rows.jsonl").read_text().splitlines()]
+    assert [row["policy"] for row in rows] == ["student", "teacher"]
+    assert rows[0]["field_seeds"] == rows[1]["field_seeds"] and rows[0]["num_robots"] == 2
+
+
+ARTIFACTS = {"01": _artifacts_01, "02": _artifacts_02, "03": _artifacts_03, "04": _artifacts_04}
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
