@@ -181,8 +181,6 @@ def distill(
     cfg, env, student, carry = _setup(cfg, run_dir, resume)
     chunk_fn = make_distill_chunk(env, student, cfg)
     saved = int(carry.iteration)
-    if resume:  # rows after the checkpoint's iteration are logged again
-        metrics.truncate_jsonl(run_dir / "metrics.jsonl", saved)
     columns = (("action", "loss/action", ".4f"), ("yaw", "loss/yaw", ".4f"))
     if resume:  # no iteration logged twice
         metrics.truncate_jsonl(run_dir / "metrics.jsonl", saved)
