@@ -26,7 +26,7 @@ import numpy as np  # noqa: E402
 
 from agents import ppo  # noqa: E402
 from benchmarks import common  # noqa: E402
-from envs import a1, mjx_internal, parkour_env, wrappers  # noqa: E402
+from envs import a1, env_config, mjx_internal, parkour_env, wrappers  # noqa: E402
 from mjx_parkour import evaluate, train  # noqa: E402
 
 
@@ -131,7 +131,7 @@ def main() -> None:
     p.add_argument("--checkpoint", default=None, help="run dir: act with its deterministic policy")
     p.add_argument("--out", default=None)
     args = p.parse_args()
-    cfg = parkour_env.EnvConfig(num_envs=args.envs)
+    cfg = env_config.EnvConfig(num_envs=args.envs)
     policy, step = None, None
     if args.checkpoint:
         tcfg, step = evaluate.load_config(args.checkpoint)

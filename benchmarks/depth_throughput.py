@@ -28,17 +28,17 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from benchmarks import common, train_throughput  # noqa: E402
-from envs import depth, parkour_env, terrain  # noqa: E402
+from envs import depth, heightmap, parkour_env, terrain  # noqa: E402
 from mjx_parkour import depth_student, distill  # noqa: E402
 
 
-def _poses(grid: terrain.TerrainGrid, hm: terrain.HeightMap, num_envs: int, key: jax.Array):
+def _poses(grid: terrain.TerrainGrid, hm: heightmap.HeightMap, num_envs: int, key: jax.Array):
     """qpos [B, 7] over the grid's tiles, 0.3 m above the terrain, random yaw and tilt."""
     key_xy, key_rot = jax.random.split(key)
     cfg = grid.cfg
     hi = np.array([cfg.num_rows * cfg.tile_length_m, cfg.num_cols * cfg.tile_width_m])
     xy = jax.random.uniform(key_xy, (num_envs, 2)) * hi
-    z = terrain.height_at(hm, xy) + 0.3
+    z = heightmap.height_at(hm, xy) + 0.3
     roll, pitch, yaw = (
         jax.random.uniform(k, (num_envs,), minval=-s, maxval=s)
         for k, s in zip(jax.random.split(key_rot, 3), (0.1, 0.1, math.pi), strict=True)

@@ -27,7 +27,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 from benchmarks import common  # noqa: E402
-from envs import a1, parkour_env, terrain, wrappers  # noqa: E402
+from envs import a1, env_config, parkour_env, terrain, wrappers  # noqa: E402
 
 VARIANTS = {
     "default": {},  # the original's collision set: trunk box, leg boxes, foot spheres
@@ -92,7 +92,7 @@ def measure(
 
 def parkour(num_envs: int, variant: str, unroll: int, rows: int, cols: int) -> dict:
     robot = dataclasses.replace(a1.RobotConfig(), **VARIANTS[variant])
-    cfg = parkour_env.EnvConfig(
+    cfg = env_config.EnvConfig(
         num_envs=num_envs, robot=robot, terrain=terrain.TerrainConfig(num_rows=rows, num_cols=cols)
     )
     env = parkour_env.ParkourEnv(cfg)

@@ -25,13 +25,13 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from benchmarks import common  # noqa: E402
-from envs import mjx_internal, parkour_env, terrain, wrappers  # noqa: E402
+from envs import env_config, mjx_internal, parkour_env, terrain, wrappers  # noqa: E402
 
 BUDGETS = ((8, 10), (2, 6), (1, 5))  # (iterations, ls_iterations); the first is the reference
 
 
 def run(num_envs: int, steps: int, iterations: int, ls_iterations: int, grid=None):
-    cfg = parkour_env.EnvConfig(
+    cfg = env_config.EnvConfig(
         num_envs=num_envs, terrain=terrain.TerrainConfig(num_rows=2, num_cols=5, seed=3)
     )
     robot = dataclasses.replace(
@@ -64,7 +64,7 @@ def main() -> None:
     p.add_argument("--seconds", type=float, default=1.5)
     p.add_argument("--out", default=None)
     args = p.parse_args()
-    steps = int(round(args.seconds / parkour_env.EnvConfig().ctrl_dt))
+    steps = int(round(args.seconds / env_config.EnvConfig().ctrl_dt))
     grid, ref = None, None
     for iterations, ls in BUDGETS:
         grid, base, depth = run(args.envs, steps, iterations, ls, grid)

@@ -4,14 +4,14 @@ dr_start_iteration (8000, the report's reading), after these 6000 iterations; Ex
 code randomises the physics from the start: add dr_start_iteration=0 for that."""
 
 from agents import network_config, ppo_config
-from envs import parkour_env
+from envs import env_config
 from mjx_parkour import config
 
 
 def get_config() -> config.TrainConfig:
     return config.TrainConfig(
         name="baseline",
-        env=parkour_env.EnvConfig(num_envs=6144),
+        env=env_config.EnvConfig(num_envs=6144),
         network=network_config.NetworkConfig(actor="mlp"),
         ppo=ppo_config.PPOConfig(
             num_epochs=5,

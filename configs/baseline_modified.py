@@ -2,14 +2,14 @@
 rate (no adaptive KL) and no value clipping, so that it compares directly with the MoE runs."""
 
 from agents import network_config, ppo_config
-from envs import parkour_env
+from envs import env_config
 from mjx_parkour import config
 
 
 def get_config() -> config.TrainConfig:
     return config.TrainConfig(
         name="baseline_modified",
-        env=parkour_env.EnvConfig(num_envs=2048),
+        env=env_config.EnvConfig(num_envs=2048),
         network=network_config.NetworkConfig(actor="mlp"),
         ppo=ppo_config.PPOConfig(
             num_epochs=8,

@@ -10,14 +10,14 @@ one frame step at a time) stay a few GB.
   python -m mjx_parkour.distill config=distill_depth teacher=runs/moe_dense-...
 """
 
-from envs import parkour_env
+from envs import env_config
 from mjx_parkour import depth_student
 
 
 def get_config() -> depth_student.DistillConfig:
     return depth_student.DistillConfig(
         name="distill_depth",
-        env=parkour_env.EnvConfig(num_envs=1024),
+        env=env_config.EnvConfig(num_envs=1024),
         num_iterations=5000,
         iterations_per_chunk=10,
         checkpoint_every=100,

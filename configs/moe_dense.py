@@ -2,14 +2,14 @@
 importance loss on; fixed learning rate and no value clipping."""
 
 from agents import network_config, ppo_config
-from envs import parkour_env
+from envs import env_config
 from mjx_parkour import config
 
 
 def get_config() -> config.TrainConfig:
     return config.TrainConfig(
         name="moe_dense",
-        env=parkour_env.EnvConfig(num_envs=2048),
+        env=env_config.EnvConfig(num_envs=2048),
         network=network_config.NetworkConfig(
             actor="moe", num_experts=5, top_k=None, importance_coef=0.01
         ),

@@ -1,14 +1,14 @@
 """A CPU-sized run that finishes in minutes: a 2 x 5 tile grid, 32 envs, a small dense MoE."""
 
 from agents import network_config, ppo_config
-from envs import parkour_env, terrain
+from envs import env_config, terrain
 from mjx_parkour import config
 
 
 def get_config() -> config.TrainConfig:
     return config.TrainConfig(
         name="smoke",
-        env=parkour_env.EnvConfig(
+        env=env_config.EnvConfig(
             num_envs=32, terrain=terrain.TerrainConfig(num_rows=2, num_cols=5)
         ),
         network=network_config.NetworkConfig(

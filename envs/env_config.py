@@ -1,4 +1,4 @@
-"""The parkour task's configuration, ``EnvConfig``; re-exported by ``envs.parkour_env``."""
+"""The parkour task's configuration, ``EnvConfig``."""
 
 from __future__ import annotations
 

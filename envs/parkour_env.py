@@ -16,8 +16,17 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from envs import a1, domain_rand, hfield_contact, mjx_internal, observation, rewards, terrain
-from envs.env_config import EnvConfig  # configs build it from here
+from envs import (
+    a1,
+    domain_rand,
+    heightmap,
+    hfield_contact,
+    mjx_internal,
+    observation,
+    rewards,
+    terrain,
+)
+from envs.env_config import EnvConfig
 
 
 @struct.dataclass
@@ -152,7 +161,7 @@ class ParkourEnv:
         level = jnp.asarray(level, jnp.int32)
         col = jnp.asarray(col, jnp.int32)
         origin = self.origins[level, col]
-        z = terrain.height_at(self.heightmap, origin[:2]) + a1.SPAWN_HEIGHT_M
+        z = heightmap.height_at(self.heightmap, origin[:2]) + a1.SPAWN_HEIGHT_M
         lo, hi = cfg.joint_reset_noise
         q = self.default_pose + jax.random.uniform(key_q, (12,), minval=lo, maxval=hi)
         if cfg.joint_reset_clip:
@@ -399,7 +408,7 @@ class ParkourEnv:
         rpy = _euler(quat)
         rel = goal - data.qpos[:2]
         foot_xy = contact["foot_xy"] + self.frame_xy(state)
-        on_edge = terrain.edge_at(self.heightmap, foot_xy) & contact["filtered"]
+        on_edge = heightmap.edge_at(self.heightmap, foot_xy) & contact["filtered"]
         return rewards.RewardInputs(
             world_lin_vel=data.qvel[:3],
             body_lin_vel=_quat_rotate_inv(quat, data.qvel[:3]),
@@ -442,7 +451,9 @@ class ParkourEnv:
         rel_next = goals[jnp.minimum(idx + 1, self.num_goals - 1)] - base[:2]
         yaw_to = lambda r: wrap_angle(jnp.arctan2(r[1], r[0]) - rpy[2])  # noqa: E731
         points = observation.scan_points_world(base[:2] + self.frame_xy(state), rpy[2])
-        scan = jnp.clip(base[2] - 0.3 - terrain.scandot_heights(self.heightmap, points), -1.0, 1.0)
+        scan = jnp.clip(
+            base[2] - 0.3 - heightmap.scandot_heights(self.heightmap, points), -1.0, 1.0
+        )
         yaw = jnp.stack([yaw_to(rel), yaw_to(rel_next)])
         # episode_steps counts the control steps taken (0 at reset, 1 after the first step).
         sample = state.episode_steps % self.cfg.obs_hold_steps == 0

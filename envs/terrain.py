@@ -11,7 +11,7 @@ Conventions (the env relies on these exactly):
   stored in world xy.
 
 Host-side generation is numpy with ``np.random.Generator``; the jnp lookups for use under jit and
-vmap live in ``envs/heightmap.py`` (re-exported here). Tile generators live in ``envs/tiles.py``.
+vmap live in ``envs/heightmap.py``; tile generators and ``register_tile`` in ``envs/tiles.py``.
 
 CLI: ``python -m envs.terrain --out terrain.png [--rows N --cols M --seed S] [--rocky]``.
 """
@@ -25,15 +25,9 @@ from collections.abc import Sequence
 import jax.numpy as jnp
 import numpy as np
 
-from envs import tiles
-from envs.heightmap import HeightMap, edge_at, height_at, scandot_heights  # noqa: F401
+from envs import heightmap, tiles
 
 TERRAIN_TYPES = ("tilt", "hurdle", "flat", "step", "gap")
-Tile = tiles.Tile
-TileFn = tiles.TileFn
-RockyConfig = tiles.RockyConfig
-register_tile = tiles.register_tile
-registered_types = tiles.registered_types
 
 _ROCKY_STREAM = 0x524F434B  # mixed into rocky seeds so they never share a stream with training
 _SPAWN_X_M = 1.0
@@ -174,7 +168,7 @@ def build_grid(cfg: TerrainConfig) -> TerrainGrid:
 
 
 def assemble(
-    tile_grid: Sequence[Sequence[Tile]],
+    tile_grid: Sequence[Sequence[tiles.Tile]],
     cfg: TerrainConfig,
     col_types: Sequence[int],
     *,
@@ -263,7 +257,7 @@ def rocky_field(
     seed: int | Sequence[Sequence[int]],
     cfg: TerrainConfig,
     *,
-    rocky: RockyConfig = RockyConfig(),  # noqa: B008  (frozen, hence safe as a default)
+    rocky: tiles.RockyConfig = tiles.RockyConfig(),  # noqa: B008  (frozen, hence safe as a default)
     rough: bool = True,
 ) -> TerrainGrid:
     """Rocky evaluation course, never part of the training grid (see RockyConfig).
@@ -305,9 +299,9 @@ def rocky_field(
     return assemble(grid, cfg, col_types, difficulty=np.zeros(seeds.shape), field_extent_m=extents)
 
 
-def to_heightmap(grid: TerrainGrid) -> HeightMap:
+def to_heightmap(grid: TerrainGrid) -> heightmap.HeightMap:
     """Copies the grid's heights and edge mask to device arrays."""
-    return HeightMap(
+    return heightmap.HeightMap(
         heights=jnp.asarray(grid.heights_m, jnp.float32),
         edge_mask=jnp.asarray(grid.edge_mask, bool),
         h=float(grid.cfg.horizontal_scale_m),

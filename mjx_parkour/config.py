@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from agents import network_config, ppo_config
-from envs import parkour_env
+from envs import env_config
 from mjx_parkour import configlib
 
 CONFIGS_DIR = Path(__file__).resolve().parents[1] / "configs"
@@ -41,7 +41,7 @@ class TrainConfig:
 
     name: str = "run"
     seed: int = 1
-    env: parkour_env.EnvConfig = parkour_env.EnvConfig()
+    env: env_config.EnvConfig = env_config.EnvConfig()
     network: network_config.NetworkConfig = network_config.NetworkConfig()
     ppo: ppo_config.PPOConfig = ppo_config.PPOConfig()
     unroll_length: int = 24

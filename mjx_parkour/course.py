@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from envs import parkour_env, terrain
+from envs import env_config, parkour_env, terrain, tiles
 
 BENCHMARKS = ("rocky_field", "training_terrains")
 PolicyFn = Callable[[jax.Array], jax.Array]  # obs [R, O] -> action [R, 12]
@@ -69,7 +69,7 @@ class CourseConfig:
 
     benchmark: str = "rocky_field"
     field_seeds: tuple[tuple[int, ...], ...] = ((0,),)
-    rocky: terrain.RockyConfig = terrain.RockyConfig()
+    rocky: tiles.RockyConfig = tiles.RockyConfig()
     lane_span_m: float = 2.0
     goal_radius_m: float = 0.3
 
@@ -319,7 +319,7 @@ def lane_grid(
 
 @functools.lru_cache(maxsize=4)
 def build_course(
-    env_cfg: parkour_env.EnvConfig, course: CourseConfig, num_robots: int, time_limit_s: float
+    env_cfg: env_config.EnvConfig, course: CourseConfig, num_robots: int, time_limit_s: float
 ) -> Course:
     """Generates the course, spreads num_robots over its tiles and lanes, builds the env.
 

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from agents import student as student_lib
-from envs import depth, observation, parkour_env
+from envs import depth, env_config, observation, parkour_env
 from mjx_parkour import checkpoint, configlib, course, train
 from mjx_parkour.config import TrainConfig
 
@@ -41,7 +41,7 @@ class DistillConfig:
     teacher: str = ""
     teacher_step: int | None = None
     seed: int = 1
-    env: parkour_env.EnvConfig = parkour_env.EnvConfig()
+    env: env_config.EnvConfig = env_config.EnvConfig()
     depth: depth.DepthConfig = depth.DepthConfig()
     student: student_lib.StudentConfig = student_lib.StudentConfig()
     frames_per_iteration: int = 24

@@ -59,7 +59,7 @@ import numpy as np
 import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp message off stdout)
 from agents import networks as networks_lib
 from agents import ppo
-from envs import terrain
+from envs import tiles
 from mjx_parkour import checkpoint, configlib, student_eval, train
 from mjx_parkour.config import TrainConfig
 
@@ -262,7 +262,7 @@ def benchmark_setup(
     if benchmark == "rocky_field":
         rows, cols = p.field_shape
         seeds = (field_seed + np.arange(rows * cols)).reshape(rows, cols)
-        rocky = terrain.RockyConfig()
+        rocky = tiles.RockyConfig()
         lo, hi = rocky.height_m
         rocky = dataclasses.replace(
             rocky, height_m=(round(lo * rock_height_scale, 6), round(hi * rock_height_scale, 6))
@@ -271,9 +271,9 @@ def benchmark_setup(
         default_robots, default_limit = p.num_robots, p.time_limit_s
     elif benchmark == "training_terrains":
         course = CourseConfig(benchmark=benchmark, lane_span_m=0.0, goal_radius_m=0.0)
-        tiles = config.env.terrain.num_rows * config.env.terrain.num_cols
-        per_tile = 1 if protocol == "report" else -(-1000 // tiles)
-        default_robots, default_limit = tiles * per_tile, config.env.episode_length_s
+        num_tiles = config.env.terrain.num_rows * config.env.terrain.num_cols
+        per_tile = 1 if protocol == "report" else -(-1000 // num_tiles)
+        default_robots, default_limit = num_tiles * per_tile, config.env.episode_length_s
     else:
         raise ValueError(f"benchmark must be one of {BENCHMARKS}, got {benchmark!r}")
     num_robots = default_robots if num_robots is None else num_robots

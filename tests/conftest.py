@@ -26,7 +26,7 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
 import jax  # noqa: E402  (after the environment above)
 import pytest  # noqa: E402
 
-from envs import parkour_env, terrain, wrappers  # noqa: E402
+from envs import env_config, parkour_env, terrain, wrappers  # noqa: E402
 
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 
@@ -40,8 +40,8 @@ class CompiledEnv:
     step: object  # jit(state, action) -> (EnvState, StepInfo)
 
 
-def tiny_env_config(**overrides) -> parkour_env.EnvConfig:
-    cfg = parkour_env.EnvConfig(
+def tiny_env_config(**overrides) -> env_config.EnvConfig:
+    cfg = env_config.EnvConfig(
         num_envs=NUM_ENVS, terrain=terrain.TerrainConfig(num_rows=2, num_cols=5, seed=3)
     )
     return dataclasses.replace(cfg, **overrides)

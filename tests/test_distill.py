@@ -14,7 +14,7 @@ import pytest
 from agents import network_config
 from agents import networks as nw
 from agents import student as st
-from envs import depth, parkour_env
+from envs import depth, env_config
 from mjx_parkour import checkpoint, config, configlib, depth_student, distill, evaluate, train
 from tests.conftest import NUM_ENVS, tiny_env_config
 
@@ -32,7 +32,7 @@ def test_a_frame_step_sees_the_previous_frame_and_the_new_one_after_a_reset():
     student = st.make_student(TINY_STUDENT, networks, (12, 16))
     params = student.init(jax.random.key(0), networks.init(jax.random.key(1)))
     cfg = depth_student.DistillConfig(
-        env=parkour_env.EnvConfig(num_envs=2), depth=depth.DepthConfig(resized_px=(12, 16))
+        env=env_config.EnvConfig(num_envs=2), depth=depth.DepthConfig(resized_px=(12, 16))
     )
     state = depth_student.init_depth_state(student, 2, jax.random.key(2), cfg.depth)
     frames = [jnp.full((2, 12, 16), v) for v in (-0.4, 0.1, 0.3)]
@@ -62,8 +62,8 @@ def test_a_frame_step_sees_the_previous_frame_and_the_new_one_after_a_reset():
 
 def test_config_and_command_line_errors(tmp_path):
     with pytest.raises(ValueError, match="action_delay"):
-        dr = dataclasses.replace(parkour_env.EnvConfig().dr, action_delay=False)
-        depth_student.DistillConfig(env=parkour_env.EnvConfig(dr=dr)).validate()
+        dr = dataclasses.replace(env_config.EnvConfig().dr, action_delay=False)
+        depth_student.DistillConfig(env=env_config.EnvConfig(dr=dr)).validate()
     with pytest.raises(ValueError, match="yaw_index must be 6"):
         depth_student.DistillConfig(student=st.StudentConfig(yaw_index=5)).validate()
     with pytest.raises(configlib.ConfigError, match="multiple of iterations_per_chunk"):

@@ -16,7 +16,7 @@ import pytest
 
 from agents import ppo
 from configs import smoke
-from envs import terrain, wrappers
+from envs import terrain, tiles, wrappers
 from mjx_parkour import checkpoint, evaluate, export, train
 
 NUM_ROBOTS = 2
@@ -97,7 +97,7 @@ def test_rock_height_scale_makes_the_same_field_taller():
     base, _, _ = evaluate.benchmark_setup(cfg, "rocky_field", "report")
     tall, _, _ = evaluate.benchmark_setup(cfg, "rocky_field", "report", rock_height_scale=1.5)
     assert tall.rocky.height_m == pytest.approx((0.12, 0.45))
-    assert base.rocky.height_m == terrain.RockyConfig().height_m
+    assert base.rocky.height_m == tiles.RockyConfig().height_m
     h0 = evaluate.course_tiles(base, cfg.env.terrain).heights_m
     h1 = evaluate.course_tiles(tall, cfg.env.terrain).heights_m
     assert h1.max() > h0.max() + 0.05  # same rocks (same seed), taller peaks

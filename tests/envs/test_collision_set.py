@@ -16,7 +16,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from envs import a1, mjx_internal, parkour_env, terrain
+from envs import a1, env_config, mjx_internal, parkour_env, terrain
 
 pytestmark = pytest.mark.slow
 
@@ -48,7 +48,7 @@ def _features(cfg: terrain.TerrainConfig) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _env(robot: a1.RobotConfig):
-    cfg = parkour_env.EnvConfig(
+    cfg = env_config.EnvConfig(
         num_envs=4,
         robot=robot,
         terrain=terrain.TerrainConfig(num_rows=1, num_cols=4, seed=3, roughness_m=(0.0, 0.0)),

@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from envs import a1, depth, terrain, tiles
+from envs import a1, depth, heightmap, terrain, tiles
 
 CFG = depth.DepthConfig()
 
@@ -103,8 +103,8 @@ def test_origin_under_the_surface_reads_zero(scene):
     np.testing.assert_array_equal(np.asarray(t), [0.0, 0.0])
 
 
-def _flat_heightmap(height_m: float) -> terrain.HeightMap:
-    return terrain.HeightMap(
+def _flat_heightmap(height_m: float) -> heightmap.HeightMap:
+    return heightmap.HeightMap(
         heights=jnp.full((200, 200), height_m),
         edge_mask=jnp.zeros((200, 200), bool),
         h=0.05,

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs import parkour_env, terrain
+from envs import env_config, parkour_env, terrain
 
 pytestmark = pytest.mark.slow
 
@@ -21,7 +21,7 @@ def test_a_robot_settles_to_the_same_local_pose_near_and_far_from_the_origin():
     )
     grid = terrain.build_grid(cfg)
     grid = dataclasses.replace(grid, heights_m=np.zeros_like(grid.heights_m))
-    env = parkour_env.ParkourEnv(parkour_env.EnvConfig(num_envs=3, terrain=cfg), grid)
+    env = parkour_env.ParkourEnv(env_config.EnvConfig(num_envs=3, terrain=cfg), grid)
     levels, cols = jnp.array([0, 5, 9]), jnp.array([0, 0, 1])
 
     @jax.jit

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs import a1, domain_rand, observation, parkour_env, terrain, wrappers
+from envs import a1, domain_rand, heightmap, observation, parkour_env, wrappers
 from tests.conftest import NUM_ENVS, tiny_env_config
 
 pytestmark = pytest.mark.slow
@@ -79,7 +79,7 @@ def test_robot_stands_for_two_seconds(compiled_env):
         state, info = compiled_env.step(state, _zeros())
         assert not bool(info.done.any())
     world = jax.vmap(compiled_env.env.world_qpos)(state)
-    z = world[:, 2] - terrain.height_at(compiled_env.env.heightmap, world[:, :2])
+    z = world[:, 2] - heightmap.height_at(compiled_env.env.heightmap, world[:, :2])
     assert np.all((z > 0.22) & (z < 0.36)), z
     assert np.all(np.asarray(state.obs[:, 49:53]) == 0.5), "all four feet should be in contact"
     assert np.all(np.asarray(state.reward) >= 0.0)

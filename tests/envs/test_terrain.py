@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from envs import terrain, tiles
+from envs import heightmap, terrain, tiles
 
 H, VS = 0.05, 0.005
 SMOOTH = terrain.TerrainConfig(num_rows=2, num_cols=5, roughness_m=(0.0, 0.0))
@@ -194,7 +194,7 @@ def test_lookups_match_numpy_reference():
     ix = np.random.default_rng(0).integers(0, nx, 64)
     iy = np.random.default_rng(1).integers(0, ny, 64)
     xy = np.stack([ix * H - 5.0, iy * H - 5.0], -1).astype(np.float32)
-    np.testing.assert_array_equal(terrain.height_at(hm, xy), grid.heights_m[ix, iy])
+    np.testing.assert_array_equal(heightmap.height_at(hm, xy), grid.heights_m[ix, iy])
     # Random points, 0.1 m beyond the grid on all sides, and away from cell boundaries.
     rng = np.random.default_rng(2)
     cells = rng.integers(-2, [nx + 2, ny + 2], (2000, 2)) + rng.uniform(0.05, 0.45, (2000, 2))
@@ -206,7 +206,11 @@ def test_lookups_match_numpy_reference():
     nearest = np.clip(fx, 0, nx - 1), np.clip(fy, 0, ny - 1)  # fractions < 0.5 round down
 
     def look(p):
-        return terrain.height_at(hm, p), terrain.scandot_heights(hm, p), terrain.edge_at(hm, p)
+        return (
+            heightmap.height_at(hm, p),
+            heightmap.scandot_heights(hm, p),
+            heightmap.edge_at(hm, p),
+        )
 
     lookups = jax.jit(jax.vmap(look))
     near, scan, edge = (np.asarray(a).reshape(-1) for a in lookups(jnp.asarray(pts)))
@@ -236,8 +240,8 @@ def test_edge_mask_marks_known_edges():
     np.testing.assert_array_equal(mask[:, 30], expected)
     np.testing.assert_array_equal(mask[:, 70], expected_lat)
     hm = terrain.to_heightmap(grid)
-    assert bool(terrain.edge_at(hm, jnp.array([4.95, 1.0])))  # cell 99: lower side of the rise
-    assert not bool(terrain.edge_at(hm, jnp.array([5.5, 1.0])))  # on top of the block
+    assert bool(heightmap.edge_at(hm, jnp.array([4.95, 1.0])))  # cell 99: lower side of the rise
+    assert not bool(heightmap.edge_at(hm, jnp.array([5.5, 1.0])))  # on top of the block
 
 
 def test_hfield_round_trip_with_mujoco():
@@ -262,7 +266,7 @@ def test_hfield_round_trip_with_mujoco():
     ix, iy = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
     xy = np.stack([ix * H - 0.25, iy * H - 0.25], -1).reshape(-1, 2)
     xy += np.where(np.stack([ix, iy], -1).reshape(-1, 2) < (nx - 1, ny - 1), 1e-6, -1e-6)
-    expected = np.asarray(terrain.height_at(terrain.to_heightmap(grid), jnp.asarray(xy)))
+    expected = np.asarray(heightmap.height_at(terrain.to_heightmap(grid), jnp.asarray(xy)))
     geom_id = np.zeros(1, np.int32)
     for (x, y), z in zip(xy, expected, strict=True):
         dist = mujoco.mj_ray(
@@ -335,9 +339,9 @@ def test_register_tile(monkeypatch):
         goals = np.stack([np.linspace(1, 17, cfg.num_goals), np.full(cfg.num_goals, 2.0)], -1)
         return tiles.Tile(heights.astype(np.float32), goals)
 
-    terrain.register_tile("ramp", ramp)
+    tiles.register_tile("ramp", ramp)
     with pytest.raises(ValueError, match="already registered"):
-        terrain.register_tile("ramp", ramp)
+        tiles.register_tile("ramp", ramp)
     cfg = dataclasses.replace(TINY, num_cols=2, types=("flat", "ramp"), proportions=(0.5, 0.5))
     grid = terrain.build_grid(cfg)
     assert grid.col_names == ("flat", "ramp")
