@@ -137,3 +137,24 @@ def test_edge_samples_cover_each_box_at_the_spacing():
     assert points.shape == (4 * 3 + 4 * 1 + 4 * 9, 3)
     assert np.all(np.abs(points).max(axis=1) == 1.0)
     assert len({tuple(p) for p in points.round(6)}) == len(points)  # each corner once
+
+
+def test_both_terrain_lookups_give_the_same_contacts():
+    rng = np.random.default_rng(3)
+    m, h = _hfield(rng.uniform(0.0, 0.2, (NROW, NCOL)))
+    half, samples, subgrid = (
+        jnp.asarray(a1.THIGH_HALF_SIZE),
+        _samples(a1.THIGH_HALF_SIZE),
+        _subgrid(a1.THIGH_HALF_SIZE),
+    )
+    centres = jnp.asarray(np.c_[rng.uniform(-0.8, 0.8, (16, 2)), rng.uniform(0.0, 0.3, 16)])
+    rots = jnp.asarray(np.stack([_random_rotation(rng) for _ in range(16)]))
+
+    def collide(lookup):
+        fn = lambda c, r: hfield_contact.box_contacts(  # noqa: E731
+            h, c, r, half, subgrid, samples, lookup
+        )
+        return jax.jit(jax.vmap(fn))(centres, rots)
+
+    for a, b in zip(collide("gather"), collide("onehot"), strict=True):
+        np.testing.assert_array_equal(a, b)
