@@ -11,6 +11,8 @@ The state is stored flat (``mjx_parkour.leaf_tree``), keyed by the dotted key pa
 (``jax.tree_util.keystr(path, simple=True, separator=".")``, e.g. ``params.actor.Dense_0.kernel``
 or ``opt_state.0.mu.w``), so the checkpoint does not depend on how orbax treats custom pytree nodes
 (``flax.struct`` dataclasses, optax NamedTuples) and a mismatch can be reported leaf by leaf.
+A run of ``num_seeds=N`` stores the same leaves with a leading seed axis of N (all but the
+iteration and the update counter, which its seeds share); a one-seed run's have none.
 
 Typed PRNG keys (``jax.random.key``) are stored as their raw ``uint32`` ``key_data``; a typed key in
 the restore target is rebuilt with ``wrap_key_data`` and the target's key implementation. Raw
