@@ -33,6 +33,17 @@ CURVE_KEYS = {
 }
 
 
+def first_iterations_at_levels(iterations, level, levels=(1, 2, 3, 4, 5)) -> dict[str, int | None]:
+    """The first iteration after the curve's lowest point at which the mean level reaches each k."""
+    lowest = min(range(len(level)), key=level.__getitem__)
+    return {
+        str(k): next(
+            (i for i, x in zip(iterations[lowest:], level[lowest:], strict=True) if x >= k), None
+        )
+        for k in levels
+    }
+
+
 def summarize(run_dir: Path, device: str | None = None, note: str | None = None) -> dict:
     cfg = json.loads((run_dir / "config.json").read_text())
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
@@ -69,14 +80,11 @@ def _curve_fields(rows: list[dict]) -> dict:
         terrain_level_min=round(min(level), 3),
         terrain_level_last=round(level[-1], 3),
         # The curriculum's mean level saturates near 6 (fidelity_audit.md): how fast it rises
-        # separates runs, not where it ends.
-        first_iteration_at_level={
-            str(k): next(
-                (r[metrics.ITERATION_KEY] for r, x in zip(rows, level, strict=True) if x >= k),
-                None,
-            )
-            for k in (1, 2, 3, 4, 5)
-        },
+        # separates runs, not where it ends. It first falls from the start levels (0-5), so the
+        # climb is counted from its lowest point.
+        first_iteration_at_level=first_iterations_at_levels(
+            [r[metrics.ITERATION_KEY] for r in rows], level
+        ),
         episode_reward_last=round(rows[-1][metrics.REWARD_KEY], 3),
         curve={
             "iteration": [r[metrics.ITERATION_KEY] for r in rows],
