@@ -13,12 +13,11 @@ Conventions (the env relies on these exactly):
 Host-side generation is numpy with ``np.random.Generator``; the jnp lookups for use under jit and
 vmap live in ``envs/heightmap.py``; tile generators and ``register_tile`` in ``envs/tiles.py``.
 
-CLI: ``python -m envs.terrain --out terrain.png [--rows N --cols M --seed S] [--rocky]``.
+The picture's command line: ``python -m mjx_parkour.terrain_picture out=terrain.png``.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 from collections.abc import Sequence
 
@@ -370,27 +369,3 @@ def save_png(grid: TerrainGrid, path: str, *, dpi: int = 150) -> None:
     ax.set_ylabel("y [m] (columns: type)")
     fig.tight_layout()
     fig.savefig(path, dpi=dpi)
-
-
-def main(argv: Sequence[str] | None = None) -> None:
-    """CLI: render the training grid (or a rocky course) to a PNG."""
-    parser = argparse.ArgumentParser(prog="python -m envs.terrain", description=main.__doc__)
-    parser.add_argument("--out", required=True, help="output PNG path")
-    parser.add_argument("--rows", type=int, default=None, help="tile rows (difficulty levels)")
-    parser.add_argument("--cols", type=int, default=None, help="tile columns")
-    parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--rocky", action="store_true", help="rocky evaluation course instead")
-    args = parser.parse_args(argv)
-    if args.rocky:
-        rows, cols = args.rows or 1, args.cols or 1
-        seeds = args.seed + np.arange(rows * cols).reshape(rows, cols)
-        grid = rocky_field(seeds, TerrainConfig())
-    else:
-        cfg = TerrainConfig(seed=args.seed)
-        rows, cols = args.rows or cfg.num_rows, args.cols or cfg.num_cols
-        grid = build_grid(dataclasses.replace(cfg, num_rows=rows, num_cols=cols))
-    save_png(grid, args.out)
-
-
-if __name__ == "__main__":
-    main()

@@ -2,20 +2,23 @@
 
 `load(argv)` runs a configs/*.py file (or a path), applies dotted `key.sub=value` overrides and
 validates the result; see `mjx_parkour.configlib` for the override syntax and error messages.
+The run's own keys (`config=`, `resume=`, ...) are `TrainArgs`, parsed as every entry point's
+arguments are (`mjx_parkour.cli`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from agents import network_config, ppo_config
 from envs import env_config
 from mjx_parkour import configlib
 
 CONFIGS_DIR = Path(__file__).resolve().parents[1] / "configs"
-RESERVED_KEYS = ("resume", "resume_step", "run_dir")
 
 
 DR_SCHEDULES = ("report", "original")
@@ -99,39 +102,91 @@ class TrainConfig:
             raise ValueError(f"dr_schedule must be one of {DR_SCHEDULES}, got {self.dr_schedule!r}")
 
 
-def load(argv: Sequence[str]) -> tuple[TrainConfig, dict[str, str]]:
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class RunArgs:
+    """The command line of a run (``mjx_parkour.distill``), besides its config's overrides.
+
+    Attributes:
+        config: configs/NAME.py (by NAME) or a path to a config file.
+        resume: a run directory to continue; without config= its config.json is the base.
+        run_dir: where a new run goes; none: runs_dir/NAME-DATE-TIME.
+    """
+
+    config: str | None = None
+    resume: Path | None = None
+    run_dir: Path | None = None
+
+    def validate(self) -> None:
+        if self.resume is not None and self.run_dir is not None:
+            raise configlib.ConfigError("give resume=RUN_DIR or run_dir=DIR, not both")
+
+    def directory(self, runs_dir: str, name: str) -> Path:
+        """The run directory: resume's, run_dir, or a new runs_dir/NAME-DATE-TIME."""
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        return self.resume or self.run_dir or Path(runs_dir) / f"{name}-{stamp}"
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class TrainArgs(RunArgs):
+    """The command line of ``mjx_parkour.train``, besides the TrainConfig overrides.
+
+    Attributes:
+        resume_step: the checkpoint step to resume from; none: the newest complete one.
+    """
+
+    resume_step: int | None = None
+
+    def validate(self) -> None:
+        super().validate()
+        if self.resume_step is not None and self.resume is None:
+            raise configlib.ConfigError("resume_step=N needs resume=RUN_DIR")
+
+
+def load(argv: Sequence[str]) -> tuple[TrainConfig, TrainArgs]:
     """Parses `config=NAME_OR_PATH key=value ... [resume=RUN_DIR [resume_step=N]] [run_dir=DIR]`.
 
     With resume=RUN_DIR and no config=, the run's saved config.json is the base.
     Returns:
-        (validated TrainConfig, the reserved keys given, e.g. {'resume': 'runs/x'}).
+        (validated TrainConfig, the run's arguments).
     """
-    name, overrides, extra = configlib.parse_argv(list(argv), reserved=RESERVED_KEYS)
-    if "resume_step" in extra and "resume" not in extra:
-        raise configlib.ConfigError("resume_step=N needs resume=RUN_DIR")
-    if "resume" in extra and "run_dir" in extra:
-        raise configlib.ConfigError("give resume=RUN_DIR or run_dir=DIR, not both")
-    if "resume" in extra:
-        run_dir = Path(extra["resume"])
-        if not run_dir.is_dir():
-            raise configlib.ConfigError(f"resume directory {str(run_dir)!r} does not exist")
-        if not (run_dir / "config.json").is_file():
+    return load_run(argv, TrainConfig, TrainArgs, "mjx_parkour.train", "config=NAME_OR_PATH")
+
+
+def load_run(
+    argv: Sequence[str], config_cls: type, args_cls: type, program: str, usage: str
+) -> tuple[Any, Any]:
+    """A run's command line: its ``RunArgs`` and its config (file or resumed, then overrides).
+
+    Args:
+        config_cls: the config dataclass the file's ``get_config()`` must return.
+        args_cls: ``RunArgs`` or a subclass; its keys are taken out of the overrides.
+        program: the entry point, e.g. ``mjx_parkour.train``, for messages.
+        usage: how to give a config, for the message when there is none.
+    Raises:
+        configlib.ConfigError: bad arguments, overrides, config file or resume directory.
+    """
+    own, overrides = configlib.split_items(args_cls, argv)
+    args = configlib.from_items(args_cls, own)
+    if args.resume is not None:
+        if not args.resume.is_dir():
+            raise configlib.ConfigError(f"resume directory {str(args.resume)!r} does not exist")
+        if not (args.resume / "config.json").is_file():
             raise configlib.ConfigError(
-                f"resume directory {str(run_dir)!r} is not a run of mjx_parkour.train "
+                f"resume directory {str(args.resume)!r} is not a run of {program} "
                 "(it has no config.json)"
             )
-    if name is None and "resume" in extra:
-        cfg = configlib.load_json(TrainConfig, Path(extra["resume"]) / "config.json")
+    if args.config is None and args.resume is not None:
+        cfg = configlib.load_json(config_cls, args.resume / "config.json")
         cfg = configlib.apply_overrides(cfg, overrides)
-    elif name is None:
+    elif args.config is None:
         raise configlib.ConfigError(
-            "missing config=NAME_OR_PATH; available configs: "
+            f"missing {usage}; available configs: "
             + ", ".join(configlib.available_configs(CONFIGS_DIR))
         )
     else:
-        cfg = configlib.load(name, overrides, CONFIGS_DIR)
-    if not isinstance(cfg, TrainConfig):
+        cfg = configlib.load(args.config, overrides, CONFIGS_DIR)
+    if not isinstance(cfg, config_cls):
         raise configlib.ConfigError(
-            f"get_config() must return a TrainConfig, got {type(cfg).__name__}"
+            f"get_config() must return a {config_cls.__name__}, got {type(cfg).__name__}"
         )
-    return cfg, extra
+    return cfg, args

@@ -5,6 +5,8 @@ A config file is a Python file under ``configs/`` (or anywhere on disk) that def
 each override is parsed according to the declared type of the field it sets and applied with
 ``dataclasses.replace``, and then every dataclass in the tree that defines ``validate()`` is
 validated. Resolved configs round-trip through JSON with :func:`save_json` / :func:`load_json`.
+:func:`from_items` builds any dataclass from ``key=value`` items the same way: it parses the
+arguments of every entry point (``mjx_parkour.cli``).
 
 This module knows nothing about the concrete ``TrainConfig``; ``mjx_parkour/config.py`` composes
 these functions.
@@ -29,8 +31,6 @@ from pathlib import Path
 from typing import Any
 
 from mjx_parkour.configparse import BadValue, convert, type_name
-
-CONFIG_KEY = "config"
 
 
 class ConfigError(ValueError):
@@ -118,11 +118,8 @@ def apply_overrides(cfg: Any, overrides: Sequence[str]) -> Any:
             parse as the field's type, an item without ``=``, or a failed ``validate()``.
     """
     for item in overrides:
-        key, sep, raw = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise ConfigError(f"override {item!r} is not of the form key=value")
-        cfg = _set_path(cfg, key.split("."), raw.strip(), key)
+        key = _item_key(item)
+        cfg = _set_path(cfg, key.split("."), item.partition("=")[2].strip(), key)
     validate_tree(cfg)
     return cfg
 
@@ -136,43 +133,60 @@ def validate_tree(cfg: Any) -> None:
     _validate(cfg, "")
 
 
-def parse_argv(
-    argv: Sequence[str], reserved: Collection[str] = ()
-) -> tuple[str | None, list[str], dict[str, str]]:
-    """Splits ``config=NAME key=value ...`` into its parts.
+def split_items(cls: type, argv: Sequence[str]) -> tuple[list[str], list[str]]:
+    """Splits ``key=value`` items into those that set a top-level field of ``cls`` and the rest.
+
+    Used where one command line sets two things, e.g. train's run arguments (``config=``,
+    ``resume=``) and the overrides of the config they load.
+
+    Returns:
+        ``(own, rest)``, each in command-line order.
+    Raises:
+        ConfigError: an item has no ``=`` or an empty key.
+    """
+    names = _init_fields(cls)
+    own, rest = [], []
+    for item in argv:
+        key = _item_key(item)
+        (own if key in names else rest).append(item)
+    return own, rest
+
+
+def from_items(cls: type, items: Sequence[str], values: Mapping[str, Any] | None = None) -> Any:
+    """Builds a dataclass of type ``cls`` from ``key=value`` items over its top-level fields.
+
+    Each value is parsed by its field's declared type as :func:`apply_overrides` parses it;
+    fields not given take their defaults, and the result is validated (:func:`validate_tree`).
 
     Args:
-        argv: command-line items, without the program name.
-        reserved: top-level keys that are not config fields (for example ``resume``,
-            ``run_dir``); they are returned in ``extra`` instead of ``overrides``.
-    Returns:
-        ``(config_name, overrides, extra)``: ``config_name`` is None when no ``config=`` was
-        given; ``overrides`` keeps command-line order; ``extra`` maps reserved keys to values.
+        cls: a (usually frozen) dataclass; fields without a default must be given.
+        items: ``key=value`` strings.
+        values: field values that are already typed (say, a command line's positional items).
     Raises:
-        ConfigError: an item has no ``=`` or an empty key, or ``config``/a reserved key repeats.
+        ConfigError: an item without ``=``, an unknown key (lists the valid ones), a key given
+            twice, a value that does not parse as its field's type, a missing required key, or a
+            failed ``validate()``.
     """
-    config_name: str | None = None
-    overrides: list[str] = []
-    extra: dict[str, str] = {}
-    for item in argv:
-        key, sep, value = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise ConfigError(
-                f"argument {item!r} is not of the form key=value; "
-                "usage: config=NAME [key.sub=value ...]"
-            )
-        if key == CONFIG_KEY:
-            if config_name is not None:
-                raise ConfigError(f"config= given twice ({config_name!r} and {value!r})")
-            config_name = value.strip()
-        elif key in reserved:
-            if key in extra:
-                raise ConfigError(f"{key}= given twice ({extra[key]!r} and {value!r})")
-            extra[key] = value.strip()
-        else:
-            overrides.append(item)
-    return config_name, overrides, extra
+    fields = _init_fields(cls)
+    hints = type_hints(cls)
+    kwargs: dict[str, Any] = dict(values or {})
+    raw_given: dict[str, str] = {}
+    for item in items:
+        key = _item_key(item)
+        raw = item.partition("=")[2].strip()
+        if key not in fields:
+            raise _unknown_key(key, "", fields)
+        if key in kwargs:
+            before = raw_given.get(key, kwargs[key])
+            raise ConfigError(f"{key}= given twice ({before!r} and {raw!r})")
+        kwargs[key] = _parse_field(hints.get(key, Any), raw, key)
+        raw_given[key] = raw
+    missing = _missing_required(fields, kwargs)
+    if missing:
+        raise ConfigError(f"missing required keys: {', '.join(missing)}")
+    obj = cls(**kwargs)
+    validate_tree(obj)
+    return obj
 
 
 def to_dict(cfg: Any) -> Any:
@@ -264,7 +278,8 @@ def _init_fields(obj_or_cls: Any) -> dict[str, dataclasses.Field]:
     return {f.name: f for f in dataclasses.fields(obj_or_cls) if f.init}
 
 
-def _hints(cls: type) -> dict[str, Any]:
+def type_hints(cls: type) -> dict[str, Any]:
+    """The resolved field annotations of a dataclass (unresolvable ones as Any)."""
     try:
         return typing.get_type_hints(cls)
     except Exception:  # noqa: BLE001 - an unresolvable annotation falls back to untyped parsing
@@ -295,17 +310,37 @@ def _set_path(obj: Any, parts: list[str], raw: str, full: str, depth: int = 0) -
     if len(parts) > 1:
         child = _set_path(getattr(obj, name), parts[1:], raw, full, depth + 1)
         return dataclasses.replace(obj, **{name: child})
-    tp = _hints(type(obj)).get(name, Any)
+    tp = type_hints(type(obj)).get(name, Any)
     if _is_dataclass_instance(getattr(obj, name)) or (
         isinstance(tp, type) and dataclasses.is_dataclass(tp)
     ):
         sub = ", ".join(sorted(_init_fields(getattr(obj, name) or tp)))
         raise ConfigError(f"{full!r} is a nested config; set its fields instead: {sub}")
+    return dataclasses.replace(obj, **{name: _parse_field(tp, raw, full)})
+
+
+def _parse_field(tp: Any, raw: str, full: str) -> Any:
     try:
-        value = convert(tp, raw, True)
+        return convert(tp, raw, True)
     except BadValue:
         raise ConfigError(f"{full} expects {type_name(tp)}, got {raw!r}") from None
-    return dataclasses.replace(obj, **{name: value})
+
+
+def _item_key(item: str) -> str:
+    key, sep, _ = item.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError(f"argument {item!r} is not of the form key=value")
+    return key.strip()
+
+
+def _missing_required(fields: Mapping[str, dataclasses.Field], given: Collection[str]) -> list[str]:
+    return [
+        name
+        for name, f in fields.items()
+        if f.default is dataclasses.MISSING
+        and f.default_factory is dataclasses.MISSING
+        and name not in given
+    ]
 
 
 def _validate(obj: Any, path: str) -> None:
@@ -336,7 +371,7 @@ def _dataclass_from_json(cls: type, d: Any, path: str) -> Any:
     unknown = [k for k in d if k not in fields]
     if unknown:
         raise _unknown_key(unknown[0], path, fields)
-    hints = _hints(cls)
+    hints = type_hints(cls)
     kwargs = {}
     for key, value in d.items():
         key_path = f"{path}.{key}" if path else key
@@ -345,12 +380,7 @@ def _dataclass_from_json(cls: type, d: Any, path: str) -> Any:
             kwargs[key] = convert(tp, value, False, key_path, _dataclass_from_json)
         except BadValue:
             raise ConfigError(f"{key_path} expects {type_name(tp)}, got {value!r}") from None
-    required = [
-        name
-        for name, f in fields.items()
-        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
-    ]
-    missing = [name for name in required if name not in kwargs]
+    missing = _missing_required(fields, kwargs)
     if missing:
         where = f"under {path!r}" if path else "at the top level"
         raise ConfigError(f"missing required keys {where}: {', '.join(missing)}")

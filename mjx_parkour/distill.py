@@ -37,12 +37,11 @@ import jax.numpy as jnp
 
 from agents import student as student_lib
 from envs import depth, parkour_env, wrappers
-from mjx_parkour import checkpoint, configlib, depth_student, evaluate, metrics, rollout, train
-from mjx_parkour.config import CONFIGS_DIR, TrainConfig
+from mjx_parkour import checkpoint, cli, configlib, depth_student, evaluate, metrics, rollout, train
+from mjx_parkour.config import RunArgs, TrainConfig, load_run
 from mjx_parkour.depth_student import Carry, DistillConfig
 
 log = logging.getLogger("mjx_parkour.distill")
-RESERVED_KEYS = ("resume", "run_dir")
 
 
 def init_carry(
@@ -225,46 +224,29 @@ def distill(
     return carry
 
 
-def load(argv: list[str]) -> tuple[DistillConfig, dict[str, str]]:
+def load(argv: list[str]) -> tuple[DistillConfig, RunArgs]:
     """Parses `config=NAME teacher=RUN_DIR key=value ...` or `resume=RUN_DIR key=value ...`."""
-    name, overrides, extra = configlib.parse_argv(argv, reserved=RESERVED_KEYS)
-    if name is None and "resume" in extra:
-        cfg = configlib.load_json(DistillConfig, Path(extra["resume"]) / checkpoint.CONFIG_FILE)
-        cfg = configlib.apply_overrides(cfg, overrides)
-    elif name is None:
-        raise configlib.ConfigError(
-            "missing config=NAME_OR_PATH (e.g. config=distill_depth teacher=RUN_DIR)"
-        )
-    else:
-        cfg = configlib.load(name, overrides, CONFIGS_DIR)
-    if not isinstance(cfg, DistillConfig):
-        raise configlib.ConfigError(
-            f"get_config() must return a DistillConfig, got {type(cfg).__name__}"
-        )
-    return cfg, extra
+    usage = "config=NAME_OR_PATH (e.g. config=distill_depth teacher=RUN_DIR)"
+    return load_run(argv, DistillConfig, RunArgs, "mjx_parkour.distill", usage)
 
 
 def main(argv: list[str] | None = None) -> int:
     train.setup_cli_logging()
-    argv = sys.argv[1:] if argv is None else argv
-    if any(a in ("-h", "--help") for a in argv):
-        print(__doc__)
+    argv = cli.argv_or_sys(argv)
+    if cli.wants_help(argv):
+        print(cli.help_text(RunArgs, __doc__, config=DistillConfig()))
         return 0
+    run_dir = None
     try:
-        cfg, extra = load(argv)
-        resume = "resume" in extra
-        if resume:
-            run_dir = Path(extra["resume"])
-        else:
-            stamp = time.strftime("%Y%m%d-%H%M%S")
-            run_dir = Path(extra.get("run_dir") or Path(cfg.runs_dir) / f"{cfg.name}-{stamp}")
+        cfg, args = load(argv)
+        run_dir = args.directory(cfg.runs_dir, cfg.name)
         log.info("run directory: %s (%s)", run_dir, jax.devices()[0])
-        distill(cfg, run_dir, resume=resume)
+        distill(cfg, run_dir, resume=args.resume is not None)
     except (ValueError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        return cli.fail(e)
     except KeyboardInterrupt:
-        print(f"interrupted; continue with resume={run_dir}", file=sys.stderr)
+        where = "" if run_dir is None else f"; continue with resume={run_dir}"
+        print(f"interrupted{where}", file=sys.stderr)
         return 130
     return 0
 

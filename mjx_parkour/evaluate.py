@@ -1,8 +1,6 @@
 """Generalisation benchmark: a trained policy on the unseen rocky field (or the training grid).
 
-  python -m mjx_parkour.evaluate checkpoint=RUN_DIR [benchmark=rocky_field|training_terrains]
-      [protocol=report|statistical] [num_robots=N] [time_limit_s=T] [step=N] [seed=S]
-      [field_seed=F] [rock_height_scale=1.0] [out=results.jsonl]
+  python -m mjx_parkour.evaluate checkpoint=RUN_DIR [key=value ...]   (--help: every key)
 
 The rocky course (``terrain.rocky_field``, never a training type) is, per 18 x 4 m tile: a flat
 start x in [0, 3) m, then an 8 m x 4 m field of 60-120 irregular ellipsoidal boulders (1.9-3.75
@@ -66,30 +64,20 @@ import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp messa
 from agents import networks as networks_lib
 from agents import ppo
 from envs import tiles
-from mjx_parkour import checkpoint, configlib, student_eval, train
+from mjx_parkour import checkpoint, cli, configlib, depth_student, student_eval, train
 from mjx_parkour.config import TrainConfig
-
-# Re-exported (`x as x`): callers use evaluate.CourseConfig, evaluate.Outcome, ... as before.
-from mjx_parkour.course import BENCHMARKS as BENCHMARKS
-from mjx_parkour.course import Course as Course
-from mjx_parkour.course import CourseConfig as CourseConfig
-from mjx_parkour.course import Lanes as Lanes
-from mjx_parkour.course import Outcome as Outcome
-from mjx_parkour.course import PolicyFn as PolicyFn
-from mjx_parkour.course import Scoring as Scoring
-from mjx_parkour.course import build_course as build_course
-from mjx_parkour.course import course_tiles as course_tiles
-from mjx_parkour.course import init_outcome as init_outcome
-from mjx_parkour.course import lane_grid as lane_grid
-from mjx_parkour.course import limit_steps as limit_steps
-from mjx_parkour.course import run_course as run_course
-from mjx_parkour.course import score_trajectory as score_trajectory
-from mjx_parkour.course import tally_step as tally_step
-from mjx_parkour.eval_report import format_table as format_table
-from mjx_parkour.eval_report import json_safe, summarize_seeds
-from mjx_parkour.eval_report import per_type_level as per_type_level
-from mjx_parkour.eval_report import summarize as summarize
-from mjx_parkour.eval_report import wilson_interval as wilson_interval
+from mjx_parkour.course import (
+    BENCHMARKS,
+    Course,
+    CourseConfig,
+    Lanes,
+    Outcome,
+    Scoring,
+    build_course,
+    limit_steps,
+    run_course,
+)
+from mjx_parkour.eval_report import format_table, json_safe, summarize, summarize_seeds
 
 log = logging.getLogger("mjx_parkour.evaluate")
 
@@ -399,40 +387,42 @@ def run_benchmark(
     return json_safe(row)
 
 
-_CLI_KEYS = {
-    "checkpoint": str,
-    "benchmark": str,
-    "protocol": str,
-    "num_robots": int,
-    "time_limit_s": float,
-    "step": int,
-    "seed": int,
-    "field_seed": int,
-    "rock_height_scale": float,
-    "out": str,
-}
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class EvaluateArgs:
+    """The command line of ``python -m mjx_parkour.evaluate``.
 
-
-def parse_kv(argv: Sequence[str], keys: dict[str, type]) -> dict[str, Any]:
-    """Parses ``key=value`` items into ``{key: keys[key](value)}``; checkpoint= is required.
-
-    Raises:
-        ValueError: an unknown key (lists the valid ones), a bad value, or no checkpoint=.
+    Attributes:
+        checkpoint: a run directory of mjx_parkour.train, distill or export.
+        benchmark: rocky_field (unseen) or training_terrains (the run's training grid).
+        protocol: report (10 robots on one field) or statistical (1024 robots on 32 fields).
+        num_robots: robots; none takes the protocol's.
+        time_limit_s: seconds each robot has; none takes the protocol's.
+        step: the checkpoint step; none takes the newest complete one.
+        seed: PRNG seed of the robots' joint noise and velocity commands.
+        field_seed: the first rocky field's seed (the others follow it).
+        rock_height_scale: multiplies every rock's peak height (rocky_field only).
+        with_teacher: a depth student's run only: add its teacher's row on the same course.
+        out: a JSONL file the row is appended to; none prints it only.
     """
-    args: dict[str, Any] = {}
-    for item in argv:
-        key, sep, value = item.partition("=")
-        if not sep or key not in keys:
-            raise ValueError(f"unknown argument {item!r}; valid keys: {', '.join(keys)}")
-        try:
-            args[key] = keys[key](value)
-        except ValueError:
-            raise ValueError(f"{key} must be {keys[key].__name__}, got {value!r}") from None
-        if keys[key] is float and not math.isfinite(args[key]):
-            raise ValueError(f"{key} must be a finite number, got {value!r}")
-    if "checkpoint" not in args:
-        raise ValueError("missing checkpoint=RUN_DIR (a run directory of mjx_parkour.train)")
-    return args
+
+    checkpoint: str
+    benchmark: str = "rocky_field"
+    protocol: str = "report"
+    num_robots: int | None = None
+    time_limit_s: float | None = None
+    step: int | None = None
+    seed: int = 0
+    field_seed: int = 0
+    rock_height_scale: float = 1.0
+    with_teacher: bool = False
+    out: Path | None = None
+
+    def benchmark_args(self) -> dict[str, Any]:
+        """The keyword arguments of ``run_benchmark`` (and of ``student_eval``'s)."""
+        fields = dataclasses.asdict(self)
+        for key in ("checkpoint", "with_teacher", "out"):
+            del fields[key]
+        return fields
 
 
 def log_to_run_dir(run_dir: str | Path, name: str = "evaluate.log") -> None:
@@ -446,30 +436,40 @@ def log_to_run_dir(run_dir: str | Path, name: str = "evaluate.log") -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI entry point; returns the exit code (2 for bad arguments or checkpoints)."""
     train.setup_cli_logging()
-    argv = sys.argv[1:] if argv is None else list(argv)
-    if any(a in ("-h", "--help") for a in argv):
-        print(__doc__)
-        return 0
-    if student_eval.is_student_argv(argv):  # a depth student of mjx_parkour.distill
-        return student_eval.main(argv, benchmark_setup, parse_kv)
-    try:
-        args = parse_kv(argv, _CLI_KEYS)
-        log_to_run_dir(args["checkpoint"])
-        out = args.pop("out", None)
-        row = run_benchmark(args.pop("checkpoint"), **args)
-    except (OSError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    print(format_table(row))
+    argv = cli.argv_or_sys(argv)
+    return cli.run(EvaluateArgs, functools.partial(_evaluate_cli, argv=argv), argv, __doc__)
+
+
+def _evaluate_cli(args: EvaluateArgs, argv: Sequence[str]) -> int:
+    log_to_run_dir(args.checkpoint)
+    if depth_student.is_student_run(args.checkpoint):  # a depth student of mjx_parkour.distill
+        rows = student_eval.run_benchmark(
+            args.checkpoint,
+            benchmark_setup,
+            with_teacher=args.with_teacher,
+            **args.benchmark_args(),
+        )
+    elif args.with_teacher:
+        raise ValueError(
+            f"with_teacher=true needs a depth student's run (mjx_parkour.distill), and "
+            f"{args.checkpoint!r} holds no {depth_student.TEACHER_CONFIG}"
+        )
+    else:
+        rows = [run_benchmark(args.checkpoint, **args.benchmark_args())]
+    for row in rows:
+        if "policy" in row:  # a student's row, or its teacher's
+            teacher = f"teacher config {row['teacher_config']}, {row['actor']} actor"
+            print(f"== {row['policy']}  ({teacher})")
+        print(format_table(row))
     # Provenance, as benchmarks/ rows carry it (the commit is the appender's to add).
-    row["date"] = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d")
-    row["command"] = " ".join(["python -m mjx_parkour.evaluate", *argv])
-    line = json.dumps(row)
-    print(line)
-    if out:
-        Path(out).parent.mkdir(parents=True, exist_ok=True)
-        with open(out, "a") as f:
-            f.write(line + "\n")
+    date = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d")
+    command = " ".join(["python -m mjx_parkour.evaluate", *argv])
+    lines = [json.dumps({**row, "date": date, "command": command}) for row in rows]
+    print("\n".join(lines))
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        with open(args.out, "a") as f:
+            f.write("".join(line + "\n" for line in lines))
     return 0
 
 

@@ -1,6 +1,6 @@
 """An agent-only copy of a training checkpoint, to evaluate or render a run elsewhere.
 
-    python -m mjx_parkour.export checkpoint=RUN_DIR out=DIR [step=N] [seed=S|all]
+    python -m mjx_parkour.export checkpoint=RUN_DIR out=DIR [step=N] [seed=S|all]   (--help)
 
 A training checkpoint holds the state of every env (about 28 KB an env: some 58 MB at 2048
 envs) and the optimizer states, which resuming needs and acting does not. The export holds the
@@ -20,12 +20,29 @@ import dataclasses
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Literal
 
 import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp message off stdout)
-from mjx_parkour import checkpoint, evaluate, train
+from mjx_parkour import checkpoint, cli, evaluate, train
 
-_CLI_KEYS = {"checkpoint": str, "out": str, "step": int, "seed": str}
 ALL_SEEDS = "all"
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ExportArgs:
+    """The command line of ``python -m mjx_parkour.export``.
+
+    Attributes:
+        checkpoint: a run directory of mjx_parkour.train.
+        out: the new run directory (empty or absent) that gets the agent-only copy.
+        step: the checkpoint step; none takes the newest complete one.
+        seed: one seed of a num_seeds > 1 run, exported alone; all: every seed.
+    """
+
+    checkpoint: str
+    out: Path
+    step: int | None = None
+    seed: int | Literal["all"] = ALL_SEEDS
 
 
 def export_agent(
@@ -56,32 +73,17 @@ def export_agent(
     return step
 
 
-def parse_seed(value: str | None) -> int | None:
-    """``seed=``'s value: an int, or None for ``all`` (or no seed= at all)."""
-    if value is None or value == ALL_SEEDS:
-        return None
-    try:
-        return int(value)
-    except ValueError:
-        raise ValueError(
-            f"seed must be one of the run's seeds (an int) or all, got {value!r}"
-        ) from None
-
-
 def main(argv: Sequence[str] | None = None) -> int:
+    """CLI entry point; returns the exit code (2 for bad arguments or checkpoints)."""
     train.setup_cli_logging()
-    argv = sys.argv[1:] if argv is None else list(argv)
-    try:
-        args = evaluate.parse_kv(argv, _CLI_KEYS)
-        if "out" not in args:
-            raise ValueError("missing out=DIR (where the agent-only run directory goes)")
-        seed = parse_seed(args.get("seed"))
-        step = export_agent(args["checkpoint"], args["out"], args.get("step"), seed)
-    except (OSError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    return cli.run(ExportArgs, _export_cli, argv, __doc__)
+
+
+def _export_cli(args: ExportArgs) -> int:
+    seed = None if args.seed == ALL_SEEDS else args.seed
+    step = export_agent(args.checkpoint, args.out, args.step, seed)
     which = "" if seed is None else f", seed {seed}"
-    print(f"exported step {step} of {args['checkpoint']} (agent only{which}) to {args['out']}")
+    print(f"exported step {step} of {args.checkpoint} (agent only{which}) to {args.out}")
     return 0
 
 

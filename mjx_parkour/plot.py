@@ -1,20 +1,19 @@
 """Training curves of several runs, from each run's ``metrics.jsonl``.
 
-``python -m mjx_parkour.plot RUN_DIR [RUN_DIR ...] [--out curves.png] [--keys K ...] [--separate]
-[--by-label]`` draws terrain level, mean episode reward and episode length against the iteration
-(one subplot per metric, one line per run), like the report's Figures 4-6. ``--separate`` writes
+``python -m mjx_parkour.plot RUN_DIR [RUN_DIR ...] [out=curves.png] [keys=K1,K2] [separate=true]
+[by_label=true]`` draws terrain level, mean episode reward and episode length against the iteration
+(one subplot per metric, one line per run), like the report's Figures 4-6. ``separate=true`` writes
 one PNG per metric instead, named ``<out stem>_<metric>.png``. Exits with status 2 when a run
 directory or its ``metrics.jsonl`` is missing or has a malformed line.
 
 A run of ``num_seeds > 1`` (rows with ``seed``) is drawn as the mean over its seeds with a 95%
 band (Student t over the seeds, at the iterations every seed logged: ``metrics.seed_interval``).
-``--by-label`` pools the runs that share a label (say, one config trained seed by seed) the same
+``by_label=true`` pools the runs that share a label (say, one config trained seed by seed) the same
 way.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
@@ -27,7 +26,7 @@ from typing import Any
 
 from matplotlib.figure import Figure
 
-from mjx_parkour import metrics
+from mjx_parkour import cli, configlib, metrics
 
 METRICS_FILE = "metrics.jsonl"
 CONFIG_FILE = "config.json"
@@ -165,24 +164,37 @@ def plot_runs(
     return written
 
 
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class PlotArgs:
+    """The command line of ``python -m mjx_parkour.plot``.
+
+    Attributes:
+        runs: run directories, given as RUN_DIR RUN_DIR ... (or runs=A,B).
+        out: the PNG; with separate=true the stem of one PNG per metric.
+        keys: metric keys, one subplot each.
+        separate: one PNG per metric instead of one with a subplot each.
+        by_label: pool the runs that share a label as the seeds of one curve.
+    """
+
+    runs: tuple[str, ...]
+    out: Path = Path("curves.png")
+    keys: tuple[str, ...] = DEFAULT_KEYS
+    separate: bool = False
+    by_label: bool = False
+
+    def validate(self) -> None:
+        for name in ("runs", "keys"):
+            if not getattr(self, name):
+                raise configlib.ConfigError(f"{name} is empty; give at least one")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point; returns the exit status (2 for a missing run or file)."""
-    parser = argparse.ArgumentParser(
-        prog="python -m mjx_parkour.plot", description=__doc__.splitlines()[0]
-    )
-    parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
-    parser.add_argument("--out", default="curves.png", help="PNG path (default: curves.png)")
-    parser.add_argument("--keys", nargs="+", default=list(DEFAULT_KEYS), help="metric keys")
-    parser.add_argument("--separate", action="store_true", help="one PNG per metric key")
-    parser.add_argument(
-        "--by-label", action="store_true", help="pool runs of one label as the seeds of a curve"
-    )
-    args = parser.parse_args(argv)
-    try:
-        runs = [load_run(d) for d in args.run_dirs]
-    except (FileNotFoundError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    return cli.run(PlotArgs, _plot_cli, argv, __doc__, positional="runs")
+
+
+def _plot_cli(args: PlotArgs) -> int:
+    runs = [load_run(d) for d in args.runs]
     paths = plot_runs(runs, args.keys, args.out, separate=args.separate, by_label=args.by_label)
     for path in paths:
         print(path)

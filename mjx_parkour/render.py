@@ -1,8 +1,7 @@
 """Videos and a top-down picture of a trained policy on an evaluation course.
 
-  MUJOCO_GL=egl python -m mjx_parkour.render checkpoint=RUN_DIR [benchmark=rocky_field]
-      [out=video.mp4] [gif=true] [png=course.png] [num_robots=3] [seconds=20] [step=N] [seed=S]
-      [field_seed=F] [rock_height_scale=1.0] [width=640] [height=480] [fps=25] [depth=false]
+  MUJOCO_GL=egl python -m mjx_parkour.render checkpoint=RUN_DIR [out=video.mp4] [gif=true]
+      [key=value ...]   (--help: every key)
 
 The trajectory is simulated by the jitted MJX rollout of ``mjx_parkour.evaluate`` (same course,
 lanes, deterministic policy and scoring, with the joint positions recorded), then replayed into
@@ -34,7 +33,6 @@ import sys
 import warnings
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
 
 import jax
 import mujoco
@@ -42,9 +40,9 @@ import numpy as np
 
 import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp message off stdout)
 from envs import a1, terrain
-from mjx_parkour import depth_student, evaluate, student_eval, train
+from mjx_parkour import cli, configlib, depth_student, evaluate, student_eval, train
 from mjx_parkour.course import Course, Outcome
-from mjx_parkour.course_picture import course_png, robot_colors  # render.course_png: notebooks
+from mjx_parkour.course_picture import course_png, robot_colors
 
 log = logging.getLogger("mjx_parkour.render")
 
@@ -304,111 +302,123 @@ def active_steps(recording: Recording) -> int:
     return min(total, int(round((float(t.max()) + 1.0) / recording.ctrl_dt)))
 
 
-_CLI_KEYS = {
-    "checkpoint": str,
-    "benchmark": str,
-    "out": str,
-    "gif": str,
-    "png": str,
-    "num_robots": int,
-    "seconds": float,
-    "step": int,
-    "seed": int,
-    "field_seed": int,
-    "rock_height_scale": float,
-    "width": int,
-    "height": int,
-    "fps": float,
-    "depth": str,
-}
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class RenderArgs:
+    """The command line of ``python -m mjx_parkour.render``.
 
+    Attributes:
+        checkpoint: a run directory of mjx_parkour.train, distill or export.
+        benchmark: rocky_field or training_terrains (as mjx_parkour.evaluate's).
+        out: the MP4 video; none writes no video (and needs no OpenGL).
+        gif: also a GIF (half size, every other frame) beside the video or picture.
+        png: the top-down picture; none takes the video's path with .png (course.png).
+        num_robots: robots, one lane each.
+        seconds: simulated time (the video stops a second after the last robot's goal).
+        step: the checkpoint step; none takes the newest complete one.
+        seed: PRNG seed of the robots' joint noise and velocity commands.
+        field_seed: the rocky field's seed.
+        rock_height_scale: multiplies every rock's peak height.
+        width: video width in pixels (rounded down to even).
+        height: video height in pixels (rounded down to even).
+        fps: video frames per second (of simulated time).
+        depth: a depth student's run only: its first robot's depth frames beside the video.
+    """
 
-def parse_args(argv: Sequence[str]) -> dict[str, Any]:
-    """Parses ``key=value`` arguments (see the module doc); ValueError names the bad one."""
-    args = evaluate.parse_kv(argv, _CLI_KEYS)
-    for key in ("gif", "depth"):
-        args[key] = student_eval.parse_flag(args, key)
-    if args["depth"] and not depth_student.is_student_run(args["checkpoint"]):
-        raise ValueError(
-            f"depth=true needs a depth student's run (mjx_parkour.distill), and "
-            f"{args['checkpoint']!r} holds no {depth_student.TEACHER_CONFIG}"
-        )
-    out = args.get("out", "video.mp4")
-    args["out"] = None if out.lower() == "none" else Path(out)
-    default_png = (args["out"] or Path("course.mp4")).with_suffix(".png")
-    args["png"] = Path(args.get("png", default_png))
-    if "seconds" in args and not args["seconds"] > 0:
-        raise ValueError(f"seconds must be > 0, got {args['seconds']}")
-    for key in ("width", "height"):  # yuv420p needs even sizes
-        args[key] = 2 * (args.get(key, 640 if key == "width" else 480) // 2)
-        if args[key] < 16:
-            raise ValueError(f"{key} must be >= 16, got {args[key]}")
-    return args
+    checkpoint: str
+    benchmark: str = "rocky_field"
+    out: Path | None = Path("video.mp4")
+    gif: bool = False
+    png: Path | None = None
+    num_robots: int = 3
+    seconds: float = 20.0
+    step: int | None = None
+    seed: int = 0
+    field_seed: int = 0
+    rock_height_scale: float = 1.0
+    width: int = 640
+    height: int = 480
+    fps: float = 25.0
+    depth: bool = False
+
+    def validate(self) -> None:
+        # ConfigError, not ValueError: the message is the whole error, with no "invalid config".
+        if not self.seconds > 0:
+            raise configlib.ConfigError(f"seconds must be > 0, got {self.seconds}")
+        for key in ("width", "height"):
+            if getattr(self, key) < 16:
+                raise configlib.ConfigError(f"{key} must be >= 16, got {getattr(self, key)}")
+        if not self.fps > 0:
+            raise configlib.ConfigError(f"fps must be > 0, got {self.fps}")
+
+    @property
+    def png_path(self) -> Path:
+        return self.png or (self.out or Path("course.mp4")).with_suffix(".png")
+
+    @property
+    def frame_size(self) -> tuple[int, int]:
+        """(width, height), each rounded down to even (yuv420p needs even sizes)."""
+        return 2 * (self.width // 2), 2 * (self.height // 2)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI entry point; returns the exit code (2 for bad arguments, checkpoints or no GL)."""
     train.setup_cli_logging()
-    argv = sys.argv[1:] if argv is None else list(argv)
-    if any(a in ("-h", "--help") for a in argv):
-        print(__doc__)
-        return 0
-    try:
-        args = parse_args(argv)
-        evaluate.log_to_run_dir(args["checkpoint"], "render.log")
-        video = args["out"] is not None or args["gif"]
-        if video:
-            check_gl()  # before the minute-long simulation
-        rec = simulate(
-            args["checkpoint"],
-            benchmark=args.get("benchmark", "rocky_field"),
-            num_robots=args.get("num_robots", 3),
-            seconds=args.get("seconds", 20.0),
-            step=args.get("step"),
-            seed=args.get("seed", 0),
-            field_seed=args.get("field_seed", 0),
-            rock_height_scale=args.get("rock_height_scale", 1.0),
+    errors = (OSError, ValueError, RenderError)
+    return cli.run(RenderArgs, _render_cli, argv, __doc__, errors=errors)
+
+
+def _render_cli(args: RenderArgs) -> int:
+    if args.depth and not depth_student.is_student_run(args.checkpoint):
+        raise ValueError(
+            f"depth=true needs a depth student's run (mjx_parkour.distill), and "
+            f"{args.checkpoint!r} holds no {depth_student.TEACHER_CONFIG}"
         )
-        for path in (args["png"], args["out"]):
-            if path is not None:
-                path.parent.mkdir(parents=True, exist_ok=True)
-        lanes = rec.course.lanes
-        course_png(
-            rec.course.tiles,
-            np.asarray(lanes.start_xy),
-            np.asarray(lanes.goal_xy),
-            args["png"],
-            trajectories_xy=rec.qpos[:, :, :2],
-            time_to_goal_s=rec.outcome.time_to_goal_s,
-            goal_radius_m=rec.goal_radius_m,
-        )
-        log.info("wrote %s", args["png"])
-        if video:
-            every = max(1, round(1.0 / (args.get("fps", 25.0) * rec.ctrl_dt)))
-            model = mj_model(rec.course.env.grid, rec.course.env.cfg.robot)
-            shown = slice(0, active_steps(rec), every)
-            frames = render_frames(
-                model,
-                rec.qpos[: shown.stop],
-                every=every,
-                width=args["width"],
-                height=args["height"],
-            )
-            if args["depth"]:
-                frames = beside(frames, rec.depth_frames[shown])
-            gif_path = (args["out"] or args["png"]).with_suffix(".gif") if args["gif"] else None
-            count = write_video(
-                frames, 1.0 / (every * rec.ctrl_dt), mp4_path=args["out"], gif_path=gif_path
-            )
-            log.info(
-                "wrote %d frames to %s",
-                count,
-                ", ".join(str(p) for p in (args["out"], gif_path) if p is not None),
-            )
-    except (OSError, ValueError, RenderError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    evaluate.log_to_run_dir(args.checkpoint, "render.log")
+    video = args.out is not None or args.gif
+    if video:
+        check_gl()  # before the minute-long simulation
+    rec = simulate(
+        args.checkpoint,
+        benchmark=args.benchmark,
+        num_robots=args.num_robots,
+        seconds=args.seconds,
+        step=args.step,
+        seed=args.seed,
+        field_seed=args.field_seed,
+        rock_height_scale=args.rock_height_scale,
+    )
+    png = args.png_path
+    for path in (png, args.out):
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+    lanes = rec.course.lanes
+    course_png(
+        rec.course.tiles,
+        np.asarray(lanes.start_xy),
+        np.asarray(lanes.goal_xy),
+        png,
+        trajectories_xy=rec.qpos[:, :, :2],
+        time_to_goal_s=rec.outcome.time_to_goal_s,
+        goal_radius_m=rec.goal_radius_m,
+    )
+    log.info("wrote %s", png)
+    if video:
+        _write_video(rec, args)
     return 0
+
+
+def _write_video(rec: Recording, args: RenderArgs) -> None:
+    every = max(1, round(1.0 / (args.fps * rec.ctrl_dt)))
+    model = mj_model(rec.course.env.grid, rec.course.env.cfg.robot)
+    shown = slice(0, active_steps(rec), every)
+    width, height = args.frame_size
+    frames = render_frames(model, rec.qpos[: shown.stop], every=every, width=width, height=height)
+    if args.depth:
+        frames = beside(frames, rec.depth_frames[shown])
+    gif_path = (args.out or args.png_path).with_suffix(".gif") if args.gif else None
+    count = write_video(frames, 1.0 / (every * rec.ctrl_dt), mp4_path=args.out, gif_path=gif_path)
+    written = ", ".join(str(p) for p in (args.out, gif_path) if p is not None)
+    log.info("wrote %d frames to %s", count, written)
 
 
 if __name__ == "__main__":

@@ -1,11 +1,9 @@
 """A depth student (a run of ``mjx_parkour.distill``) on the evaluation course, beside its teacher.
 
-  python -m mjx_parkour.evaluate checkpoint=STUDENT_RUN [with_teacher=true]
-      [benchmark=rocky_field|training_terrains] [protocol=report|statistical] [num_robots=N]
-      [time_limit_s=T] [step=N] [seed=S] [field_seed=F] [rock_height_scale=1.0] [out=FILE]
+  python -m mjx_parkour.evaluate checkpoint=STUDENT_RUN [with_teacher=true] [key=value ...]
 
-``mjx_parkour.evaluate`` hands a student run to ``main``. The course, robots, time limit and
-scoring are evaluate's for the same benchmark and protocol (``evaluate.benchmark_setup``, on the
+``mjx_parkour.evaluate`` hands a student run to ``run_benchmark``. The course, robots, time limit
+and scoring are evaluate's for the same benchmark and protocol (``evaluate.benchmark_setup``, on the
 student's env config), so the fields and lanes are those a teacher is scored on. The student
 runs with the original's evaluation settings: the camera pitch U(0, 1) degrees per robot, the
 one-step action delay on, physics DR and pushes off, a frame every 5 control steps of which the
@@ -19,42 +17,24 @@ own way instead: the privileged latent and no delay. Each row is one JSON line, 
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import datetime
 import functools
-import json
-import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import jax
 
 from agents import student as student_lib
-from mjx_parkour import course, depth_student, eval_report, train
+from mjx_parkour import course, depth_student, eval_report
 from mjx_parkour.config import TrainConfig
 from mjx_parkour.depth_student import DistillConfig
 
 POLICIES = ("student", "teacher")
-CLI_KEYS = {
-    "checkpoint": str,
-    "with_teacher": str,
-    "benchmark": str,
-    "protocol": str,
-    "num_robots": int,
-    "time_limit_s": float,
-    "step": int,
-    "seed": int,
-    "field_seed": int,
-    "rock_height_scale": float,
-    "out": str,
-}
-# evaluate.benchmark_setup and evaluate.parse_kv: evaluate passes them in when it dispatches
-# here, so this module stays below evaluate in the import graph.
+# evaluate.benchmark_setup: evaluate passes it in when it dispatches here, so this module stays
+# below evaluate in the import graph.
 SetupFn = Callable[..., tuple[course.CourseConfig, int, float]]
-ParseFn = Callable[[Sequence[str], dict[str, type]], dict[str, Any]]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -208,51 +188,3 @@ def run_benchmark(
         }
         rows.append(eval_report.json_safe(row))
     return rows
-
-
-def is_student_argv(argv: Sequence[str]) -> bool:
-    """Whether the ``checkpoint=`` of a command line is a run of ``mjx_parkour.distill``."""
-    paths = [a.partition("=")[2] for a in argv if a.partition("=")[0] == "checkpoint"]
-    return bool(paths) and depth_student.is_student_run(paths[-1])
-
-
-def parse_flag(args: dict[str, Any], key: str) -> bool:
-    """``args[key]`` ("true"/"false"/"1"/"0", default false) as a bool; ValueError names it."""
-    value = str(args.get(key, "false")).lower()
-    if value not in ("true", "false", "1", "0"):
-        raise ValueError(f"{key} must be true or false, got {args[key]!r}")
-    return value in ("true", "1")
-
-
-def main(argv: Sequence[str], setup: SetupFn, parse_kv: ParseFn) -> int:
-    """The student's evaluate CLI (see the module doc); returns the exit code (2: bad input).
-
-    Args:
-        argv: the command line after the program name.
-        setup, parse_kv: ``evaluate.benchmark_setup`` and ``evaluate.parse_kv``.
-    """
-    try:
-        args = parse_kv(argv, CLI_KEYS)
-        run_dir = args.pop("checkpoint")
-        with_teacher = parse_flag(args, "with_teacher")
-        args.pop("with_teacher", None)
-        out = args.pop("out", None)
-        if Path(run_dir).is_dir():  # orbax's lines; dropped where the run is read-only
-            with contextlib.suppress(OSError):
-                train.attach_log_file(Path(run_dir) / "evaluate.log")
-        rows = run_benchmark(run_dir, setup, with_teacher=with_teacher, **args)
-    except (OSError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    date = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d")
-    command = " ".join(["python -m mjx_parkour.evaluate", *argv])
-    for row in rows:
-        print(f"== {row['policy']}  (teacher config {row['teacher_config']}, {row['actor']} actor)")
-        print(eval_report.format_table(row))
-    lines = [json.dumps({**row, "date": date, "command": command}) for row in rows]
-    print("\n".join(lines))
-    if out:
-        Path(out).parent.mkdir(parents=True, exist_ok=True)
-        with open(out, "a") as f:
-            f.write("".join(line + "\n" for line in lines))
-    return 0

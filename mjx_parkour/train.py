@@ -52,8 +52,8 @@ import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp messa
 from agents import network_config, ppo
 from agents import networks as networks_lib
 from envs import observation, parkour_env, wrappers
-from mjx_parkour import checkpoint, configlib, leaf_tree, metrics, rollout
-from mjx_parkour.config import TrainConfig, load
+from mjx_parkour import checkpoint, cli, configlib, leaf_tree, metrics, rollout
+from mjx_parkour.config import TrainArgs, TrainConfig, load
 
 log = logging.getLogger("mjx_parkour.train")
 
@@ -764,35 +764,22 @@ def _stopped_message(run_dir: Path, what: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     setup_cli_logging()
-    argv = sys.argv[1:] if argv is None else argv
-    if any(a in ("-h", "--help") for a in argv):
-        print(__doc__)
+    argv = cli.argv_or_sys(argv)
+    if cli.wants_help(argv):
+        print(cli.help_text(TrainArgs, __doc__, config=TrainConfig()))
         return 0
     try:
-        cfg, extra = load(argv)
-        resume_step = extra.get("resume_step")
-        if resume_step is not None:
-            if not resume_step.isdigit():
-                raise ValueError(
-                    f"resume_step must be a checkpoint step (an int), got {resume_step!r}"
-                )
-            resume_step = int(resume_step)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    if "resume" in extra:
-        run_dir, resume = Path(extra["resume"]), True
-    else:
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        run_dir = Path(extra.get("run_dir") or Path(cfg.runs_dir) / f"{cfg.name}-{stamp}")
-        resume = False
+        cfg, args = load(argv)
+    except ValueError as e:
+        return cli.fail(e)
+    run_dir, resume = args.directory(cfg.runs_dir, cfg.name), args.resume is not None
     try:
         check_run_dir(run_dir, 0)
         attach_log_file(run_dir / LOG_FILE)
         log.info(
             "run directory: %s (%d devices: %s)", run_dir, jax.device_count(), jax.devices()[0]
         )
-        train(cfg, run_dir, resume=resume, resume_step=resume_step)
+        train(cfg, run_dir, resume=resume, resume_step=args.resume_step)
     except TrainingDiverged as e:
         print(f"error: {e}", file=sys.stderr)
         return 3

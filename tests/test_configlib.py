@@ -152,19 +152,39 @@ def test_non_finite_floats_in_a_json_config_are_rejected(tmp_path: Path):
         configlib.load_json(_Train, path)
 
 
-def test_parse_argv_splits_config_overrides_and_reserved():
-    name, overrides, extra = configlib.parse_argv(
-        ["config=moe_dense.py", "ppo.learning_rate=1e-4", "resume=runs/a", "seed=3"],
-        reserved=("resume", "run_dir"),
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class _Args:
+    checkpoint: str
+    seed: int = 0
+    out: Path | None = None
+
+    def validate(self) -> None:
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+
+
+def test_from_items_builds_a_flat_dataclass_of_arguments():
+    assert configlib.from_items(_Args, ["checkpoint=runs/a", "out=x.jsonl"]) == _Args(
+        checkpoint="runs/a", out=Path("x.jsonl")
     )
-    assert name == "moe_dense.py"
-    assert overrides == ["ppo.learning_rate=1e-4", "seed=3"]
-    assert extra == {"resume": "runs/a"}
-    assert configlib.parse_argv(["seed=1"]) == (None, ["seed=1"], {})
-    with pytest.raises(ValueError, match="'moe_dense' is not of the form key=value"):
-        configlib.parse_argv(["moe_dense"])
-    with pytest.raises(ValueError, match="config= given twice"):
-        configlib.parse_argv(["config=a", "config=b"])
+    assert configlib.from_items(_Args, ["seed=3"], {"checkpoint": "b"}).seed == 3
+    for items, message in [
+        (["seed=1"], "missing required keys: checkpoint"),
+        (["checkpoint=a", "sed=1"], "unknown key 'sed' .*valid keys at the top level: check"),
+        (["checkpoint=a", "seed=x"], "seed expects int, got 'x'"),
+        (["checkpoint=a", "checkpoint=b"], r"checkpoint= given twice \('a' and 'b'\)"),
+        (["checkpoint=a", "seed=-1"], "invalid config at the top level: seed must be >= 0"),
+        (["checkpoint"], "'checkpoint' is not of the form key=value"),
+    ]:
+        with pytest.raises(configlib.ConfigError, match=message):
+            configlib.from_items(_Args, items)
+
+
+def test_split_items_takes_out_the_keys_of_a_dataclass():
+    own, rest = configlib.split_items(_Args, ["ppo.learning_rate=1e-4", "seed=3", "out=x", "a=1"])
+    assert own == ["seed=3", "out=x"] and rest == ["ppo.learning_rate=1e-4", "a=1"]
+    with pytest.raises(configlib.ConfigError, match="'moe_dense' is not of the form key=value"):
+        configlib.split_items(_Args, ["moe_dense"])
 
 
 _CONFIG_FILE = """

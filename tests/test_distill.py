@@ -72,8 +72,10 @@ def test_config_and_command_line_errors(tmp_path):
         distill.load(["config=smoke"])
     with pytest.raises(configlib.ConfigError, match="missing config="):
         distill.load(["teacher=x"])
-    cfg, extra = distill.load(["config=distill_depth", "teacher=runs/t", f"run_dir={tmp_path}"])
-    assert cfg.teacher == "runs/t" and extra == {"run_dir": str(tmp_path)}
+    cfg, args = distill.load(["config=distill_depth", "teacher=runs/t", f"run_dir={tmp_path}"])
+    assert cfg.teacher == "runs/t" and args == config.RunArgs(
+        config="distill_depth", run_dir=tmp_path
+    )
     assert cfg.env.num_envs == 1024 and cfg.steps_per_iteration == 120
     with pytest.raises(ValueError, match="missing teacher="):
         distill.load_teacher("", None)

@@ -18,13 +18,14 @@ from agents import ppo
 from configs import smoke
 from envs import terrain, tiles, wrappers
 from mjx_parkour import checkpoint, eval_report, evaluate, export, metrics, train
+from mjx_parkour import course as course_lib
 
 NUM_ROBOTS = 2
 TIME_LIMIT_S = 1.0  # 50 control steps
 
 
-def _lanes(num_robots: int) -> evaluate.Lanes:
-    return evaluate.Lanes(
+def _lanes(num_robots: int) -> course_lib.Lanes:
+    return course_lib.Lanes(
         start_xy=jnp.tile(jnp.array([[1.0, 2.0]]), (num_robots, 1)),
         goal_xy=jnp.tile(jnp.array([[13.0, 2.0]]), (num_robots, 1)),
         y_bounds=jnp.tile(jnp.array([[0.0, 4.0]]), (num_robots, 1)),
@@ -32,7 +33,7 @@ def _lanes(num_robots: int) -> evaluate.Lanes:
 
 
 def test_success_detection_on_synthetic_trajectories():
-    scoring = evaluate.Scoring(goal_radius_m=0.3, ctrl_dt=0.02, limit_steps=50)
+    scoring = course_lib.Scoring(goal_radius_m=0.3, ctrl_dt=0.02, limit_steps=50)
     steps, robots = 60, 7
     xy = np.tile(np.array([1.0, 2.0]), (steps, robots, 1))
     fell = np.zeros((steps, robots), bool)
@@ -46,7 +47,7 @@ def test_success_detection_on_synthetic_trajectories():
     xy[4, 5] = (7.0, 4.2)  # leaves the tile sideways for one step
     xy[19:, 6], last_waypoint[19:, 6] = (12.0, 2.0), True  # the env's last-waypoint truncation
 
-    out = evaluate.score_trajectory(
+    out = course_lib.score_trajectory(
         jnp.asarray(xy), jnp.asarray(fell), jnp.asarray(last_waypoint), _lanes(robots), scoring
     )
     out = jax.tree.map(np.asarray, out)
@@ -68,7 +69,7 @@ def test_success_detection_on_synthetic_trajectories():
     ],
 )
 def test_wilson_interval_known_values(k, n, lo, hi):
-    got = evaluate.wilson_interval(k, n)
+    got = eval_report.wilson_interval(k, n)
     np.testing.assert_allclose(got, (lo, hi), atol=1e-4)
     assert (got[0] == 0.0) == (k == 0) and (got[1] == 1.0) == (k == n)
 
@@ -79,16 +80,16 @@ def test_summary_counts_first_try_successes_apart():
         start_xy=jnp.zeros((4, 2)), goal_xy=jnp.tile(jnp.array([12.0, 0.0]), (4, 1))
     )
     course = types.SimpleNamespace(lanes=lanes, tiles=types.SimpleNamespace(field_extent_m=(3, 11)))
-    out = evaluate.Outcome(
+    out = course_lib.Outcome(
         success=jnp.array([True, True, True, False]),
         time_to_goal_s=jnp.array([10.0, 30.0, 50.0, jnp.inf]),
         falls=jnp.array([0, 2, 0, 5], jnp.int32),
         exits=jnp.array([0, 0, 1, 0], jnp.int32),
         progress_m=jnp.array([12.0, 12.0, 12.0, 3.0]),
     )
-    row = evaluate.summarize(out, course)
+    row = eval_report.summarize(out, course)
     assert row["successes"] == 3 and row["first_try_successes"] == 1
-    assert row["first_try_ci95"] == list(evaluate.wilson_interval(1, 4))
+    assert row["first_try_ci95"] == list(eval_report.wilson_interval(1, 4))
     assert row["mean_time_to_goal_s"] == 30.0 and row["robots_fallen"] == 2
 
 
@@ -98,8 +99,8 @@ def test_rock_height_scale_makes_the_same_field_taller():
     tall, _, _ = evaluate.benchmark_setup(cfg, "rocky_field", "report", rock_height_scale=1.5)
     assert tall.rocky.height_m == pytest.approx((0.12, 0.45))
     assert base.rocky.height_m == tiles.RockyConfig().height_m
-    h0 = evaluate.course_tiles(base, cfg.env.terrain).heights_m
-    h1 = evaluate.course_tiles(tall, cfg.env.terrain).heights_m
+    h0 = course_lib.course_tiles(base, cfg.env.terrain).heights_m
+    h1 = course_lib.course_tiles(tall, cfg.env.terrain).heights_m
     assert h1.max() > h0.max() + 0.05  # same rocks (same seed), taller peaks
     for bad in (0.0, float("inf")):
         with pytest.raises(ValueError, match="rock_height_scale must be a finite number > 0"):
@@ -116,9 +117,10 @@ def test_rocky_course_fixed_by_seed_lanes_cross_the_field():
     assert robots >= 1000 and len({s for row in stat.field_seeds for s in row}) == 32
     assert min(min(row) for row in stat.field_seeds) == 5
 
-    tiles = evaluate.course_tiles(course, cfg.env.terrain)
-    again = evaluate.course_tiles(course, cfg.env.terrain)
-    other = evaluate.course_tiles(dataclasses.replace(course, field_seeds=((1,),)), cfg.env.terrain)
+    tiles = course_lib.course_tiles(course, cfg.env.terrain)
+    again = course_lib.course_tiles(course, cfg.env.terrain)
+    other_course = dataclasses.replace(course, field_seeds=((1,),))
+    other = course_lib.course_tiles(other_course, cfg.env.terrain)
     np.testing.assert_array_equal(tiles.heights_m, again.heights_m)
     assert not np.array_equal(tiles.heights_m, other.heights_m)
     # Never a training type, and not in the grid the policies train on.
@@ -126,7 +128,7 @@ def test_rocky_course_fixed_by_seed_lanes_cross_the_field():
     assert (terrain.build_grid(cfg.env.terrain).col_types >= 0).all()
 
     offsets = np.linspace(-1.0, 1.0, 10)
-    grid = evaluate.lane_grid(tiles, np.zeros((10, 2), int), offsets)
+    grid = course_lib.lane_grid(tiles, np.zeros((10, 2), int), offsets)
     x0, x1, y0, y1 = tiles.field_extent_m[0, 0]
     starts, goals = grid.origins[0, :, :2], grid.final_goals[0]
     np.testing.assert_allclose(starts[:, 1], 2.0 + offsets, atol=1e-6)
@@ -147,11 +149,11 @@ def test_training_terrains_setup_and_table():
     course, robots, limit = evaluate.benchmark_setup(cfg, "training_terrains", "report")
     assert (robots, limit, course.goal_radius_m) == (10, cfg.env.episode_length_s, 0.0)
     assert evaluate.benchmark_setup(cfg, "training_terrains", "statistical")[1] >= 1000
-    tiles = evaluate.course_tiles(course, cfg.env.terrain)
+    tiles = course_lib.course_tiles(course, cfg.env.terrain)
     tile_ij = np.array([[0, 0], [0, 0], [1, 0], [1, 4], [0, 3]])
     success = np.array([True, False, True, False, True])
     progress = np.array([1.0, 0.5, 1.0, 0.25, 1.0])
-    table = evaluate.per_type_level(success, tiles, tile_ij, progress)
+    table = eval_report.per_type_level(success, tiles, tile_ij, progress)
     first, last, fourth = tiles.col_names[0], tiles.col_names[4], tiles.col_names[3]
     assert table[first] == {
         "levels": [0, 1],
@@ -161,7 +163,7 @@ def test_training_terrains_setup_and_table():
     }
     assert table[last]["success_rate"] == [0.0] and table[fourth]["success_rate"] == [1.0]
     assert table[last]["progress"] == [0.25]
-    assert "progress" not in evaluate.per_type_level(success, tiles, tile_ij)[first]
+    assert "progress" not in eval_report.per_type_level(success, tiles, tile_ij)[first]
     row = {
         "benchmark": "training_terrains",
         "protocol": "report",
@@ -177,7 +179,7 @@ def test_training_terrains_setup_and_table():
         "success_rate": 0.6,
         "by_type": table,
     }
-    text = evaluate.format_table(row)
+    text = eval_report.format_table(row)
     assert "success % per type" in text and "mean progress % per type" in text
     progress_rows = [r.split() for r in text.split("mean progress % per type")[1].splitlines()]
     assert [last, "25"] in [r[:2] for r in progress_rows]
@@ -199,7 +201,7 @@ def test_time_limits_that_would_overflow_or_give_no_step_are_refused(capsys):
         evaluate.benchmark_setup(cfg, "rocky_field", "report", 0, 1.0)
     for value in ("inf", "nan"):
         assert evaluate.main(["checkpoint=run", f"time_limit_s={value}"]) == 2
-        assert f"time_limit_s must be a finite number, got '{value}'" in capsys.readouterr().err
+        assert f"time_limit_s must be a finite number, got {value}" in capsys.readouterr().err
 
 
 @dataclasses.dataclass
@@ -213,7 +215,7 @@ class _Fixture:
 @pytest.fixture(scope="module")
 def smoke_eval() -> _Fixture:
     cfg = smoke.get_config()
-    evaluator = evaluate.make_evaluator(cfg, evaluate.CourseConfig(), NUM_ROBOTS, TIME_LIMIT_S)
+    evaluator = evaluate.make_evaluator(cfg, course_lib.CourseConfig(), NUM_ROBOTS, TIME_LIMIT_S)
     params = ppo.init_agent(evaluator.networks, jax.random.key(0), cfg.ppo).params
     # Every actor weight zero: experts, gate and encoders output 0, so the action is 0.
     zero = dict(params, actor=jax.tree.map(jnp.zeros_like, params["actor"]))
@@ -232,7 +234,7 @@ def test_zero_action_policy_scores_zero(smoke_eval):
     assert np.isinf(np.asarray(out.time_to_goal_s)).all()
     np.testing.assert_array_equal(out.falls, 0)  # it stands at its start
     assert float(out.progress_m.max()) < 0.3
-    row = evaluate.summarize(out, smoke_eval.evaluator.course)
+    row = eval_report.summarize(out, smoke_eval.evaluator.course)
     assert row["success_rate"] == 0.0 and row["ci95"][0] == 0.0 and row["course_length_m"] == 12.0
 
 
@@ -322,10 +324,10 @@ def test_checkpoint_restore_cli_and_bad_checkpoints(smoke_eval, tmp_path, capsys
         checkpoint.restore(exported, full, 0)
     for args, message in [
         ([f"checkpoint={run_dir}", f"out={exported}"], "already holds checkpoints"),
-        ([f"checkpoint={run_dir}"], "missing out=DIR"),
+        ([f"checkpoint={run_dir}"], "missing required keys: out"),
         ([f"checkpoint={tmp_path / 'missing'}", f"out={tmp_path / 'x'}"], "does not exist"),
         ([f"checkpoint={run_dir}", f"out={tmp_path / 'x'}", "step=7"], "available steps: 0"),
-        ([f"checkpoint={run_dir}", "dir=x"], "unknown argument 'dir=x'; valid keys"),
+        ([f"checkpoint={run_dir}", "dir=x"], "unknown key 'dir'; valid keys at the top level"),
     ]:
         capsys.readouterr()
         assert export.main(args) == 2, args
@@ -341,8 +343,8 @@ def test_checkpoint_restore_cli_and_bad_checkpoints(smoke_eval, tmp_path, capsys
         ([f"checkpoint={tmp_path / 'empty'}"], "no checkpoints in '.*empty/checkpoints'"),
         ([*argv, "step=7"], "no checkpoint step 7 in .*; available steps: 0"),
         ([f"checkpoint={mismatched}", *argv[1:]], "does not match the target state .*actor"),
-        (["num_robots=2"], "missing checkpoint=RUN_DIR"),
-        ([*argv, "robots=3"], "unknown argument 'robots=3'; valid keys: checkpoint"),
+        (["num_robots=2"], "missing required keys: checkpoint"),
+        ([*argv, "robots=3"], "unknown key 'robots' .*; valid keys .*: benchmark, checkpoint"),
         ([*argv, "benchmark=stairs"], "benchmark must be one of"),
     ]
     for args, message in cases:
@@ -406,7 +408,7 @@ def test_export_of_a_two_seed_run_writes_one_seed_or_all(tmp_path, capsys):
     _assert_same(evaluate.restore_seed_params(tmp_path / "all", cfg, 3), params)
     for seed, message in [
         ("5", f"seed 5 is not a seed of {run}; its seeds: 1, 2"),
-        ("x", "seed must be one of the run's seeds (an int) or all, got 'x'"),
+        ("x", "seed expects int | one of 'all', got 'x'"),
     ]:
         capsys.readouterr()
         assert export.main([f"checkpoint={run}", f"out={tmp_path / 'x'}", f"seed={seed}"]) == 2
@@ -424,7 +426,7 @@ def test_an_n_seed_row_has_each_seed_the_seed_mean_and_the_pooled_wilson_interva
 
     def outcome(successes):
         success = jnp.arange(4) < successes
-        return evaluate.Outcome(
+        return course_lib.Outcome(
             success=success,
             time_to_goal_s=jnp.where(success, 20.0, jnp.inf),
             falls=jnp.zeros(4, jnp.int32),
@@ -434,14 +436,14 @@ def test_an_n_seed_row_has_each_seed_the_seed_mean_and_the_pooled_wilson_interva
 
     row = eval_report.summarize_seeds([outcome(k) for k in (1, 2, 4)], course, (1, 2, 3))
     assert [(s["seed"], s["successes"]) for s in row["per_seed"]] == [(1, 1), (2, 2), (3, 4)]
-    assert row["per_seed"][0]["ci95"] == list(evaluate.wilson_interval(1, 4))
+    assert row["per_seed"][0]["ci95"] == list(eval_report.wilson_interval(1, 4))
     assert (row["num_robots"], row["successes"], row["robots_per_seed"]) == (12, 7, 4)
-    assert row["ci95"] == list(evaluate.wilson_interval(7, 12))  # pooled over every robot
+    assert row["ci95"] == list(eval_report.wilson_interval(7, 12))  # pooled over every robot
     mean, lo, hi = metrics.seed_interval([0.25, 0.5, 1.0])
     assert row["seed_mean_success_rate"] == pytest.approx(mean) == pytest.approx(7 / 12)
     assert row["seed_ci95"] == [max(lo, 0.0), min(hi, 1.0)] and row["seed_ci95"][1] == 1.0
     assert "Student t over the per-seed success rates" in row["seed_ci_method"]
-    table = evaluate.format_table(
+    table = eval_report.format_table(
         {"benchmark": "rocky_field", "protocol": "report", "checkpoint": "run", "step": 3, **row}
     )
     assert "(3 seeds x 4 robots, pooled)" in table
@@ -467,7 +469,7 @@ def test_a_two_seed_run_evaluates_each_seed_with_one_compiled_rollout(smoke_eval
             NUM_ROBOTS,
             TIME_LIMIT_S,
         )
-        want = evaluate.summarize(alone, smoke_eval.evaluator.course)
+        want = eval_report.summarize(alone, smoke_eval.evaluator.course)
         for name in ("successes", "falls_per_robot", "mean_progress_m"):
             assert entry[name] == pytest.approx(want[name], rel=1e-6), name
     falls = [s["falls_per_robot"] for s in row["per_seed"]]

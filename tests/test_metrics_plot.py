@@ -136,13 +136,13 @@ def test_plot_cli_writes_png_for_two_runs(tmp_path: Path):
     assert plot.load_run(tmp_path / "run_a").label == "moe_dense"
     assert plot.load_run(tmp_path / "run_b").label == "run_b"
     out = tmp_path / "figs" / "curves.png"
-    assert plot.main([str(tmp_path / "run_a"), str(tmp_path / "run_b"), "--out", str(out)]) == 0
+    assert plot.main([str(tmp_path / "run_a"), str(tmp_path / "run_b"), f"out={out}"]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
     with pytest.warns(UserWarning, match="has no metric 'missing/key'"):
         code = plot.main(
-            [str(tmp_path / "run_a"), "--out", str(out), "--separate"]
-            + ["--keys", metrics.REWARD_KEY, "missing/key"]
+            [str(tmp_path / "run_a"), f"out={out}", "separate=true"]
+            + [f"keys={metrics.REWARD_KEY},missing/key"]
         )
     assert code == 0
     assert (tmp_path / "figs" / "curves_episode_reward.png").is_file()
@@ -289,5 +289,5 @@ def test_plot_draws_the_mean_and_band_over_seeds(tmp_path: Path):
     assert plot.curve("mlp", runs[:1], metrics.TERRAIN_LEVEL_KEY)[3] is None  # one: a line
     out = tmp_path / "bands.png"
     dirs = [str(tmp_path / d) for d in ("seeds", "a", "b")]
-    assert plot.main([*dirs, "--by-label", "--out", str(out)]) == 0
+    assert plot.main([*dirs, "by_label=true", f"out={out}"]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -13,7 +13,7 @@ from PIL import Image
 
 from configs import smoke
 from envs import terrain
-from mjx_parkour import course_picture, evaluate, render
+from mjx_parkour import cli, course, course_picture, evaluate, render
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -21,7 +21,7 @@ REPO = Path(__file__).resolve().parents[1]
 def _course(num_robots: int):
     tiles = terrain.rocky_field(0, smoke.get_config().env.terrain)
     offsets = np.linspace(-1.0, 1.0, num_robots)
-    return tiles, evaluate.lane_grid(tiles, np.zeros((num_robots, 2), int), offsets)
+    return tiles, course.lane_grid(tiles, np.zeros((num_robots, 2), int), offsets)
 
 
 def test_course_png_and_paths_break_at_resets(tmp_path):
@@ -34,7 +34,7 @@ def test_course_png_and_paths_break_at_resets(tmp_path):
     assert np.isnan(paths[:, 1, 0]).nonzero()[0].tolist() == [20]
     assert not np.isnan(paths[:, 0]).any()
     out = tmp_path / "course.png"
-    render.course_png(
+    course_picture.course_png(
         tiles,
         starts,
         goals,
@@ -67,10 +67,10 @@ import json, sys
 import numpy as np
 from configs import smoke
 from envs import a1, terrain
-from mjx_parkour import evaluate, render
+from mjx_parkour import course, render
 
 tiles = terrain.rocky_field(0, smoke.get_config().env.terrain)
-grid = evaluate.lane_grid(tiles, np.zeros((2, 2), int), np.array([-1.0, 1.0]))
+grid = course.lane_grid(tiles, np.zeros((2, 2), int), np.array([-1.0, 1.0]))
 model = render.mj_model(grid, a1.RobotConfig())
 qpos = np.zeros((6, 2, model.nq))
 qpos[..., :2] = grid.origins[0, :, :2]
@@ -108,19 +108,20 @@ def test_render_frames_and_videos(tmp_path):
 
 
 def test_cli_takes_the_harder_field_and_names_bad_values():
-    args = render.parse_args(["checkpoint=run", "rock_height_scale=1.5", "out=none"])
-    assert args["rock_height_scale"] == 1.5 and args["out"] is None
-    with pytest.raises(ValueError, match="rock_height_scale must be float, got 'tall'"):
-        render.parse_args(["checkpoint=run", "rock_height_scale=tall"])
-    with pytest.raises(ValueError, match="valid keys: .*rock_height_scale"):
-        render.parse_args(["checkpoint=run", "rock_scale=2"])
+    args = cli.parse(render.RenderArgs, ["checkpoint=run", "rock_height_scale=1.5", "out=none"])
+    assert args.rock_height_scale == 1.5 and args.out is None
+    assert args.png_path == Path("course.png") and args.frame_size == (640, 480)
+    with pytest.raises(ValueError, match="rock_height_scale expects float, got 'tall'"):
+        cli.parse(render.RenderArgs, ["checkpoint=run", "rock_height_scale=tall"])
+    with pytest.raises(ValueError, match="valid keys at the top level: .*rock_height_scale"):
+        cli.parse(render.RenderArgs, ["checkpoint=run", "rock_scale=2"])
 
 
 def test_bad_seconds_are_reported_as_seconds(capsys):
     """seconds=-1 was reported as time_limit_s, the evaluator's name for it."""
     for value, message in [
         ("-1", "seconds must be > 0, got -1.0"),
-        ("inf", "seconds must be a finite number, got 'inf'"),
+        ("inf", "seconds must be a finite number, got inf"),
     ]:
         assert render.main(["checkpoint=run", f"seconds={value}", "out=none"]) == 2
         err = capsys.readouterr().err

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from agents import student as st
-from mjx_parkour import checkpoint, config, configlib, depth_student, evaluate, render
+from mjx_parkour import checkpoint, cli, config, configlib, depth_student, evaluate, render
 from tests.conftest import tiny_env_config
 
 REPO = Path(__file__).resolve().parents[1]
@@ -62,18 +62,18 @@ def test_depth_frames_tile_beside_the_video():
 def test_command_line_errors_name_the_bad_input(student_run, tmp_path, capsys):
     run = f"checkpoint={student_run}"
     assert evaluate.main([run, "with_teacher=maybe"]) == 2
-    assert "with_teacher must be true or false, got 'maybe'" in capsys.readouterr().err
+    assert "with_teacher expects bool, got 'maybe'" in capsys.readouterr().err
     assert evaluate.main([run, "step=7", *COURSE_ARGS]) == 2
     assert "available steps: 2" in capsys.readouterr().err
     assert evaluate.main([run, "protocol=fast"]) == 2
     assert "protocol must be one of ('report', 'statistical')" in capsys.readouterr().err
     # A teacher's run has no with_teacher=; render's depth=true needs a student.
     assert evaluate.main([f"checkpoint={tmp_path}", "with_teacher=true"]) == 2
-    assert "unknown argument 'with_teacher=true'" in capsys.readouterr().err
+    assert "with_teacher=true needs a depth student's run" in capsys.readouterr().err
     assert render.main([f"checkpoint={tmp_path}", "depth=true", "out=none"]) == 2
     assert "depth=true needs a depth student's run" in capsys.readouterr().err
-    with pytest.raises(ValueError, match="depth must be true or false, got 'on'"):
-        render.parse_args([run, "depth=on"])
+    with pytest.raises(ValueError, match="depth expects bool, got 'on'"):
+        cli.parse(render.RenderArgs, [run, "depth=on"])
 
 
 @pytest.mark.slow

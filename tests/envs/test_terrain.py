@@ -350,9 +350,7 @@ def test_register_tile(monkeypatch):
     np.testing.assert_allclose(grid.goals_xy[1, 1, :, 0], np.linspace(19, 35, 8))
 
 
-def test_save_png_and_cli(tmp_path):
+def test_save_png(tmp_path):
     grid = terrain.build_grid(dataclasses.replace(TINY, num_rows=1, num_cols=2))
     terrain.save_png(grid, str(tmp_path / "grid.png"), dpi=40)
-    terrain.main(["--out", str(tmp_path / "rocky.png"), "--rocky", "--seed", "3"])
-    for name in ("grid.png", "rocky.png"):
-        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (tmp_path / "grid.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -1,0 +1,188 @@
+"""The command line of every entry point: ``key=value`` items over a frozen dataclass.
+
+Each entry point (train, distill, evaluate, render, export, plot, terrain_picture) declares its
+arguments as a frozen dataclass and parses them here, with the machinery of training configs
+(``configlib.from_items``: values parsed by the field's type, non-finite floats refused, an
+unknown key answered with the valid ones). A bad argument prints ``error: ...`` on stderr and
+exits with status 2; ``-h``/``--help`` prints the module's doc and every key with its type,
+default and the line the dataclass's ``Attributes:`` section gives it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar
+
+from mjx_parkour import configlib
+from mjx_parkour.configparse import type_name
+
+HELP_FLAGS = ("-h", "--help")
+BAD_INPUT = 2  # the exit status of every entry point for bad arguments, paths or checkpoints
+
+T = TypeVar("T")
+
+
+def argv_or_sys(argv: Sequence[str] | None) -> list[str]:
+    """``argv`` as a list, or the process's arguments after the program name for None."""
+    return sys.argv[1:] if argv is None else list(argv)
+
+
+def wants_help(argv: Sequence[str]) -> bool:
+    return any(item in HELP_FLAGS for item in argv)
+
+
+def parse(cls: type[T], argv: Sequence[str], *, positional: str | None = None) -> T:
+    """Builds ``cls`` from ``key=value`` items (see ``configlib.from_items``).
+
+    Args:
+        cls: the entry point's frozen dataclass of arguments.
+        argv: command-line items, without the program name.
+        positional: a ``tuple[str, ...]`` field that takes the items without ``=`` (plot's run
+            directories), as ``A B`` or as ``name=A,B``.
+    Raises:
+        configlib.ConfigError: an item that is not ``key=value`` (an ``--option`` names the
+            ``key=value`` it may mean), or anything ``from_items`` refuses.
+    """
+    fields = {f.name for f in dataclasses.fields(cls) if f.init}
+    items, loose = [], []
+    for item in argv:
+        key, sep, _ = item.partition("=")
+        if sep and key.strip():
+            items.append(item)
+        elif positional is not None and not item.startswith("-"):
+            loose.append(item)
+        else:
+            raise configlib.ConfigError(_not_key_value(item, fields))
+    values = {positional: tuple(loose)} if loose else None
+    return configlib.from_items(cls, items, values)
+
+
+def _not_key_value(item: str, fields: set[str]) -> str:
+    guess = item.lstrip("-").replace("-", "_")
+    hint = f" (did you mean {guess}=...?)" if guess in fields and item.startswith("-") else ""
+    return f"argument {item!r} is not of the form key=value{hint}; valid keys: " + ", ".join(
+        sorted(fields)
+    )
+
+
+def run(
+    cls: type[T],
+    body: Callable[[T], int],
+    argv: Sequence[str] | None,
+    doc: str,
+    *,
+    positional: str | None = None,
+    errors: tuple[type[Exception], ...] = (OSError, ValueError),
+) -> int:
+    """An entry point: ``--help``, or parse the arguments and return ``body(args)``'s status.
+
+    Args:
+        cls, positional: as :func:`parse`'s.
+        body: the entry point's work on its parsed arguments; returns the exit status.
+        argv: the command line after the program name (None: ``sys.argv[1:]``).
+        doc: the module's doc, printed above the keys by ``--help``.
+        errors: exceptions of ``body`` that are bad input: printed as ``error: ...`` with
+            status 2 (a ``ConfigError`` of the arguments always is).
+    """
+    argv = argv_or_sys(argv)
+    if wants_help(argv):
+        print(help_text(cls, doc))
+        return 0
+    try:
+        return body(parse(cls, argv, positional=positional))
+    except (configlib.ConfigError, *errors) as e:
+        return fail(e)
+
+
+def fail(error: Exception | str) -> int:
+    """Prints ``error: ...`` on stderr; returns the bad-input exit status."""
+    print(f"error: {error}", file=sys.stderr)
+    return BAD_INPUT
+
+
+def help_text(cls: type, doc: str, *, config: Any = None) -> str:
+    """The module doc, then a line per key of ``cls``: name, type, default and what it is (the
+    first sentence of its ``Attributes:`` entry).
+
+    Args:
+        config: a config dataclass whose fields the same command line overrides (train's
+            ``TrainConfig``); its keys follow, dotted, with its values as the defaults.
+    """
+    rows = _rows(cls, None)
+    text = [doc.strip(), "", "keys (key=value):", *_table(rows)]
+    if config is not None:
+        name = type(config).__name__
+        text += ["", f"overrides of the config (key.sub=value; {name}'s defaults shown):"]
+        text += _table(_rows(type(config), config))
+    return "\n".join(text)
+
+
+def _rows(cls: type, values: Any, prefix: str = "") -> list[tuple[str, str, str, str]]:
+    hints = configlib.type_hints(cls)
+    docs = field_docs(cls)
+    rows = []
+    for f in dataclasses.fields(cls):
+        if not f.init:
+            continue
+        value = getattr(values, f.name) if values is not None else _default(f)
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            rows += _rows(type(value), value, f"{prefix}{f.name}.")
+            continue
+        shown = "(required)" if value is dataclasses.MISSING else _show(value)
+        tp = type_name(hints.get(f.name, Any))
+        rows.append((prefix + f.name, tp, shown, docs.get(f.name, "").split(". ")[0]))
+    return rows
+
+
+def _default(f: dataclasses.Field) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return dataclasses.MISSING
+
+
+def _show(value: Any) -> str:
+    """A value as the command line spells it: ``none``, ``(512,256)``, ``rocky_field``."""
+    plain = value if isinstance(value, list) else configlib.to_dict(value)
+    if isinstance(plain, list):
+        return "(" + ",".join(map(_show, plain)) + ")"
+    if isinstance(plain, bool):
+        return str(plain).lower()
+    return "none" if plain is None else str(plain) or "''"
+
+
+def _table(rows: list[tuple[str, str, str, str]]) -> list[str]:
+    widths = [max((len(row[i]) for row in rows), default=0) for i in range(3)]
+    return [
+        "  "
+        + "  ".join(cell.ljust(w) for cell, w in zip(row[:3], widths, strict=True))
+        + "  "
+        + row[3]
+        for row in rows
+    ]
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """Each field's entry in the ``Attributes:`` sections of ``cls`` and its bases, on one line
+    (Google style: ``name: text``, continued on deeper-indented lines)."""
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        lines = [line.rstrip() for line in inspect.cleandoc(klass.__doc__ or "").splitlines()]
+        if "Attributes:" not in lines:
+            continue
+        indent, name = None, None
+        for line in lines[lines.index("Attributes:") + 1 :]:
+            depth = len(line) - len(line.lstrip())
+            indent = depth if indent is None else indent
+            if not line or depth < indent:
+                break
+            key, sep, text = line.strip().partition(":")
+            if depth == indent and sep and key.isidentifier():
+                name, docs[key] = key, text.strip()
+            elif depth > indent and name is not None:
+                docs[name] = f"{docs[name]} {line.strip()}"
+    return docs
