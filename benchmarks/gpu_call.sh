@@ -185,7 +185,7 @@ if has seeds_learn; then
   python3 benchmarks/learning_summary.py $(for c in $seed_runs; do echo /tmp/seed_runs/$c; done) \
       --note "SEEDS_TRAIN_S=${SEEDS_TRAIN_S:-480}, num_seeds=${SEEDS_N:-4} x 2048 envs, the runs side by side on one GPU" \
       --out $OUT/seeds_learning.jsonl > /dev/null 2>> /tmp/seeds_summary.log
-  python3 -m mjx_parkour.plot $(for c in $seed_runs; do echo /tmp/seed_runs/$c; done) --out $OUT/seeds_learning.png \
+  python3 -m mjx_parkour.plot $(for c in $seed_runs; do echo /tmp/seed_runs/$c; done) out=$OUT/seeds_learning.png \
       >> /tmp/seeds_summary.log 2>&1
 fi
 for f in /tmp/env.log /tmp/tt.log /tmp/prof.log /tmp/prof_ab.log /tmp/train_*.log /tmp/export_*.log /tmp/eval_*.log /tmp/profile_*.log /tmp/depth.log /tmp/distill_*.log /tmp/resume.log /tmp/seeds.log /tmp/seeds_train_*.log /tmp/seeds_summary.log; do [ -f "$f" ] || continue; echo "== $f"; quiet < $f | tail -n 25; done > $OUT/logs.txt

@@ -6,6 +6,7 @@ mjx_parkour/ or configs/ (they meet in mjx_parkour/).
 """
 
 import ast
+import json
 from pathlib import Path
 
 import pytest
@@ -131,3 +132,194 @@ def test_walker_sees_every_kind_of_import(tmp_path: Path):
 @pytest.mark.parametrize("pkg", PACKAGES)
 def test_every_package_is_walked(pkg):
     assert any(name.split(".")[0] == pkg for name in import_graph(ROOT))
+
+
+# Imports kept for their side effect alone, each with why (ruff's F401 is silenced on them).
+SIDE_EFFECT_IMPORTS = {
+    "mjx_parkour.quiet_mjx": "imported before envs/: keeps MJX's warp message off stdout",
+    "mujoco.mjx": "quiet_mjx imports it once, with stdout redirected",
+}
+# The one module that may re-expose names of a private package: the door in front of it.
+PRIVATE_DOORS = {"envs/mjx_internal.py": "mujoco.mjx._src"}
+
+
+def _imported(node: ast.Import | ast.ImportFrom) -> list[tuple[str, str, str | None]]:
+    """(full name, bound name, alias) of each name an import statement binds."""
+    if isinstance(node, ast.Import):
+        return [(a.name, a.asname or a.name.partition(".")[0], a.asname) for a in node.names]
+    base = "." * node.level + (node.module or "")
+    return [(f"{base}.{a.name}", a.asname or a.name, a.asname) for a in node.names]
+
+
+def reexport_idioms(root: Path, packages=PACKAGES) -> list[str]:
+    """``path:line: what`` for every re-export idiom in ``packages``: ``from m import n as n``,
+    ``from m import *``, a module-level ``X = module.X`` and an import silenced with
+    ``# noqa: F401`` (unless it is one of :data:`SIDE_EFFECT_IMPORTS`); a door of
+    :data:`PRIVATE_DOORS` may re-expose the names of its private package."""
+    return [
+        f"{path.relative_to(root).as_posix()}:{line}: {what}"
+        for pkg in packages
+        for path in sorted((root / pkg).rglob("*.py"))
+        for line, what in _file_reexports(path.read_text(), path.relative_to(root).as_posix())
+    ]
+
+
+def _file_reexports(text: str, rel: str) -> list[tuple[int, str]]:
+    lines = text.splitlines()
+    tree = ast.parse(text, filename=rel)
+    found, modules = [], {}
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Import | ast.ImportFrom):
+            continue
+        source = "\n".join(lines[node.lineno - 1 : node.end_lineno])
+        for full, bound, alias in _imported(node):
+            modules[bound] = full
+            if alias is not None and alias == full.rpartition(".")[2]:
+                found.append((node.lineno, f"imports {bound} as {alias}"))
+            if full.endswith(".*"):
+                found.append((node.lineno, f"imports * from {full[:-2]}"))
+            if "noqa: F401" in source and full not in SIDE_EFFECT_IMPORTS:
+                found.append((node.lineno, f"keeps unused {full} (noqa: F401)"))
+    for node in tree.body:  # module level only
+        targets = node.targets if isinstance(node, ast.Assign) else [getattr(node, "target", None)]
+        value = getattr(node, "value", None)
+        for target in targets:
+            if (
+                isinstance(target, ast.Name)
+                and isinstance(value, ast.Attribute)
+                and value.attr == target.id
+                and _root_name(value) in modules
+                and not _through_door(rel, modules[_root_name(value)])
+            ):
+                found.append((node.lineno, f"{target.id} = {ast.unparse(value)}"))
+    return sorted(found)
+
+
+def _through_door(rel: str, module: str) -> bool:
+    private = PRIVATE_DOORS.get(rel)
+    return private is not None and (module == private or module.startswith(private + "."))
+
+
+def _root_name(node: ast.expr) -> str | None:
+    while isinstance(node, ast.Attribute):
+        node = node.value
+    return node.id if isinstance(node, ast.Name) else None
+
+
+def test_no_reexport_shims():
+    found = reexport_idioms(ROOT)
+    assert not found, "re-exports (callers import from the defining module):\n" + "\n".join(found)
+
+
+def test_reexport_idioms_are_found(tmp_path: Path, monkeypatch):
+    files = {
+        "pa/__init__.py": "",
+        "pa/core.py": "X = 1\ndef f():\n    pass\n",
+        "pa/shim.py": (
+            "from pa import core\n"
+            "from pa.core import X as X\n"  # 2
+            "from pa.core import f  # noqa: F401\n"  # 3
+            "from pa.core import *\n"  # 4
+            "Y = core.X\n"  # 5: another name: an alias, not a re-export
+            "X = core.X\n"  # 6
+            "import mjx_parkour.quiet_mjx  # noqa: F401\n"  # 7: a side effect, allowed
+            "from pa.core import X as Z\n"  # 8: renamed, an ordinary import
+            "def g():\n    f = core.f\n"  # 9: not module level
+        ),
+        "pa/door.py": "from mujoco.mjx._src import math\nmake_frame = math.make_frame\n",
+    }
+    for rel, text in files.items():
+        (tmp_path / rel).parent.mkdir(exist_ok=True)
+        (tmp_path / rel).write_text(text)
+    assert reexport_idioms(tmp_path, ("pa",)) == [
+        "pa/door.py:2: make_frame = math.make_frame",  # a door only where PRIVATE_DOORS says
+        "pa/shim.py:2: imports X as X",
+        "pa/shim.py:3: keeps unused pa.core.f (noqa: F401)",
+        "pa/shim.py:4: imports * from pa.core",
+        "pa/shim.py:6: X = core.X",
+    ]
+    monkeypatch.setitem(PRIVATE_DOORS, "pa/door.py", "mujoco.mjx._src")
+    assert reexport_idioms(tmp_path, ("pa",))[0] == "pa/shim.py:2: imports X as X"
+
+
+def _module_names(tree: ast.Module, packages=PACKAGES) -> set[str]:
+    """The names a module binds at its top level only by importing them from ``packages``."""
+    defined, imported = set(), set()
+    stack = list(tree.body)
+    while stack:
+        node = stack.pop()
+        if isinstance(node, ast.Import | ast.ImportFrom):
+            imported |= {
+                bound
+                for full, bound, _ in _imported(node)
+                if full.startswith(".") or full.split(".")[0] in packages
+            }
+        elif isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+            defined.add(node.name)
+        elif isinstance(node, ast.If | ast.Try | ast.With):
+            stack += [*node.body, *getattr(node, "orelse", []), *getattr(node, "finalbody", [])]
+            stack += [item for h in getattr(node, "handlers", []) for item in h.body]
+        else:
+            stores = (n for n in ast.walk(node) if isinstance(n, ast.Name))
+            defined |= {n.id for n in stores if isinstance(n.ctx, ast.Store)}
+    return imported - defined
+
+
+def borrowed_names(root: Path, callers: dict[str, str], packages=PACKAGES) -> list[str]:
+    """``caller:line: m.name`` for each use of a project name through a module that only imports
+    it (``evaluate.CourseConfig``, which course.py defines).
+
+    Args:
+        callers: source text by a name for messages (a path, a notebook's cell).
+    """
+    files = {_module_name(p, root): p for pkg in packages for p in (root / pkg).rglob("*.py")}
+    names = {m: _module_names(ast.parse(p.read_text()), packages) for m, p in files.items()}
+    found = []
+    for where, text in callers.items():
+        tree = ast.parse(text)
+        bound = {}  # local name -> project module
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import | ast.ImportFrom):
+                for full, name, alias in _imported(node):
+                    target = full if (alias or isinstance(node, ast.ImportFrom)) else name
+                    if target in files:
+                        bound[name] = target
+        for node in ast.walk(tree):
+            if not (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)):
+                continue
+            module = bound.get(node.value.id)
+            if module is None or f"{module}.{node.attr}" in files:
+                continue
+            if node.attr in names[module]:
+                found.append(f"{where}:{node.lineno}: {module}.{node.attr}")
+    return found
+
+
+def _callers(root: Path) -> dict[str, str]:
+    texts = {
+        p.relative_to(root).as_posix(): p.read_text()
+        for d in (*PACKAGES, "tests", "benchmarks")
+        for p in sorted((root / d).rglob("*.py"))
+    }
+    for nb in sorted((root / "notebooks").glob("*.ipynb")):
+        for i, cell in enumerate(json.loads(nb.read_text())["cells"]):
+            if cell["cell_type"] == "code":
+                lines = "".join(cell["source"]).splitlines()
+                code = "\n".join(line for line in lines if not line.lstrip().startswith(("!", "%")))
+                texts[f"{nb.relative_to(root).as_posix()}[cell {i}]"] = code
+    return texts
+
+
+def test_callers_use_the_defining_module():
+    found = borrowed_names(ROOT, _callers(ROOT))
+    assert not found, "names used through a module that only imports them:\n" + "\n".join(found)
+
+
+def test_borrowed_names_are_found(tmp_path: Path):
+    (tmp_path / "pa").mkdir()
+    (tmp_path / "pa/__init__.py").write_text("")
+    (tmp_path / "pa/core.py").write_text("X = 1\n")
+    (tmp_path / "pa/user.py").write_text("from pa.core import X\nimport numpy as np\nY = X\n")
+    caller = "from pa import user\nimport pa.core\nuser.Y, user.X, user.np, pa.core.X\n"
+    found = borrowed_names(tmp_path, {"c.py": caller}, ("pa",))
+    assert found == ["c.py:3: pa.user.X"]  # np is numpy's, not a name of the project
