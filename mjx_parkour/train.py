@@ -17,6 +17,7 @@ devices the seed axis is split over as many as divide it, the env axis over the 
   python -m mjx_parkour.train config=moe_dense num_seeds=4      # seeds 1-4, one program
   python -m mjx_parkour.train resume=runs/moe_dense-20261213-120000 num_iterations=8000
   python -m mjx_parkour.train resume=RUN resume_step=500    # from an earlier checkpoint
+  python -m mjx_parkour.train --help      # every key, the config's with its default
 
 Every iteration checks, inside the compiled step, that its losses, params and optimizer states
 are finite; a run that diverges stops there, and its latest checkpoint stays the last finite one.
