@@ -369,3 +369,10 @@ def save_png(grid: TerrainGrid, path: str, *, dpi: int = 150) -> None:
     ax.set_ylabel("y [m] (columns: type)")
     fig.tight_layout()
     fig.savefig(path, dpi=dpi)
+
+
+if __name__ == "__main__":  # the picture's command line moved beside the other entry points
+    raise SystemExit(
+        "error: the terrain picture is now python -m mjx_parkour.terrain_picture out=terrain.png "
+        "[rows=N] [cols=M] [seed=S] [rocky=true]"
+    )
