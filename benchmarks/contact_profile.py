@@ -27,7 +27,7 @@ import numpy as np  # noqa: E402
 from agents import ppo  # noqa: E402
 from benchmarks import common  # noqa: E402
 from envs import a1, env_config, mjx_internal, parkour_env, wrappers  # noqa: E402
-from mjx_parkour import evaluate, train  # noqa: E402
+from mjx_parkour import saved_policy, train  # noqa: E402
 
 
 def pair_stats(dist: jax.Array, pos: jax.Array, idx: np.ndarray) -> dict[str, jax.Array]:
@@ -134,7 +134,7 @@ def main() -> None:
     cfg = env_config.EnvConfig(num_envs=args.envs)
     policy, step = None, None
     if args.checkpoint:
-        tcfg, step = evaluate.load_config(args.checkpoint)
+        tcfg, step = saved_policy.load_config(args.checkpoint)
         cfg = dataclasses.replace(tcfg.env, num_envs=args.envs)
     # Every slot is kept (no robot.max_contacts): the profile reads pairs from fixed slots.
     cfg = dataclasses.replace(
@@ -144,7 +144,7 @@ def main() -> None:
     )
     env = parkour_env.ParkourEnv(cfg)
     if args.checkpoint:
-        params = evaluate.restore_params(args.checkpoint, tcfg, step)
+        params = saved_policy.restore_params(args.checkpoint, tcfg, step)
         networks = train.make_networks(tcfg)
         policy = lambda obs: ppo.act_deterministic(networks, params, obs)  # noqa: E731
     row = profile(env, args.envs, args.steps, policy)

@@ -101,7 +101,7 @@ def distill_iteration(name: str, num_envs: int, rows: int, cols: int) -> dict:
     carry = distill.init_carry(env, student, teacher, cfg)
     chunk = distill.make_distill_chunk(env, student, cfg)
     compile_s, per_call, retraced, out = common.time_jitted(chunk, carry)
-    losses = {k: float(jnp.mean(v)) for k, v in out[1].items() if k.startswith("loss/")}
+    losses = {k: float(jnp.mean(v)) for k, v in out[1].means.items() if k.startswith("loss/")}
     return common.row(
         "a1_parkour_distill",
         config=name,

@@ -30,7 +30,7 @@ import numpy as np  # noqa: E402
 
 from benchmarks import common  # noqa: E402
 from envs import parkour_env  # noqa: E402
-from mjx_parkour import checkpoint, leaf_tree, metrics, train  # noqa: E402
+from mjx_parkour import leaf_tree, metrics, train  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 TIMING_KEYS = ("wall_time", "perf/env_steps_per_s", "perf/chunk_s")
@@ -62,7 +62,7 @@ def _row(run_dir: Path, iteration: int) -> dict:
 
 
 def _params(run_dir: Path, step: int, target) -> dict[str, np.ndarray]:
-    _, carry = checkpoint.restore(run_dir, target, step)
+    _, carry = train.restore_carry(run_dir, target, step)
     return {k: np.asarray(v) for k, v in leaf_tree.to_storable(carry.agent.params).items()}
 
 

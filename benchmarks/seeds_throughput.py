@@ -70,7 +70,7 @@ def one_row(name: str, layout: str, iterations: int, rows: int, cols: int) -> di
     t0 = time.perf_counter()
     carry, out = jax.block_until_ready(compiled(carry))
     per_call = time.perf_counter() - t0
-    losses = [np.asarray(v) for k, v in out.items() if k.startswith("loss/")]
+    losses = [np.asarray(v) for k, v in out.means.items() if k.startswith("loss/")]
     stats = jax.devices()[0].memory_stats() or {}
     limit = stats.get("bytes_limit")
     return common.row(

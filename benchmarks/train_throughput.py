@@ -59,7 +59,7 @@ def parkour_train(name: str, num_envs: int, iterations: int, rows: int, cols: in
     cfg, env, networks, carry = _setup(name, num_envs, iterations, rows, cols)
     chunk = train.make_train_chunk(env, networks, cfg)
     compile_s, per_call, retraced, out = common.time_jitted(chunk, carry)
-    losses = {k: float(jnp.mean(v)) for k, v in out[1].items() if k.startswith("loss/")}
+    losses = {k: float(jnp.mean(v)) for k, v in out[1].means.items() if k.startswith("loss/")}
     sps = iterations * cfg.batch_size / per_call
     row = common.row(
         "a1_parkour_train",

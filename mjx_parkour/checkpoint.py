@@ -1,18 +1,26 @@
-"""Orbax checkpoints of a training-state pytree, with the resolved config beside them.
+"""Orbax checkpoints of named state items, with the resolved config beside them.
 
 Layout of a run directory::
 
     RUN_DIR/config.json              resolved config, rewritten by every save
     RUN_DIR/checkpoints/<step>/      one orbax checkpoint per kept step, items:
-        state/                       the pytree, flattened to {"path.to.leaf": array}
+        policy/                      what acting needs: the params (evaluate, render, export)
+        training/                    the rest of what resuming needs: optimizer states, env
+                                     state, key, iteration
         config/                      the config dict this step was saved with (if given)
 
-The state is stored flat (``mjx_parkour.leaf_tree``), keyed by the dotted key path of each leaf
-(``jax.tree_util.keystr(path, simple=True, separator=".")``, e.g. ``params.actor.Dense_0.kernel``
-or ``opt_state.0.mu.w``), so the checkpoint does not depend on how orbax treats custom pytree nodes
-(``flax.struct`` dataclasses, optax NamedTuples) and a mismatch can be reported leaf by leaf.
-A run of ``num_seeds=N`` stores the same leaves with a leading seed axis of N (all but the
-iteration and the update counter, which its seeds share); a one-seed run's have none.
+The trainers name their items (``train.checkpoint_items``, ``depth_student.checkpoint_items``);
+a reader restores only the items it asks for, so evaluation never reads the training state.
+Each item is stored flat (``mjx_parkour.leaf_tree``), keyed by the dotted key path of each leaf
+(``jax.tree_util.keystr(path, simple=True, separator=".")``, e.g. ``actor.Dense_0.kernel`` or
+``agent.actor_opt_state.0.mu.w``), so the checkpoint does not depend on how orbax treats custom
+pytree nodes (``flax.struct`` dataclasses, optax NamedTuples) and a mismatch can be reported leaf
+by leaf. A run of ``num_seeds=N`` stores the same leaves with a leading seed axis of N (all but
+the iteration and the update counter, which its seeds share); a one-seed run's have none.
+
+Steps saved before items hold the whole state in one ``state`` item (``LEGACY_ITEM``); a reader
+that passes ``legacy`` (each item's key prefix in that state) restores them as if they had
+items, so old runs still evaluate and resume; their new steps are saved with items.
 
 Typed PRNG keys (``jax.random.key``) are stored as their raw ``uint32`` ``key_data``; a typed key in
 the restore target is rebuilt with ``wrap_key_data`` and the target's key implementation. Raw
@@ -40,13 +48,14 @@ import hashlib
 import json
 import logging
 import os
+import re
 import shutil
 import threading
 import time
 import weakref
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import numpy as np
@@ -56,16 +65,20 @@ from mjx_parkour import configlib, leaf_tree
 
 CHECKPOINT_DIR = "checkpoints"
 CONFIG_FILE = "config.json"
-STATE_ITEM = "state"
+POLICY_ITEM = "policy"  # what acting needs: the params
+TRAINING_ITEM = "training"  # the rest of what resuming needs
+LEGACY_ITEM = "state"  # a step saved before items: the whole state
 CONFIG_ITEM = "config"
 DEFAULT_KEEP = 3
 MANIFEST_FILE = "mjx_parkour_manifest.json"
 TRASH_PREFIX = ".deleting-"
-# What orbax needs to restore a step that has no manifest (its own step metadata is optional).
-_REQUIRED_FILES = (f"{STATE_ITEM}/_METADATA",)
+# What orbax needs of each item to restore a step that has no manifest.
+_ITEM_METADATA = "_METADATA"
+_ITEM_NAME = re.compile(r"[a-z][a-z0-9_]*")
 _TMP_SUFFIX = ".orbax-checkpoint-tmp"  # orbax's temporary step directories: <step><suffix>
 
 PyTree = Any
+Items = Mapping[str, PyTree]  # item name -> pytree
 log = logging.getLogger("mjx_parkour.checkpoint")
 
 
@@ -111,11 +124,11 @@ class Checkpointer:
         _remove_leftovers(self.checkpoint_dir)
         self._manager = ocp.CheckpointManager(
             self.checkpoint_dir.absolute(),
-            # Retention is ours (_apply_retention): orbax deletes old steps in place.
+            # Retention is ours (_apply_retention): orbax deletes old steps in place. Items are
+            # the caller's: orbax picks each one's handler from its save arguments.
             options=ocp.CheckpointManagerOptions(
                 max_to_keep=None, enable_async_checkpointing=async_save, create=True
             ),
-            item_handlers=_item_handlers(),
         )
         self._pending: list[int] = []  # saved steps not yet given a manifest
         self._saved_any = False
@@ -124,20 +137,21 @@ class Checkpointer:
         _OPEN.add(self)
 
     def save(
-        self, step: int, state: PyTree, config_dict: Mapping[str, Any] | Any | None = None
+        self, step: int, items: Items, config_dict: Mapping[str, Any] | Any | None = None
     ) -> Path:
-        """Saves ``state`` as checkpoint ``step`` and writes ``run_dir/config.json``.
+        """Saves ``items`` as checkpoint ``step`` and writes ``run_dir/config.json``.
 
         Args:
             step: a non-negative int greater than every step already saved in this run.
-            state: pytree of jax/numpy arrays (typed PRNG keys allowed) and Python scalars.
+            items: item name (lower case, e.g. ``POLICY_ITEM``) -> pytree of jax/numpy arrays
+                (typed PRNG keys allowed) and Python scalars.
             config_dict: resolved config, a JSON-compatible mapping or a config dataclass; written
                 to ``run_dir/config.json`` and stored in the checkpoint. None skips both.
         Returns:
             The checkpoint's directory (complete once ``wait_until_finished`` returns).
         Raises:
-            ValueError: bad step, step already saved or not after the latest step, or a leaf that
-                cannot be stored. Nothing on disk is changed in that case.
+            ValueError: bad step, step already saved or not after the latest step, a bad item
+                name, or a leaf that cannot be stored. Nothing on disk is changed in that case.
             CheckpointWriteError: the files could not be written (its temporary directory is
                 removed; earlier steps are intact).
         """
@@ -158,12 +172,12 @@ class Checkpointer:
                 f"cannot save step {step}: it is before the latest checkpoint {steps[-1]} in "
                 f"{str(self.checkpoint_dir)!r} (orbax only saves increasing steps)"
             )
-        items: dict[str, Any] = {STATE_ITEM: ocp.args.StandardSave(leaf_tree.to_storable(state))}
+        args = {name: ocp.args.StandardSave(tree) for name, tree in _storable(items).items()}
         config_json = None if config_dict is None else configlib.to_dict(config_dict)
         if config_json is not None:
-            items[CONFIG_ITEM] = ocp.args.JsonSave(config_json)
+            args[CONFIG_ITEM] = ocp.args.JsonSave(config_json)
         try:
-            saved = self._manager.save(step, args=ocp.args.Composite(**items))
+            saved = self._manager.save(step, args=ocp.args.Composite(**args))
             if saved:
                 self._pending.append(step)
                 self._saved_any = True
@@ -239,18 +253,18 @@ class Checkpointer:
 def save(
     run_dir: str | os.PathLike,
     step: int,
-    state: PyTree,
+    items: Items,
     config_dict: Mapping[str, Any] | Any | None,
     *,
     keep: int | None = DEFAULT_KEEP,
 ) -> Path:
-    """Saves ``state`` as ``run_dir/checkpoints/<step>`` synchronously.
+    """Saves ``items`` as ``run_dir/checkpoints/<step>`` synchronously.
 
     Same arguments and errors as :meth:`Checkpointer.save`; keeps the newest ``keep`` checkpoints.
     Returns the checkpoint directory, complete on return.
     """
     with Checkpointer(run_dir, keep=keep, async_save=False) as checkpointer:
-        return checkpointer.save(step, state, config_dict)
+        return checkpointer.save(step, items, config_dict)
 
 
 def all_steps(run_dir: str | os.PathLike) -> list[int]:
@@ -278,9 +292,12 @@ def verify(run_dir: str | os.PathLike, step: int) -> str | None:
         return f"{step_dir} does not exist"
     manifest = step_dir / MANIFEST_FILE
     if not manifest.is_file():
-        for name in _REQUIRED_FILES:
-            if not (step_dir / name).is_file():
-                return f"{step_dir / name} is missing"
+        held = _held_items(step_dir)
+        if not held:
+            return f"{step_dir} holds no state item"
+        for item in held:
+            if not (step_dir / item / _ITEM_METADATA).is_file():
+                return f"{step_dir / item / _ITEM_METADATA} is missing"
         return None
     try:
         entries = json.loads(manifest.read_text())["files"]
@@ -324,28 +341,36 @@ def select_step(run_dir: str | os.PathLike, step: int | None = None) -> int:
 
 
 def restore(
-    run_dir: str | os.PathLike, target: PyTree, step: int | None = None, partial: bool = False
-) -> tuple[int, PyTree]:
-    """Restores a checkpoint into the structure, dtypes and shardings of ``target``.
+    run_dir: str | os.PathLike,
+    targets: Items,
+    step: int | None = None,
+    partial: bool = False,
+    legacy: Mapping[str, str] | None = None,
+) -> tuple[int, dict[str, PyTree]]:
+    """Restores items of a checkpoint into the structure, dtypes and shardings of ``targets``.
 
     Args:
         run_dir: the run directory given to :func:`save`.
-        target: a pytree like the saved one: concrete arrays, or ``jax.ShapeDtypeStruct`` leaves
-            (e.g. from ``jax.eval_shape``; a struct without sharding restores onto the default
-            device). Typed-key leaves come back as typed keys; numpy leaves as numpy; Python
-            scalars as the same Python type. Dtypes are cast to the target's within one kind
-            (float32 -> bfloat16); a change of kind (int -> float) is a mismatch.
+        targets: item name -> a pytree like the saved one: concrete arrays, or
+            ``jax.ShapeDtypeStruct`` leaves (e.g. from ``jax.eval_shape``; a struct without
+            sharding restores onto the default device). Typed-key leaves come back as typed keys;
+            numpy leaves as numpy; Python scalars as the same Python type. Dtypes are cast to the
+            target's within one kind (float32 -> bfloat16); a change of kind (int -> float) is a
+            mismatch. Items of the step not named here are not read.
         step: which step; None means the newest complete one: a newer step that fails
             :func:`verify` or cannot be read is skipped with a warning naming its path.
-        partial: ``target`` may hold only some of the saved leaves (e.g. a ``Carry`` whose
-            ``env_state`` is None, to read the params of a run saved under another env
-            config); the others are read but not returned.
+        partial: a target may hold only some of its item's saved leaves; the others are read
+            but not returned.
+        legacy: for a step saved before items (one ``LEGACY_ITEM``), each item's key prefix in
+            that state (e.g. ``{"policy": "agent.params.", "training": ""}``); the leaves of the
+            items not asked for are read but not returned. None: such a step raises.
     Returns:
-        ``(step, state)``.
+        ``(step, {item: state})``.
     Raises:
         FileNotFoundError: ``run_dir`` does not exist or holds no checkpoints.
-        ValueError: ``step`` is not on disk (lists the available steps), or the checkpoint does
-            not match ``target`` (names the first mismatching leaves and their shapes).
+        ValueError: ``step`` is not on disk (lists the available steps), the step lacks an item
+            (names the items it holds), or an item does not match its target (names the first
+            mismatching leaves and their shapes).
         CorruptCheckpointError: ``step`` (for None: every step) is incomplete or unreadable.
     """
     run_dir = Path(run_dir)
@@ -354,11 +379,16 @@ def restore(
         problem = verify(run_dir, candidate)
         if problem is None:
             try:
-                return candidate, _restore_step(run_dir, target, candidate, partial)
+                return candidate, _restore_step(run_dir, targets, candidate, partial, legacy)
             except CorruptCheckpointError as e:
                 problem = str(e)
         _skip(run_dir, candidate, problem, step, problems)
     raise _none_complete(run_dir, problems)
+
+
+def held_items(run_dir: str | os.PathLike, step: int) -> list[str]:
+    """The state items checkpoint ``step`` of ``run_dir`` holds (``LEGACY_ITEM`` for an old one)."""
+    return _held_items(Path(run_dir) / CHECKPOINT_DIR / str(step))
 
 
 def read_config(run_dir: str | os.PathLike, step: int | None = None) -> dict[str, Any]:
@@ -443,41 +473,120 @@ def _none_complete(run_dir: Path, problems: list[str]) -> CorruptCheckpointError
     )
 
 
-def _restore_step(run_dir: Path, target: PyTree, step: int, partial: bool) -> PyTree:
-    leaves, treedef = jax.tree_util.tree_flatten_with_path(target)
-    names = leaf_tree.leaf_names(leaves)
-    abstract = {
-        name: leaf_tree.abstract(leaf)
-        for name, (_, leaf) in zip(names, leaves, strict=True)
-        if not leaf_tree.is_empty(leaf)
-    }
+class _Target(NamedTuple):
+    """A restore target, flattened: leaf names, the abstract stored leaves, how to rebuild it."""
+
+    names: list[str]
+    leaves: list[Any]
+    treedef: Any
+    abstract: dict[str, Any]  # the stored (non-empty) leaves by name
+
+    @classmethod
+    def of(cls, tree: PyTree) -> _Target:
+        with_paths, treedef = jax.tree_util.tree_flatten_with_path(tree)
+        names = leaf_tree.leaf_names(with_paths)
+        leaves = [leaf for _, leaf in with_paths]
+        abstract = {
+            name: leaf_tree.abstract(leaf)
+            for name, leaf in zip(names, leaves, strict=True)
+            if not leaf_tree.is_empty(leaf)
+        }
+        return cls(names, leaves, treedef, abstract)
+
+    def rebuild(self, stored: Mapping[str, Any], prefix: str) -> PyTree:
+        leaves = [
+            leaf_tree.from_stored(stored[prefix + name], leaf)
+            if name in self.abstract
+            else leaf_tree.empty_like(leaf)
+            for name, leaf in zip(self.names, self.leaves, strict=True)
+        ]
+        return jax.tree_util.tree_unflatten(self.treedef, leaves)
+
+
+def _restore_step(
+    run_dir: Path, targets: Items, step: int, partial: bool, legacy: Mapping[str, str] | None
+) -> dict[str, PyTree]:
     step_dir = run_dir / CHECKPOINT_DIR / str(step)
-    manager = _read_manager(run_dir / CHECKPOINT_DIR)
-    try:
-        try:
-            metadata = manager.item_metadata(step)[STATE_ITEM]
-            stored = dict(getattr(metadata, "tree", metadata))
-        except Exception as e:
-            raise CorruptCheckpointError(f"{step_dir}: {_first_line(e)}") from e
-        leaf_tree.check_matches(
-            stored, abstract, f"checkpoint step {step} in {str(run_dir)!r}", partial=partial
+    where = f"checkpoint step {step} in {str(run_dir)!r}"
+    held = _held_items(step_dir)
+    # Each target item's source: (stored item, key prefix of its leaves there).
+    if all(item in held for item in targets):
+        sources = {item: (item, "") for item in targets}
+    elif LEGACY_ITEM in held and legacy is not None and set(targets) <= set(legacy):
+        sources = {item: (LEGACY_ITEM, legacy[item]) for item in targets}
+        partial = partial or set(targets) != set(legacy)  # the others' leaves are not unexpected
+    else:
+        raise ValueError(_missing_items(where, [i for i in targets if i not in held], held))
+    flat = {item: _Target.of(tree) for item, tree in targets.items()}
+    wanted: dict[str, dict[str, Any]] = {}  # stored item -> {stored name: abstract leaf}
+    for item, (stored_item, prefix) in sources.items():
+        wanted.setdefault(stored_item, {}).update(
+            {prefix + name: leaf for name, leaf in flat[item].abstract.items()}
         )
-        # Orbax restores whole trees: the leaves not asked for are read onto the host.
-        rest = {n: np.empty(m.shape, m.dtype) for n, m in stored.items() if n not in abstract}
-        args = ocp.args.Composite(**{STATE_ITEM: ocp.args.StandardRestore({**abstract, **rest})})
+    manager = _read_manager(run_dir / CHECKPOINT_DIR, held)
+    try:
+        args = {}
+        for stored_item, abstract in wanted.items():
+            try:
+                metadata = manager.item_metadata(step)[stored_item]
+                stored = dict(getattr(metadata, "tree", metadata))
+            except Exception as e:
+                raise CorruptCheckpointError(f"{step_dir}: {_first_line(e)}") from e
+            what = where if stored_item == LEGACY_ITEM else f"item {stored_item!r} of {where}"
+            leaf_tree.check_matches(stored, abstract, what, partial=partial)
+            # Orbax restores whole trees: the leaves not asked for are read onto the host.
+            rest = {n: np.empty(m.shape, m.dtype) for n, m in stored.items() if n not in abstract}
+            args[stored_item] = ocp.args.StandardRestore({**abstract, **rest})
         try:
-            restored = manager.restore(step, args=args)[STATE_ITEM]
+            restored = manager.restore(step, args=ocp.args.Composite(**args))
         except Exception as e:
             raise CorruptCheckpointError(f"{step_dir}: {_first_line(e)}") from e
     finally:
         manager.close()
-    out = [
-        leaf_tree.empty_like(leaf)
-        if leaf_tree.is_empty(leaf)
-        else leaf_tree.from_stored(restored[name], leaf)
-        for name, (_, leaf) in zip(names, leaves, strict=True)
-    ]
-    return jax.tree_util.tree_unflatten(treedef, out)
+    return {
+        item: flat[item].rebuild(restored[stored_item], prefix)
+        for item, (stored_item, prefix) in sources.items()
+    }
+
+
+def _missing_items(where: str, missing: list[str], held: list[str]) -> str:
+    message = f"{where} has no {', '.join(map(repr, missing))} item (it holds: {', '.join(held)})"
+    if held == [POLICY_ITEM]:
+        return message + (
+            "; a policy-only export (mjx_parkour.export) evaluates but cannot be resumed"
+        )
+    if LEGACY_ITEM in held:
+        return message + "; it was saved before checkpoints had items, as one state"
+    return message
+
+
+def _storable(items: Items) -> dict[str, dict[str, Any]]:
+    """Each item flattened for orbax; raises ValueError (nothing written) on a bad one."""
+    if not isinstance(items, Mapping) or not items:
+        raise ValueError(
+            f"items must be a non-empty mapping of item name -> pytree, got {type(items).__name__}"
+        )
+    out = {}
+    for name, tree in items.items():
+        if not isinstance(name, str) or not _ITEM_NAME.fullmatch(name) or name == CONFIG_ITEM:
+            raise ValueError(
+                f"bad checkpoint item name {name!r}: lower-case letters, digits and _, "
+                f"not {CONFIG_ITEM!r}"
+            )
+        out[name] = leaf_tree.to_storable(tree)
+        if not out[name]:
+            raise ValueError(f"checkpoint item {name!r} has no array to store")
+    return out
+
+
+def _held_items(step_dir: Path) -> list[str]:
+    if not step_dir.is_dir():
+        return []
+    return sorted(
+        p.name
+        for p in step_dir.iterdir()
+        if p.is_dir() and p.name != CONFIG_ITEM and _ITEM_NAME.fullmatch(p.name)
+    )
 
 
 def _step_dirs(directory: Path) -> list[int]:
@@ -553,14 +662,13 @@ def _register_exit_hook() -> None:
     atexit.register(_close_open_checkpointers)
 
 
-def _item_handlers() -> dict[str, ocp.CheckpointHandler]:
-    return {STATE_ITEM: ocp.StandardCheckpointHandler(), CONFIG_ITEM: ocp.JsonCheckpointHandler()}
-
-
-def _read_manager(directory: Path) -> ocp.CheckpointManager:
+def _read_manager(directory: Path, items: list[str] = ()) -> ocp.CheckpointManager:
     # create=False and no max_to_keep: reading never creates or deletes anything.
+    handlers: dict[str, ocp.CheckpointHandler] = {
+        item: ocp.StandardCheckpointHandler() for item in items
+    }
     return ocp.CheckpointManager(
         directory.absolute(),
         options=ocp.CheckpointManagerOptions(create=False, enable_async_checkpointing=False),
-        item_handlers=_item_handlers(),
+        item_handlers={**handlers, CONFIG_ITEM: ocp.JsonCheckpointHandler()},
     )

@@ -24,6 +24,7 @@ from mjx_parkour import checkpoint, configlib, course, train
 from mjx_parkour.config import TrainConfig
 
 TEACHER_CONFIG = "teacher_config.json"  # the teacher's TrainConfig, beside config.json
+TEACHER_ITEM = "teacher"  # the checkpoint item of the teacher a run keeps
 EVAL_PITCH_DEG = (0.0, 1.0)  # the camera pitch of the original's play and evaluate scripts
 
 
@@ -104,6 +105,36 @@ class Carry:
     iteration: jax.Array  # [] int32, completed iterations
 
 
+# Where a checkpoint saved before items (one state: the whole Carry) keeps each item's leaves.
+LEGACY_PREFIXES = {
+    checkpoint.POLICY_ITEM: "student.params.",
+    TEACHER_ITEM: "teacher.",
+    checkpoint.TRAINING_ITEM: "",
+}
+
+
+def checkpoint_items(carry: Carry) -> dict[str, checkpoint.PyTree]:
+    """The carry as checkpoint items: the policy (the student's params), the teacher it keeps,
+    and the training state (the rest: the student's optimizer state, env and depth states)."""
+    training = carry.replace(student=carry.student.replace(params=None), teacher=None)
+    return {
+        checkpoint.POLICY_ITEM: carry.student.params,
+        TEACHER_ITEM: carry.teacher,
+        checkpoint.TRAINING_ITEM: training,
+    }
+
+
+def restore_carry(run_dir: str | Path, target: Carry, step: int | None = None) -> tuple[int, Carry]:
+    """``(step, carry)`` of checkpoint ``step`` (None: the newest complete one), restored into
+    ``target``'s structure; a step saved before items loads too."""
+    step, items = checkpoint.restore(
+        run_dir, checkpoint_items(target), step, legacy=LEGACY_PREFIXES
+    )
+    training = items[checkpoint.TRAINING_ITEM]
+    student = training.student.replace(params=items[checkpoint.POLICY_ITEM])
+    return step, training.replace(student=student, teacher=items[TEACHER_ITEM])
+
+
 def make_student(teacher_cfg: TrainConfig, cfg: DistillConfig) -> student_lib.Student:
     return student_lib.make_student(
         cfg.student, train.make_networks(teacher_cfg), cfg.depth.resized_px
@@ -168,9 +199,10 @@ def load_student(
     student = make_student(teacher_cfg, cfg)
     teacher = jax.eval_shape(student.networks.init, jax.random.key(0))
     params = jax.eval_shape(student.init, jax.random.key(0), teacher)
-    target = Carry(student_lib.StudentState(params, None), None, None, None, None, None)
-    step, restored = checkpoint.restore(run_dir, target, step, partial=True)
-    return cfg, student, restored.student.params, step
+    step, items = checkpoint.restore(
+        run_dir, {checkpoint.POLICY_ITEM: params}, step, legacy=LEGACY_PREFIXES
+    )
+    return cfg, student, items[checkpoint.POLICY_ITEM], step
 
 
 def load_teacher(
@@ -179,8 +211,8 @@ def load_teacher(
     """The teacher kept in a distillation run's checkpoint: its actor and history encoder."""
     shapes = jax.eval_shape(student.networks.init, jax.random.key(0))
     teacher = {k: shapes[k] for k in student_lib.ACTOR_KEYS}
-    target = Carry(None, teacher, None, None, None, None)
-    return checkpoint.restore(run_dir, target, step, partial=True)[1].teacher
+    _, items = checkpoint.restore(run_dir, {TEACHER_ITEM: teacher}, step, legacy=LEGACY_PREFIXES)
+    return items[TEACHER_ITEM]
 
 
 @struct.dataclass

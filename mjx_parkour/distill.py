@@ -18,15 +18,19 @@ deployment starts from a zero state, so the state a student learns to use should
 memory of another tile's terrain or heading. Until that first frame (up to 4 steps), the new
 episode acts on the previous episode's held latent, as the original's student does.
 
-The teacher's actor and history encoder are read as ``mjx_parkour.evaluate`` reads a run's params
-and kept in the checkpointed carry (with the teacher's config in ``teacher_config.json``), so a
-resumed run needs nothing from the teacher's directory. The run's config, state pytrees and
-frame step are in ``mjx_parkour.depth_student``, which evaluation reads without this loop.
+The teacher's actor and history encoder are read from the teacher run's policy item
+(``mjx_parkour.saved_policy``) and kept in the carry, saved as the checkpoint's ``teacher`` item
+(with the teacher's config in ``teacher_config.json``), so a resumed run needs nothing from the
+teacher's directory; the student's params are its ``policy`` item. The run's config, state
+pytrees and frame step are in ``mjx_parkour.depth_student``, which evaluation reads without this
+loop. The host loop is ``mjx_parkour.train``'s (``train.run_loop``): rows, checkpoints, Ctrl-C
+and the stop at a non-finite iteration (exit status 3) are the trainer's.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import sys
 import time
@@ -37,7 +41,16 @@ import jax.numpy as jnp
 
 from agents import student as student_lib
 from envs import depth, parkour_env, wrappers
-from mjx_parkour import checkpoint, configlib, depth_student, evaluate, metrics, rollout, train
+from mjx_parkour import (
+    checkpoint,
+    configlib,
+    depth_student,
+    metrics,
+    rollout,
+    saved_policy,
+    stats,
+    train,
+)
 from mjx_parkour.config import CONFIGS_DIR, TrainConfig
 from mjx_parkour.depth_student import Carry, DistillConfig
 
@@ -70,11 +83,11 @@ def unroll(
     student: student_lib.Student,
     cfg: DistillConfig,
     carry: Carry,
-) -> tuple[parkour_env.EnvState, depth_student.DepthState, student_lib.Batch, dict[str, jax.Array]]:
+) -> tuple[parkour_env.EnvState, depth_student.DepthState, student_lib.Batch, stats.Stats]:
     """One iteration's rollout of the student with the teacher labelling every step.
 
     Returns:
-        (env state, depth state after it, the loss's Batch, rollout metrics).
+        (env state, depth state after it, the loss's Batch, the rollout's Stats).
     """
     params, teacher = carry.student.params, carry.teacher
     n_proprio = student.networks.layout.n_proprio
@@ -86,7 +99,7 @@ def unroll(
         action = student_lib.act(student, params, obs, ds.latent, ds.yaw)
         env_state, info = wrappers.step(env, env_state, action)
         ds = ds.replace(fresh=ds.fresh | info.done)
-        return (env_state, ds), (obs, target, rollout.step_metrics(env_state, info))
+        return (env_state, ds), (obs, target, rollout.step_stats(env_state, info))
 
     def period(c, _):
         env_state, ds = c
@@ -105,40 +118,46 @@ def unroll(
     batch = student_lib.Batch(
         hidden=carry.depth.hidden, frames=seen, fresh=fresh, obs=obs, teacher_action=target
     )
-    return env_state, ds, batch, rollout.reduce_metrics(per_step)  # over all [F, K] steps
+    per_step = jax.tree.map(lambda v: v.reshape(-1, *v.shape[2:]), per_step)  # [F * K]
+    return env_state, ds, batch, stats.reduce(per_step)
 
 
 def distill_step(
     env: parkour_env.ParkourEnv, student: student_lib.Student, cfg: DistillConfig, carry: Carry
-) -> tuple[Carry, dict[str, jax.Array]]:
-    """One iteration: rollout, then one Adam step. Pure; jit it with the first three static."""
-    env_state, ds, batch, roll_metrics = unroll(env, student, cfg, carry)
+) -> tuple[Carry, stats.Stats]:
+    """One iteration: rollout, then one Adam step. Pure; jit it with the first three static.
+
+    The stats' means carry ``train.FINITE_KEY``: whether the losses and the new student state
+    are finite (the host loop stops the run at the first iteration that is not).
+    """
+    env_state, ds, batch, roll_stats = unroll(env, student, cfg, carry)
     state, update_metrics = student_lib.update(student, carry.student, batch)
-    step_metrics = {
-        **roll_metrics,
-        **update_metrics,
-        "env/terrain_level": wrappers.terrain_level(env_state),
-    }
+    finite = train.all_finite((update_metrics, state)).astype(jnp.float32)
+    step_stats = roll_stats.replace(
+        means={**roll_stats.means, **update_metrics, train.FINITE_KEY: finite},
+        latest={"env/terrain_level": wrappers.terrain_level(env_state)},
+    )
     new = carry.replace(student=state, env_state=env_state, depth=ds, iteration=carry.iteration + 1)
-    return new, step_metrics
+    return new, step_stats
 
 
-def make_distill_chunk(env, student, cfg: DistillConfig):
-    """jit of a lax.scan of `iterations_per_chunk` distill steps; the carry is donated."""
+def make_distill_chunk(env, student, cfg: DistillConfig, length: int | None = None):
+    """jit of a lax.scan of `length` (default `iterations_per_chunk`) distill steps; the carry
+    is donated."""
+    length = cfg.iterations_per_chunk if length is None else length
 
     def chunk(carry: Carry):
         step = lambda c, _: distill_step(env, student, cfg, c)  # noqa: E731
-        return jax.lax.scan(step, carry, None, length=cfg.iterations_per_chunk)
+        return jax.lax.scan(step, carry, None, length=length)
 
     return jax.jit(chunk, donate_argnums=0)
 
 
 def load_teacher(run_dir: str | Path, step: int | None) -> tuple[TrainConfig, int, dict]:
-    """The teacher's TrainConfig, resolved step and params, as mjx_parkour.evaluate reads them."""
+    """The teacher's TrainConfig, resolved step and params (``saved_policy.load``)."""
     if not str(run_dir):
         raise ValueError("missing teacher=RUN_DIR (a run directory of mjx_parkour.train)")
-    teacher_cfg, step = evaluate.load_config(run_dir, step)
-    return teacher_cfg, step, evaluate.restore_params(run_dir, teacher_cfg, step)
+    return saved_policy.load(run_dir, step)
 
 
 def _setup(cfg: DistillConfig, run_dir: Path, resume: bool):
@@ -162,7 +181,7 @@ def _setup(cfg: DistillConfig, run_dir: Path, resume: bool):
     env = parkour_env.ParkourEnv(cfg.env)
     carry = init_carry(env, student, teacher_params, cfg)
     if resume:
-        step, carry = checkpoint.restore(run_dir, carry)
+        step, carry = depth_student.restore_carry(run_dir, carry)
         log.info("resumed %s at iteration %d", run_dir, step)
     else:
         configlib.save_json(teacher_cfg, run_dir / depth_student.TEACHER_CONFIG)
@@ -176,53 +195,45 @@ def distill(
     resume: bool = False,
     sinks: metrics.MetricsSink | None = None,
 ) -> Carry:
-    """Distils (or continues) the run in run_dir on one device; returns the final carry."""
+    """Distils (or continues) the run in run_dir on one device; returns the final carry.
+
+    The host loop is ``train.run_loop``'s: a row then its checkpoint, Ctrl-C stops after the
+    running chunk and saves it, and a non-finite iteration stops the run.
+
+    Raises:
+        train.TrainingDiverged: an iteration was not finite; the latest checkpoint is the last
+            finite state.
+        KeyboardInterrupt: after saving the last finished chunk if it had its metrics row.
+    """
     run_dir = Path(run_dir)
     cfg, env, student, carry = _setup(cfg, run_dir, resume)
-    chunk_fn = make_distill_chunk(env, student, cfg)
-    saved = int(carry.iteration)
+    chunk_for = functools.cache(lambda length: make_distill_chunk(env, student, cfg, length))
+    start = int(carry.iteration)
     columns = (("action", "loss/action", ".4f"), ("yaw", "loss/yaw", ".4f"))
     if resume:  # no iteration logged twice
-        metrics.truncate_jsonl(run_dir / "metrics.jsonl", saved)
+        metrics.truncate_jsonl(run_dir / train.METRICS_FILE, start)
     sinks = sinks or metrics.MultiSink(
         metrics.ConsoleSink(
             total_env_steps=cfg.num_iterations * cfg.batch_size,
             columns=columns + metrics.DEFAULT_CONSOLE_COLUMNS,
         ),
-        metrics.JsonlSink(run_dir / "metrics.jsonl"),
-        metrics.TensorBoardSink(run_dir / "tb", purge_step=saved + 1 if resume else None),
+        metrics.JsonlSink(run_dir / train.METRICS_FILE),
+        metrics.TensorBoardSink(run_dir / "tb", purge_step=start + 1 if resume else None),
     )
     ckpt = checkpoint.Checkpointer(run_dir, keep=cfg.keep_checkpoints)
-    config_dict = configlib.to_dict(cfg)
     try:
-        with train._sigint_handling() as interrupts:
-            iteration = saved
-            while iteration < cfg.num_iterations:
-                t0 = time.perf_counter()
-                carry, chunk_metrics = chunk_fn(carry)
-                summary = train.summarize(chunk_metrics)
-                iteration = int(carry.iteration)
-                seconds = time.perf_counter() - t0
-                summary[metrics.ITERATION_KEY] = iteration
-                summary["perf/env_steps_per_s"] = (
-                    cfg.iterations_per_chunk * cfg.batch_size / seconds
-                )
-                summary["perf/chunk_s"] = seconds
-                with interrupts.critical():  # a row and its checkpoint, both or neither
-                    sinks.write(iteration * cfg.batch_size, summary)
-                    if iteration % cfg.checkpoint_every == 0 or iteration >= cfg.num_iterations:
-                        ckpt.save(iteration, carry, config_dict)
-                        saved = iteration
-                if interrupts.stop.is_set() and iteration < cfg.num_iterations:
-                    raise KeyboardInterrupt
-    except KeyboardInterrupt:
-        if int(carry.iteration) > saved:  # keep the last finished chunk
-            ckpt.save(int(carry.iteration), carry, config_dict)
-        raise
+        return train.run_loop(
+            cfg,
+            carry,
+            chunk_for,
+            sinks,
+            ckpt,
+            start * cfg.batch_size,
+            items=depth_student.checkpoint_items,
+        )
     finally:
         ckpt.close()
         sinks.close()
-    return carry
 
 
 def load(argv: list[str]) -> tuple[DistillConfig, dict[str, str]]:
@@ -260,7 +271,10 @@ def main(argv: list[str] | None = None) -> int:
             run_dir = Path(extra.get("run_dir") or Path(cfg.runs_dir) / f"{cfg.name}-{stamp}")
         log.info("run directory: %s (%s)", run_dir, jax.devices()[0])
         distill(cfg, run_dir, resume=resume)
-    except (ValueError, FileNotFoundError) as e:
+    except train.TrainingDiverged as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 3
+    except (ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

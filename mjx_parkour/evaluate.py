@@ -66,7 +66,7 @@ import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp messa
 from agents import networks as networks_lib
 from agents import ppo
 from envs import tiles
-from mjx_parkour import checkpoint, configlib, student_eval, train
+from mjx_parkour import saved_policy, student_eval, train
 from mjx_parkour.config import TrainConfig
 
 # Re-exported (`x as x`): callers use evaluate.CourseConfig, evaluate.Outcome, ... as before.
@@ -173,7 +173,7 @@ def evaluate(
     Compiles once per (config, course, num_robots, time_limit_s) in a process.
 
     Args:
-        params: the agent's params (``Carry.agent.params``).
+        params: the agent's params (``saved_policy.restore_params``).
         config: the run's TrainConfig (network, robot and control settings).
         key: PRNG key of the robots' initial joint noise and velocity commands.
         num_robots: robots, spread over the course's tiles and lanes.
@@ -183,89 +183,6 @@ def evaluate(
         Outcome with [num_robots] arrays.
     """
     return make_evaluator(config, course, int(num_robots), float(time_limit_s))(params, key)[0]
-
-
-def load_config(run_dir: str | Path, step: int | None = None) -> tuple[TrainConfig, int]:
-    """The run's TrainConfig (stored with the step, else config.json) and the resolved step.
-
-    The step is ``step`` or, for None, the newest complete one (see ``checkpoint.select_step``).
-
-    Raises:
-        FileNotFoundError: no run directory, no checkpoints, or no config.
-        ValueError: the step is not on disk, or the config is invalid.
-        checkpoint.CorruptCheckpointError: the step (for None: every step) is damaged.
-    """
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise FileNotFoundError(f"checkpoint directory {str(run_dir)!r} does not exist")
-    if not checkpoint.all_steps(run_dir):
-        raise FileNotFoundError(
-            f"no checkpoints in {str(run_dir / checkpoint.CHECKPOINT_DIR)!r}; "
-            "checkpoint= must be a run directory written by mjx_parkour.train"
-        )
-    # A damaged newest step is skipped with a warning naming it; a damaged step= raises.
-    step = checkpoint.select_step(run_dir, step)
-    try:
-        config_dict = checkpoint.read_config(run_dir, step)
-    except FileNotFoundError:
-        config_dict = checkpoint.read_config(run_dir)
-    cfg = configlib.from_dict(TrainConfig, config_dict)
-    configlib.validate_tree(cfg)
-    return cfg, step
-
-
-def restore_params(
-    run_dir: str | Path, config: TrainConfig, step: int, seed: int | None = None
-) -> networks_lib.Params:
-    """Restores the agent params of a checkpoint; nothing is compiled or run for the target.
-
-    Only the agent's params are matched (their target from ``jax.eval_shape`` of ``config``'s
-    networks): the optimizer states and the saved env state, whose shapes depend on the robot
-    model, are not needed to act, so a run saved under another contact budget evaluates too,
-    and so does an agent-only export (mjx_parkour.export). A checkpoint saved with another
-    network raises a ValueError naming the mismatching leaves.
-
-    Args:
-        seed: which seed's params of a ``num_seeds > 1`` run (one of ``config.seeds``); such a
-            run without it raises a ValueError that says how to export one seed.
-    """
-    check_seed(run_dir, config, seed)
-    params = restore_seed_params(run_dir, config, step)
-    if config.num_seeds == 1:
-        return params
-    return jax.tree.map(lambda x: x[config.seeds.index(seed)], params)
-
-
-def check_seed(run_dir: str | Path, config: TrainConfig, seed: int | None) -> None:
-    """Raises ValueError unless ``seed`` picks one agent of the run (None: its only one)."""
-    seeds = ", ".join(map(str, config.seeds))
-    if seed is None and config.num_seeds > 1:
-        raise ValueError(
-            f"{run_dir} holds the agents of {config.num_seeds} seeds ({seeds}); pick one: "
-            f"python -m mjx_parkour.export checkpoint={run_dir} seed=S out=DIR writes seed S "
-            "alone to DIR"
-        )
-    if seed is not None and seed not in config.seeds:
-        raise ValueError(f"seed {seed} is not a seed of {run_dir}; its seeds: {seeds}")
-
-
-def restore_seed_params(run_dir: str | Path, config: TrainConfig, step: int) -> networks_lib.Params:
-    """The params of every seed of the run: leaves [num_seeds, ...] (a one-seed run: its own,
-    without a seed axis); see :func:`restore_params`."""
-    networks = train.make_networks(config)
-    agent = jax.eval_shape(lambda k: ppo.init_agent(networks, k, config.ppo), jax.random.key(0))
-    params = agent.params
-    if config.num_seeds > 1:
-        params = jax.tree.map(
-            lambda x: jax.ShapeDtypeStruct((config.num_seeds, *x.shape), x.dtype), params
-        )
-    target = train.Carry(agent=params_only(params), env_state=None, key=None, iteration=None)
-    return checkpoint.restore(run_dir, target, step, partial=True)[1].agent.params
-
-
-def params_only(params: networks_lib.Params) -> ppo.AgentState:
-    """An AgentState holding ``params`` and nothing else: what acting needs of a checkpoint."""
-    return ppo.AgentState(params, None, None, None, None, None, None)
 
 
 def benchmark_setup(
@@ -347,7 +264,7 @@ def run_benchmark(
         FileNotFoundError, ValueError: bad run directory, step, config or checkpoint; the
             message names the path and what is wrong.
     """
-    cfg, step = load_config(run_dir, step)
+    cfg, step = saved_policy.load_config(run_dir, step)
     course, num_robots, time_limit_s = benchmark_setup(
         cfg, benchmark, protocol, num_robots, time_limit_s, field_seed, rock_height_scale
     )
@@ -356,7 +273,7 @@ def run_benchmark(
     evaluator = make_evaluator(
         dataclasses.replace(cfg, num_seeds=1), course, num_robots, time_limit_s
     )
-    params = restore_seed_params(run_dir, cfg, step)
+    params = saved_policy.restore_seed_params(run_dir, cfg, step)
     per_seed = [
         params if cfg.num_seeds == 1 else jax.tree.map(lambda x, i=i: x[i], params)
         for i in range(cfg.num_seeds)

@@ -1,12 +1,13 @@
-"""An agent-only copy of a training checkpoint, to evaluate or render a run elsewhere.
+"""A policy-only copy of a training checkpoint, to evaluate or render a run elsewhere.
 
     python -m mjx_parkour.export checkpoint=RUN_DIR out=DIR [step=N] [seed=S|all]
 
-A training checkpoint holds the state of every env (about 28 KB an env: some 58 MB at 2048
-envs) and the optimizer states, which resuming needs and acting does not. The export holds the
-agent's params at the same step and the run's config, a few MB, in a run directory that
-`mjx_parkour.evaluate` and `mjx_parkour.render` read like the run's own. It cannot be
-resumed: `resume=` reports the missing leaves.
+A training checkpoint holds its policy item (the agent's params, a few MB) beside the training
+state (the state of every env, about 28 KB an env: some 58 MB at 2048 envs, and the optimizer
+states), which resuming needs and acting does not. The export holds the policy item at the same
+step and the run's config, in a run directory that `mjx_parkour.evaluate` and
+`mjx_parkour.render` read like the run's own. It cannot be resumed: `resume=` says so. A run saved
+before checkpoints had items exports the same way, into today's layout.
 
 A run of ``num_seeds=N`` holds one agent per seed. ``seed=S`` exports seed S alone, as a one-seed
 run of seed S (evaluate, render and distill's teacher= read it); ``seed=all`` (the default)
@@ -22,7 +23,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp message off stdout)
-from mjx_parkour import checkpoint, evaluate, train
+from mjx_parkour import checkpoint, evaluate, saved_policy, train
 
 _CLI_KEYS = {"checkpoint": str, "out": str, "step": int, "seed": str}
 ALL_SEEDS = "all"
@@ -31,7 +32,7 @@ ALL_SEEDS = "all"
 def export_agent(
     run_dir: str | Path, out_dir: str | Path, step: int | None = None, seed: int | None = None
 ) -> int:
-    """Writes the params of checkpoint ``step`` (default: the latest) of ``run_dir`` to ``out_dir``.
+    """Writes the policy of checkpoint ``step`` (default: the latest) of ``run_dir`` to ``out_dir``.
 
     Args:
         seed: one of the run's seeds, exported alone as a one-seed run of that seed; None: all
@@ -43,16 +44,15 @@ def export_agent(
         ValueError: ``out_dir`` already holds checkpoints, ``seed`` is not one of the run's, or
             the checkpoint does not match its config's networks.
     """
-    cfg, step = evaluate.load_config(run_dir, step)
+    cfg, step = saved_policy.load_config(run_dir, step)
     if checkpoint.latest_step(out_dir) is not None:
         raise ValueError(f"{str(out_dir)!r} already holds checkpoints; give an empty out=")
     if seed is None:
-        params = evaluate.restore_seed_params(run_dir, cfg, step)
+        params = saved_policy.restore_seed_params(run_dir, cfg, step)
     else:
-        params = evaluate.restore_params(run_dir, cfg, step, seed=seed)
+        params = saved_policy.restore_params(run_dir, cfg, step, seed=seed)
         cfg = dataclasses.replace(cfg, seed=seed, num_seeds=1)
-    agent = evaluate.params_only(params)
-    checkpoint.save(out_dir, step, train.Carry(agent, None, None, None), cfg)
+    saved_policy.save(out_dir, step, params, cfg)
     return step
 
 

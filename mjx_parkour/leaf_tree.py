@@ -117,8 +117,8 @@ def check_matches(
     cause = "was it saved with a different network or config?"
     if missing and not (problems or unexpected):
         cause = (
-            "it holds only part of the state: a run saved by an older version, or an "
-            "agent-only export (mjx_parkour.export), which evaluates but cannot be resumed"
+            "it holds only part of the state: e.g. an agent-only export (mjx_parkour.export) "
+            "of an older version, which evaluates but cannot be resumed"
         )
     raise ValueError(
         f"{what} does not match the target state built from the config ({cause}): "

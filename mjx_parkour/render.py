@@ -42,7 +42,7 @@ import numpy as np
 
 import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp message off stdout)
 from envs import a1, terrain
-from mjx_parkour import depth_student, evaluate, student_eval, train
+from mjx_parkour import depth_student, evaluate, saved_policy, student_eval, train
 from mjx_parkour.course import Course, Outcome
 from mjx_parkour.course_picture import course_png, robot_colors  # render.course_png: notebooks
 
@@ -102,10 +102,10 @@ def simulate(
         outcome, (qpos, frames) = jax.device_get(evaluator(params, jax.random.key(seed)))
         frames = np.asarray(frames)
     else:
-        cfg, step = evaluate.load_config(run_dir, step)
+        cfg, step = saved_policy.load_config(run_dir, step)
         course, num_robots, seconds = evaluate.benchmark_setup(cfg, *setup)
         evaluator = evaluate.make_evaluator(cfg, course, num_robots, seconds, record=True)
-        params = evaluate.restore_params(run_dir, cfg, step)
+        params = saved_policy.restore_params(run_dir, cfg, step)
         outcome, qpos = jax.device_get(evaluator(params, jax.random.key(seed)))
     return Recording(
         course=evaluator.course,

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 from agents import networks as networks_lib
 from agents import ppo
 from envs import parkour_env, wrappers
+from mjx_parkour import stats as stats_lib
 
 
 def unroll(
@@ -20,7 +21,7 @@ def unroll(
     *,
     estimates: bool = False,
     history: jax.Array | bool = False,
-) -> tuple[parkour_env.EnvState, ppo.Transition, dict[str, jax.Array]]:
+) -> tuple[parkour_env.EnvState, ppo.Transition, stats_lib.Stats]:
     """Runs `length` steps of the stochastic policy with auto-reset.
 
     Args:
@@ -32,8 +33,8 @@ def unroll(
         history: [] bool, traced: this iteration is a DAgger iteration.
 
     Returns:
-        (env_state after the rollout, Transition [T, B, ...], rollout metrics: means of the
-        per-step env metrics and sums over finished episodes).
+        (env_state after the rollout, Transition [T, B, ...], the rollout's Stats: per-step
+        env means averaged, NaN resets and finished episodes summed over the steps).
     """
 
     def step(carry, key_step):
@@ -52,12 +53,12 @@ def unroll(
             truncated=next_state.truncated,
             gate_noise=info.gate_noise,
         )
-        return next_state, (transition, step_metrics(next_state, step_info, env.num_cols))
+        return next_state, (transition, step_stats(next_state, step_info, env.num_cols))
 
     env_state, (batch, per_step) = jax.lax.scan(step, env_state, jax.random.split(key, length))
-    metrics = reduce_metrics(per_step)
-    metrics["reward/step_mean"] = jnp.mean(batch.reward)
-    return env_state, batch, metrics
+    stats = stats_lib.reduce(per_step)
+    stats = stats.replace(means={**stats.means, "reward/step_mean": jnp.mean(batch.reward)})
+    return env_state, batch, stats
 
 
 def _estimated_inputs(networks, params, obs, history) -> dict[str, jax.Array]:
@@ -68,32 +69,27 @@ def _estimated_inputs(networks, params, obs, history) -> dict[str, jax.Array]:
     return {"priv_explicit": networks.estimate(params, proprio), "latent": latent}
 
 
-_SUMMED = ("env/nan_resets", "episode/count", "episode/return_sum", "episode/length_sum")
-NAN_BY_COL = "env/nan_resets/col"
+# The env's per-env NaN-reset indicator (``EnvState.metrics``): counted, not averaged.
+NAN_RESETS = "env/nan_resets"
 
 
-def step_metrics(
+def step_stats(
     next_state: parkour_env.EnvState, step_info: wrappers.StepInfo, num_cols: int = 0
-) -> dict[str, jax.Array]:
-    """One batched step's metrics: env means, NaN resets (in all and, given num_cols, per terrain
-    column, to show any that grow with the distance from the world origin) and finished-episode
-    sums."""
-    per_step = {k: jnp.mean(v) for k, v in next_state.metrics.items()}
-    nan = next_state.metrics["env/nan_resets"]
-    per_step["env/nan_resets"] = jnp.sum(nan)
+) -> stats_lib.Stats:
+    """One batched step's Stats: env means, NaN resets (in all and, given num_cols, per terrain
+    column, to show any that grow with the distance from the world origin) and the episodes
+    that finished."""
+    env_metrics = dict(next_state.metrics)
+    nan = env_metrics.pop(NAN_RESETS)
+    means = {k: jnp.mean(v) for k, v in env_metrics.items()}
+    means["env/terminated"] = jnp.mean(next_state.terminated.astype(jnp.float32))
+    counts = {NAN_RESETS: jnp.sum(nan)}
     by_col = jax.ops.segment_sum(nan, next_state.col, num_segments=num_cols) if num_cols else []
     for j, count in enumerate(by_col):
-        per_step[f"{NAN_BY_COL}{j:02d}"] = count
-    per_step["episode/count"] = jnp.sum(step_info.done.astype(jnp.float32))
-    per_step["episode/return_sum"] = jnp.sum(step_info.episode_return)
-    per_step["episode/length_sum"] = jnp.sum(step_info.episode_length.astype(jnp.float32))
-    per_step["env/terminated"] = jnp.mean(next_state.terminated.astype(jnp.float32))
-    return per_step
-
-
-def reduce_metrics(per_step: dict[str, jax.Array]) -> dict[str, jax.Array]:
-    """A rollout's metrics from stacked ``step_metrics``: sums of counts, means of the rest."""
-    return {
-        k: (jnp.sum(v) if k in _SUMMED or k.startswith(NAN_BY_COL) else jnp.mean(v))
-        for k, v in per_step.items()
-    }
+        counts[f"{NAN_RESETS}/col{j:02d}"] = count
+    episodes = stats_lib.Episodes(
+        count=jnp.sum(step_info.done.astype(jnp.float32)),
+        return_sum=jnp.sum(step_info.episode_return),
+        length_sum=jnp.sum(step_info.episode_length.astype(jnp.float32)),
+    )
+    return stats_lib.Stats(means=means, counts=counts, latest={}, episodes=episodes)

@@ -41,6 +41,7 @@ import time
 import warnings
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -52,7 +53,7 @@ import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp messa
 from agents import network_config, ppo
 from agents import networks as networks_lib
 from envs import observation, parkour_env, wrappers
-from mjx_parkour import checkpoint, configlib, leaf_tree, metrics, rollout
+from mjx_parkour import checkpoint, configlib, leaf_tree, metrics, rollout, stats
 from mjx_parkour.config import TrainConfig, load
 
 log = logging.getLogger("mjx_parkour.train")
@@ -134,6 +135,30 @@ class Carry:
     iteration: jax.Array  # [] int32, completed iterations
 
 
+# Where a checkpoint saved before items (one state: the whole Carry) keeps each item's leaves.
+LEGACY_PREFIXES = {checkpoint.POLICY_ITEM: "agent.params.", checkpoint.TRAINING_ITEM: ""}
+
+
+def checkpoint_items(carry: Carry) -> dict[str, checkpoint.PyTree]:
+    """The carry as checkpoint items: the policy (the agent's params, what acting reads) and
+    the training state (the rest of the carry, without the params)."""
+    return {
+        checkpoint.POLICY_ITEM: carry.agent.params,
+        checkpoint.TRAINING_ITEM: carry.replace(agent=carry.agent.replace(params=None)),
+    }
+
+
+def restore_carry(run_dir: str | Path, target: Carry, step: int | None = None) -> tuple[int, Carry]:
+    """``(step, carry)`` of checkpoint ``step`` (None: the newest complete one), restored into
+    ``target``'s structure (``checkpoint.restore``); a step saved before items loads too."""
+    step, items = checkpoint.restore(
+        run_dir, checkpoint_items(target), step, legacy=LEGACY_PREFIXES
+    )
+    training = items[checkpoint.TRAINING_ITEM]
+    params = items[checkpoint.POLICY_ITEM]
+    return step, training.replace(agent=training.agent.replace(params=params))
+
+
 def make_networks(cfg: TrainConfig) -> networks_lib.Networks:
     layout = network_config.ObsLayout(
         n_proprio=observation.N_PROPRIO,
@@ -198,17 +223,17 @@ def all_finite(tree) -> jax.Array:
 
 def train_step(
     env: parkour_env.ParkourEnv, networks: networks_lib.Networks, cfg: TrainConfig, carry: Carry
-) -> tuple[Carry, dict[str, jax.Array]]:
+) -> tuple[Carry, stats.Stats]:
     """One iteration: DR switch, rollout, PPO update. Pure; jit it with the first three static.
 
-    The metrics carry ``FINITE_KEY``: whether the update's losses and the new agent state
+    The stats' means carry ``FINITE_KEY``: whether the update's losses and the new agent state
     (params, and the optimizer states, which hold the gradients' moments) are finite.
     """
     key, key_unroll, key_update = jax.random.split(carry.key, 3)
     delay_on = carry.iteration >= cfg.dr_start_iteration
     dr_on = delay_on | (cfg.dr_schedule == "original")
     env_state = wrappers.set_domain_randomization(carry.env_state, dr_on, delay_on)
-    env_state, batch, roll_metrics = rollout.unroll(
+    env_state, batch, roll_stats = rollout.unroll(
         env,
         networks,
         carry.agent.params,
@@ -219,23 +244,25 @@ def train_step(
         history=ppo.use_history_latent(carry.agent.num_updates, cfg.ppo),
     )
     agent, update_metrics = ppo.update(networks, carry.agent, batch, key_update, cfg.ppo)
-    step_metrics = {
-        **roll_metrics,
+    means = {
+        **roll_stats.means,
         **{f"loss/{k}" if "/" not in k else k: v for k, v in update_metrics.items()},
-        "env/terrain_level": wrappers.terrain_level(env_state),
         "env/dr_on": dr_on.astype(jnp.float32),
         "env/delay_on": delay_on.astype(jnp.float32),
         FINITE_KEY: all_finite((update_metrics, agent)).astype(jnp.float32),
     }
+    step_stats = roll_stats.replace(
+        means=means, latest={"env/terrain_level": wrappers.terrain_level(env_state)}
+    )
     new = Carry(agent=agent, env_state=env_state, key=key, iteration=carry.iteration + 1)
-    return new, step_metrics
+    return new, step_stats
 
 
 def seeds_step(
     env: parkour_env.ParkourEnv, networks: networks_lib.Networks, cfg: TrainConfig, carry: Carry
-) -> tuple[Carry, dict[str, jax.Array]]:
+) -> tuple[Carry, stats.Stats]:
     """``train_step`` of every seed of an N-seed carry (``SEED_AXES``) at once, vmapped; its
-    metrics are [num_seeds] each."""
+    stats are [num_seeds] each."""
     step = functools.partial(train_step, env, networks, cfg)
     return jax.vmap(step, in_axes=(SEED_AXES,), out_axes=(SEED_AXES, 0))(carry)
 
@@ -284,7 +311,7 @@ def carry_sharding(carry: Carry, mesh: jax.sharding.Mesh, num_seeds: int = 1):
 
 def make_train_chunk(env, networks, cfg: TrainConfig, sharding=None, length: int | None = None):
     """jit of a lax.scan of `length` (default `iterations_per_chunk`) train steps (``seeds_step``
-    with ``num_seeds > 1``: metrics [length, num_seeds]); the carry is donated."""
+    with ``num_seeds > 1``: stats [length, num_seeds]); the carry is donated."""
     one_step = train_step if cfg.num_seeds == 1 else seeds_step
     step = functools.partial(one_step, env, networks, cfg)
     length = cfg.iterations_per_chunk if length is None else length
@@ -297,45 +324,28 @@ def make_train_chunk(env, networks, cfg: TrainConfig, sharding=None, length: int
     return jax.jit(chunk, donate_argnums=0, out_shardings=(sharding, None))
 
 
-def summarize(chunk_metrics: dict[str, jax.Array]) -> dict[str, float]:
-    """Host-side means over a chunk; episode statistics are averaged over finished episodes."""
-    m = {k: np.asarray(v) for k, v in jax.device_get(chunk_metrics).items()}
-    count = float(m.pop("episode/count").sum())
-    ret, length = float(m.pop("episode/return_sum").sum()), float(m.pop("episode/length_sum").sum())
-    out = {k: float(v.mean()) for k, v in m.items()}
-    for k in m:
-        if k.startswith("env/nan_resets"):  # counts, per column too: sums over the chunk
-            out[k] = float(m[k].sum())
-    out["env/terrain_level"] = float(m["env/terrain_level"][-1])
-    out["episode/count"] = count
-    if count > 0:
-        out[metrics.REWARD_KEY] = ret / count
-        out[metrics.EPISODE_LENGTH_KEY] = length / count
-    return out
-
-
-def seed_summaries(chunk_metrics: dict[str, jax.Array], seeds: tuple[int, ...]) -> list[dict]:
-    """:func:`summarize` of each seed of an N-seed chunk (metrics [length, num_seeds]), in the
+def seed_summaries(chunk: stats.Stats, seeds: tuple[int, ...]) -> list[dict]:
+    """``stats.summarize`` of each seed of an N-seed chunk (stats [length, num_seeds]), in the
     order of ``seeds``, each row with its ``metrics.SEED_KEY``."""
-    m = {k: np.asarray(v) for k, v in jax.device_get(chunk_metrics).items()}
+    chunk = jax.device_get(chunk)
     return [
-        {metrics.SEED_KEY: seed, **summarize({k: v[:, i] for k, v in m.items()})}
+        {metrics.SEED_KEY: seed, **stats.summarize(jax.tree.map(lambda v, i=i: v[:, i], chunk))}
         for i, seed in enumerate(seeds)
     ]
 
 
 def divergence(
-    chunk_metrics: dict, first_iteration: int, seeds: tuple[int, ...] | None = None
+    chunk: stats.Stats, first_iteration: int, seeds: tuple[int, ...] | None = None
 ) -> str | None:
     """None if every iteration of the chunk was finite, else which one was not and how.
 
     Args:
-        chunk_metrics: a chunk's metrics, [length] each (with ``seeds``: [length, num_seeds]),
-            with ``FINITE_KEY``.
+        chunk: a chunk's stats, [length] each (with ``seeds``: [length, num_seeds]), with
+            ``FINITE_KEY`` among the means.
         first_iteration: the iteration number of the chunk's first step.
         seeds: an N-seed chunk's seeds; the message names the seed that diverged first.
     """
-    m = {k: np.asarray(v) for k, v in jax.device_get(chunk_metrics).items()}
+    m = {k: np.asarray(v) for k, v in stats.named(jax.device_get(chunk)).items()}
     if seeds is None:
         found = _first_not_finite(m)
         return None if found is None else _diverged_at(first_iteration + found[0], found[1])
@@ -515,7 +525,7 @@ def _check_resume(cfg: TrainConfig, run_dir: Path, step: int) -> None:
 
 def _restore(cfg: TrainConfig, run_dir: Path, carry: Carry, step: int, resume_step) -> Carry:
     try:
-        _, carry = checkpoint.restore(run_dir, carry, resume_step)
+        _, carry = restore_carry(run_dir, carry, resume_step)
     except checkpoint.CorruptCheckpointError:
         raise
     except ValueError as e:
@@ -612,32 +622,53 @@ def train(
         configlib.save_json(cfg, run_dir / checkpoint.CONFIG_FILE)
     ckpt = checkpoint.Checkpointer(run_dir, keep=cfg.keep_checkpoints)
     try:
-        return run_loop(cfg, carry, chunk_for, sinks, ckpt, env_steps)
+        seeds = cfg.seeds if cfg.num_seeds > 1 else None
+        return run_loop(cfg, carry, chunk_for, sinks, ckpt, env_steps, seeds=seeds)
     finally:
         ckpt.close()
         sinks.close()
 
 
+class LoopConfig(Protocol):
+    """What the host loop reads of a run's config (a TrainConfig's or a DistillConfig's)."""
+
+    num_iterations: int
+    iterations_per_chunk: int
+    checkpoint_every: int
+
+    @property
+    def batch_size(self) -> int: ...
+
+
 def run_loop(
-    cfg: TrainConfig,
-    carry: Carry,
+    cfg: LoopConfig,
+    carry: Any,
     chunk_for: Callable[[int], Callable],
     sinks: metrics.MetricsSink,
     ckpt: checkpoint.Checkpointer,
     env_steps: int,
-) -> Carry:
+    *,
+    items: Callable[[Any], checkpoint.Items] = checkpoint_items,
+    seeds: tuple[int, ...] | None = None,
+) -> Any:
     """The host loop: chunks from ``carry.iteration`` to ``num_iterations``, rows, checkpoints.
 
     A chunk ends on a multiple of ``iterations_per_chunk`` (the first one is shorter after a
     resume from another multiple), so the checkpoint schedule is kept and the run ends exactly at
     ``num_iterations``. Each chunk's metrics row (one per seed) is written before its
-    checkpoint.
+    checkpoint; a chunk with a non-finite iteration (``FINITE_KEY``) stops the run there.
 
     Args:
-        chunk_for: length -> a jitted chunk of that many iterations (carry -> carry, metrics).
+        cfg: the run's config (saved with each checkpoint).
+        carry: the run's state (``Carry``, ``depth_student.Carry``): a pytree with ``iteration``.
+        chunk_for: length -> a jitted chunk of that many iterations (carry -> carry, Stats).
         env_steps: env steps done by ``carry.iteration`` (by each seed).
+        items: carry -> its checkpoint items.
+        seeds: an N-seed run's seeds (its Stats [length, num_seeds]); None for one seed.
+    Raises:
+        TrainingDiverged: nothing of the diverged chunk was saved; its row was written.
+        KeyboardInterrupt: after saving the last finished chunk if it had its metrics row.
     """
-    seeds = cfg.seeds if cfg.num_seeds > 1 else None
     config_dict = configlib.to_dict(cfg)
     iteration = logged = saved = int(carry.iteration)
     with _sigint_handling() as interrupts:
@@ -645,11 +676,11 @@ def run_loop(
             while iteration < cfg.num_iterations:
                 length = cfg.iterations_per_chunk - iteration % cfg.iterations_per_chunk
                 t0 = time.perf_counter()
-                carry, chunk_metrics = chunk_for(length)(carry)
+                carry, chunk_stats = chunk_for(length)(carry)
                 rows = (
-                    [summarize(chunk_metrics)]
+                    [stats.summarize(chunk_stats)]
                     if seeds is None
-                    else seed_summaries(chunk_metrics, seeds)
+                    else seed_summaries(chunk_stats, seeds)
                 )
                 seconds = time.perf_counter() - t0
                 with interrupts.critical():
@@ -661,11 +692,11 @@ def run_loop(
                         summary["perf/chunk_s"] = seconds
                         sinks.write(env_steps, summary)
                     logged = iteration
-                    problem = divergence(chunk_metrics, first, seeds)
+                    problem = divergence(chunk_stats, first, seeds)
                     if problem is not None:
                         raise TrainingDiverged(_diverged_message(problem, ckpt, saved))
                     if iteration % cfg.checkpoint_every == 0 or iteration >= cfg.num_iterations:
-                        ckpt.save(iteration, carry, config_dict)
+                        ckpt.save(iteration, items(carry), config_dict)
                         saved = iteration
                 if interrupts.stop.is_set() and iteration < cfg.num_iterations:
                     raise KeyboardInterrupt
@@ -674,12 +705,12 @@ def run_loop(
             if logged > saved and _ready_iteration(carry) == logged:
                 with interrupts.critical():
                     log.info("interrupted: saving iteration %d", logged)
-                    ckpt.save(logged, carry, config_dict)
+                    ckpt.save(logged, items(carry), config_dict)
             raise
     return carry
 
 
-def _ready_iteration(carry: Carry) -> int | None:
+def _ready_iteration(carry: Any) -> int | None:
     """The carry's iteration if all of it is on hand; None if donated to a chunk still running."""
     try:
         leaves = [
@@ -701,7 +732,7 @@ def _diverged_message(problem: str, ckpt: checkpoint.Checkpointer, saved: int) -
     return (
         f"{problem}; nothing after iteration {saved} was saved: the latest checkpoint is the "
         f"last finite state; continue from it with resume={run} and, e.g., a smaller "
-        "ppo.learning_rate"
+        "learning rate"
     )
 
 

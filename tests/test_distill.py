@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import signal
 
 import jax
 import jax.numpy as jnp
@@ -15,7 +16,16 @@ from agents import network_config
 from agents import networks as nw
 from agents import student as st
 from envs import depth, env_config
-from mjx_parkour import checkpoint, config, configlib, depth_student, distill, evaluate, train
+from mjx_parkour import (
+    checkpoint,
+    config,
+    configlib,
+    depth_student,
+    distill,
+    saved_policy,
+    stats,
+    train,
+)
 from tests.conftest import NUM_ENVS, tiny_env_config
 
 LAYOUT = network_config.ObsLayout(
@@ -82,14 +92,71 @@ def test_config_and_command_line_errors(tmp_path):
     assert distill.main([f"resume={tmp_path / 'none'}"]) == 2
 
 
+def _stand_in_loop(monkeypatch, diverge_at: int | None = None, interrupt_at: int | None = None):
+    """distill.distill without the env or a compiled chunk: a tiny carry, and a chunk that only
+    advances the iteration (NaN losses at ``diverge_at``; Ctrl-C after ``interrupt_at``)."""
+    carry = depth_student.Carry(
+        student=st.StudentState(params={"w": jnp.ones(2)}, opt_state={"mu": jnp.zeros(2)}),
+        teacher={"actor": {"w": jnp.full(2, 3.0)}},
+        env_state={"obs": jnp.zeros((2, 3))},
+        depth={"hidden": jnp.zeros((2, 4))},
+        key=jax.random.key(0),
+        iteration=jnp.zeros((), jnp.int32),
+    )
+
+    def make_distill_chunk(env, student, cfg, length=None):
+        def chunk(c):
+            iterations = np.asarray(c.iteration) + 1 + np.arange(length)
+            finite = (iterations != diverge_at).astype(np.float32)
+            ones = np.ones(length)
+            out = stats.Stats(
+                means={"loss/action": np.where(finite > 0, 1.0, np.nan), train.FINITE_KEY: finite},
+                counts={"env/nan_resets": 0 * ones},
+                latest={"env/terrain_level": ones},
+                episodes=stats.Episodes(count=ones, return_sum=ones, length_sum=ones),
+            )
+            if interrupt_at is not None and iterations[-1] == interrupt_at:
+                signal.raise_signal(signal.SIGINT)  # a Ctrl-C while this chunk runs
+            return c.replace(iteration=c.iteration + length), out
+
+        return chunk
+
+    monkeypatch.setattr(distill, "_setup", lambda cfg, run_dir, resume: (cfg, None, None, carry))
+    monkeypatch.setattr(distill, "make_distill_chunk", make_distill_chunk)
+    return carry
+
+
+def test_the_host_loop_is_the_trainers_divergence_and_ctrl_c(tmp_path, monkeypatch):
+    cfg = depth_student.DistillConfig(num_iterations=8, iterations_per_chunk=2, checkpoint_every=4)
+    _stand_in_loop(monkeypatch, diverge_at=7)
+    run = tmp_path / "run"
+    with pytest.raises(train.TrainingDiverged, match="diverged at iteration 7: loss/action is nan"):
+        distill.distill(cfg, run)
+    assert checkpoint.complete_steps(run) == [4]  # the last finite state
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [2, 4, 6, 8]  # the diverged chunk's row too
+    assert rows[0]["episode/reward"] == 1.0 and rows[0]["env/nan_resets"] == 0.0
+    # A Ctrl-C stops after the running chunk, saved off the schedule; nothing else runs.
+    carry = _stand_in_loop(monkeypatch, interrupt_at=2)
+    with pytest.raises(KeyboardInterrupt):
+        distill.distill(cfg, tmp_path / "stopped")
+    assert checkpoint.complete_steps(tmp_path / "stopped") == [2]
+    student = st.StudentState(params={"w": jnp.zeros(2)}, opt_state={"mu": jnp.ones(2)})
+    target = carry.replace(student=student, teacher={"actor": {"w": jnp.zeros(2)}})
+    _, restored = depth_student.restore_carry(tmp_path / "stopped", target)
+    assert checkpoint.held_items(tmp_path / "stopped", 2) == ["policy", "teacher", "training"]
+    np.testing.assert_array_equal(restored.student.params["w"], carry.student.params["w"])
+    np.testing.assert_array_equal(restored.teacher["actor"]["w"], carry.teacher["actor"]["w"])
+    assert int(restored.iteration) == 2
+
+
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory, compiled_env):
     """A teacher (the smoke config's networks, untrained) and a 2-iteration run of 2 frames."""
     teacher_cfg = dataclasses.replace(config.load(["config=smoke"])[0], env=tiny_env_config())
     params = train.make_networks(teacher_cfg).init(jax.random.key(0))
     teacher_dir = tmp_path_factory.mktemp("teacher")
-    agent = train.Carry(evaluate.params_only(params), None, None, None)
-    checkpoint.save(teacher_dir, 3, agent, teacher_cfg)
+    saved_policy.save(teacher_dir, 3, params, teacher_cfg)
     cfg = depth_student.DistillConfig(
         teacher=str(teacher_dir),
         env=compiled_env.env.cfg,
@@ -126,16 +193,16 @@ def test_distill_runs_logs_and_resumes_exactly(tiny_run, compiled_env):
     assert checkpoint.all_steps(run_dir)[-1] == 3
     # ... which equals running iteration 3 from checkpoint 2 in this process.
     student, target = _carry_like(compiled_env, teacher_cfg, cfg)
-    _, at2 = checkpoint.restore(run_dir, target, step=2)
-    _, at3 = checkpoint.restore(run_dir, target, step=3)
+    _, at2 = depth_student.restore_carry(run_dir, target, step=2)
+    _, at3 = depth_student.restore_carry(run_dir, target, step=3)
     chunk = distill.make_distill_chunk(compiled_env.env, student, cfg)
     again, _ = chunk(jax.device_put(at2, jax.devices()[0]))
     for a, b in zip(jax.tree.leaves(again.student), jax.tree.leaves(at3.student), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     np.testing.assert_array_equal(again.depth.hidden, at3.depth.hidden)
     # The teacher came with the checkpoint, and the student started as its copy.
-    _, at1 = checkpoint.restore(run_dir, target, step=1)
-    params = evaluate.restore_params(cfg.teacher, teacher_cfg, 3)
+    _, at1 = depth_student.restore_carry(run_dir, target, step=1)
+    params = saved_policy.restore_params(cfg.teacher, teacher_cfg, 3)
     same = jax.tree.map(np.array_equal, at1.teacher["actor"], params["actor"])
     assert jax.tree.all(same)
     # What an evaluation reads: the student's params alone.
@@ -152,7 +219,7 @@ def test_iteration_matches_a_reference_loop_of_frames_and_steps(tiny_run, compil
     episode), and the GRU state continues from the checkpoint except for a new episode."""
     teacher_cfg, cfg, run_dir = tiny_run
     student, target = _carry_like(compiled_env, teacher_cfg, cfg)
-    _, carry = checkpoint.restore(run_dir, target, step=1)
+    _, carry = depth_student.restore_carry(run_dir, target, step=1)
     # Env 0's episode times out at the iteration's 3rd step, so its 2nd frame starts anew.
     limit = compiled_env.env.cfg.max_episode_steps
     steps = carry.env_state.step_count.at[0].set(limit - 3)

@@ -17,7 +17,7 @@ import pytest
 from agents import ppo
 from configs import smoke
 from envs import terrain, tiles, wrappers
-from mjx_parkour import checkpoint, eval_report, evaluate, export, metrics, train
+from mjx_parkour import checkpoint, eval_report, evaluate, export, metrics, saved_policy, train
 
 NUM_ROBOTS = 2
 TIME_LIMIT_S = 1.0  # 50 control steps
@@ -274,7 +274,7 @@ def _save_fresh_run(run_dir: Path, cfg, saved_cfg, env, step: int = 0) -> dict:
         key=jax.random.key(1),
         iteration=jnp.zeros((), jnp.int32),
     )
-    checkpoint.save(run_dir, step, carry, saved_cfg)
+    checkpoint.save(run_dir, step, train.checkpoint_items(carry), saved_cfg)
     return agent.params
 
 
@@ -283,9 +283,9 @@ def test_checkpoint_restore_cli_and_bad_checkpoints(smoke_eval, tmp_path, capsys
     cfg, env = smoke_eval.cfg, smoke_eval.evaluator.course.env
     run_dir = tmp_path / "run"
     saved = _save_fresh_run(run_dir, cfg, cfg, env)
-    loaded_cfg, step = evaluate.load_config(run_dir)
+    loaded_cfg, step = saved_policy.load_config(run_dir)
     assert (loaded_cfg, step) == (cfg, 0)
-    restored = evaluate.restore_params(run_dir, loaded_cfg, step)
+    restored = saved_policy.restore_params(run_dir, loaded_cfg, step)
     for a, b in zip(jax.tree.leaves(saved), jax.tree.leaves(restored), strict=True):
         np.testing.assert_array_equal(a, b)
 
@@ -302,11 +302,12 @@ def test_checkpoint_restore_cli_and_bad_checkpoints(smoke_eval, tmp_path, capsys
     assert re.fullmatch(r"\d{4}-\d{2}-\d{2}", row["date"])
     assert "rocky_field / report" in capsys.readouterr().out
 
-    # An agent-only export evaluates like the run and holds no env state.
+    # A policy-only export evaluates like the run and holds no training state.
     exported = tmp_path / "export"
     assert export.main([f"checkpoint={run_dir}", f"out={exported}"]) == 0
-    assert evaluate.load_config(exported) == (cfg, 0)
-    again = evaluate.restore_params(exported, cfg, 0)
+    assert checkpoint.held_items(exported, 0) == [checkpoint.POLICY_ITEM]
+    assert saved_policy.load_config(exported) == (cfg, 0)
+    again = saved_policy.restore_params(exported, cfg, 0)
     for a, b in zip(jax.tree.leaves(saved), jax.tree.leaves(again), strict=True):
         np.testing.assert_array_equal(a, b)
     assert evaluate.main([f"checkpoint={exported}", *argv[1:]]) == 0
@@ -318,8 +319,8 @@ def test_checkpoint_restore_cli_and_bad_checkpoints(smoke_eval, tmp_path, capsys
         key=jax.eval_shape(lambda: key),
         iteration=jax.ShapeDtypeStruct((), jnp.int32),
     )
-    with pytest.raises(ValueError, match="export.*cannot be resumed.*missing.*actor_opt_state"):
-        checkpoint.restore(exported, full, 0)
+    with pytest.raises(ValueError, match="no 'training' item .*export.*cannot be resumed"):
+        train.restore_carry(exported, full, 0)
     for args, message in [
         ([f"checkpoint={run_dir}", f"out={exported}"], "already holds checkpoints"),
         ([f"checkpoint={run_dir}"], "missing out=DIR"),
@@ -353,7 +354,7 @@ def test_checkpoint_restore_cli_and_bad_checkpoints(smoke_eval, tmp_path, capsys
     # A damaged newest step: named, and the previous complete one evaluated; step= of it fails.
     _save_fresh_run(run_dir, cfg, cfg, env, step=5)
     damaged = run_dir / "checkpoints" / "5"
-    for p in (damaged / "state").rglob("*"):
+    for p in (damaged / checkpoint.POLICY_ITEM).rglob("*"):
         if p.is_file() and p.parent.name == "d":
             p.write_bytes(p.read_bytes()[:10])
     capsys.readouterr()
@@ -366,9 +367,12 @@ def test_checkpoint_restore_cli_and_bad_checkpoints(smoke_eval, tmp_path, capsys
     assert "Traceback" not in err and "Exception ignored" not in err
 
 
-def _save_two_seed_run(run_dir: Path, step: int = 3, wild: float = 1.0) -> tuple[object, dict]:
+def _save_two_seed_run(
+    run_dir: Path, step: int = 3, wild: float = 1.0, legacy: bool = False
+) -> tuple[object, dict]:
     """A two-seed training checkpoint (agents of seeds 1 and 2, no env state), like train's;
-    ``wild`` scales seed 2's actor weights (30: its robots fall within a second)."""
+    ``wild`` scales seed 2's actor weights (30: its robots fall within a second); ``legacy``
+    saves it as earlier versions did, the whole carry as one state item."""
     cfg = dataclasses.replace(smoke.get_config(), num_seeds=2)
     networks = train.make_networks(cfg)
     keys = jax.random.split(jax.random.key(9), 2)
@@ -377,7 +381,8 @@ def _save_two_seed_run(run_dir: Path, step: int = 3, wild: float = 1.0) -> tuple
     actor = jax.tree.map(lambda x: x.at[1].multiply(wild), agent.params["actor"])
     agent = agent.replace(params={**agent.params, "actor": actor})
     carry = train.Carry(agent=agent, env_state=None, key=None, iteration=jnp.int32(step))
-    checkpoint.save(run_dir, step, carry, cfg)
+    items = {checkpoint.LEGACY_ITEM: carry} if legacy else train.checkpoint_items(carry)
+    checkpoint.save(run_dir, step, items, cfg)
     return cfg, agent.params
 
 
@@ -389,21 +394,24 @@ def _assert_same(a, b) -> None:
 def test_export_of_a_two_seed_run_writes_one_seed_or_all(tmp_path, capsys):
     run = tmp_path / "run"
     cfg, params = _save_two_seed_run(run)
-    assert evaluate.load_config(run) == (cfg, 3)
+    assert saved_policy.load_config(run) == (cfg, 3)
     # What render and distill's teacher= read: one agent, which a two-seed run must be told.
     with pytest.raises(ValueError, match=r"holds the agents of 2 seeds \(1, 2\); pick one: "):
-        evaluate.restore_params(run, cfg, 3)
-    _assert_same(evaluate.restore_params(run, cfg, 3, seed=2), jax.tree.map(lambda x: x[1], params))
+        saved_policy.restore_params(run, cfg, 3)
+    _assert_same(
+        saved_policy.restore_params(run, cfg, 3, seed=2), jax.tree.map(lambda x: x[1], params)
+    )
 
     assert export.main([f"checkpoint={run}", f"out={tmp_path / 's2'}", "seed=2"]) == 0
-    one, step = evaluate.load_config(tmp_path / "s2")
+    one, step = saved_policy.load_config(tmp_path / "s2")
     assert (one, step) == (dataclasses.replace(cfg, seed=2, num_seeds=1), 3)
     _assert_same(
-        evaluate.restore_params(tmp_path / "s2", one, step), jax.tree.map(lambda x: x[1], params)
+        saved_policy.restore_params(tmp_path / "s2", one, step),
+        jax.tree.map(lambda x: x[1], params),
     )
     assert export.main([f"checkpoint={run}", f"out={tmp_path / 'all'}"]) == 0
-    assert evaluate.load_config(tmp_path / "all") == (cfg, 3)
-    _assert_same(evaluate.restore_seed_params(tmp_path / "all", cfg, 3), params)
+    assert saved_policy.load_config(tmp_path / "all") == (cfg, 3)
+    _assert_same(saved_policy.restore_seed_params(tmp_path / "all", cfg, 3), params)
     for seed, message in [
         ("5", f"seed 5 is not a seed of {run}; its seeds: 1, 2"),
         ("x", "seed must be one of the run's seeds (an int) or all, got 'x'"),
@@ -413,7 +421,19 @@ def test_export_of_a_two_seed_run_writes_one_seed_or_all(tmp_path, capsys):
         assert message in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
     with pytest.raises(ValueError, match="seed 1 is not a seed of .*; its seeds: 2$"):
-        evaluate.restore_params(tmp_path / "s2", one, step, seed=1)
+        saved_policy.restore_params(tmp_path / "s2", one, step, seed=1)
+
+
+def test_a_run_saved_before_checkpoints_had_items_reads_and_exports(tmp_path):
+    run = tmp_path / "run"
+    cfg, params = _save_two_seed_run(run, legacy=True)
+    assert checkpoint.held_items(run, 3) == [checkpoint.LEGACY_ITEM]
+    one = saved_policy.restore_params(run, cfg, 3, seed=2)
+    _assert_same(one, jax.tree.map(lambda x: x[1], params))
+    # The export writes it in today's layout: a policy item, read the same way.
+    assert export.main([f"checkpoint={run}", f"out={tmp_path / 'new'}"]) == 0
+    assert checkpoint.held_items(tmp_path / "new", 3) == [checkpoint.POLICY_ITEM]
+    _assert_same(saved_policy.restore_seed_params(tmp_path / "new", cfg, 3), params)
 
 
 def test_an_n_seed_row_has_each_seed_the_seed_mean_and_the_pooled_wilson_interval():

@@ -37,11 +37,11 @@ def student_run(tmp_path_factory) -> Path:
     )
     student = depth_student.make_student(teacher_cfg, cfg)
     teacher = student.networks.init(jax.random.key(0))
-    state = st.StudentState(student.init(jax.random.key(1), teacher), None)
+    params = student.init(jax.random.key(1), teacher)
     kept = {k: teacher[k] for k in st.ACTOR_KEYS}
     run_dir = tmp_path_factory.mktemp("student")
-    carry = depth_student.Carry(state, kept, None, None, None, None)
-    checkpoint.save(run_dir, 2, carry, cfg)
+    items = {checkpoint.POLICY_ITEM: params, depth_student.TEACHER_ITEM: kept}
+    checkpoint.save(run_dir, 2, items, cfg)
     configlib.save_json(teacher_cfg, run_dir / depth_student.TEACHER_CONFIG)
     return run_dir
 
@@ -57,6 +57,33 @@ def test_depth_frames_tile_beside_the_video():
     tiled = list(render.beside(iter([video, video]), frame[None].repeat(2, 0)))
     assert len(tiled) == 2 and tiled[0].shape == (15, 36, 3)
     np.testing.assert_array_equal(tiled[0][:, :20], video)
+
+
+def test_a_student_run_saved_before_checkpoints_had_items_reads(student_run, tmp_path):
+    """Earlier versions saved the whole distillation carry as one state item: evaluation reads
+    its student and teacher as it reads today's items."""
+    cfg, _, params, _ = depth_student.load_student(student_run)
+    teacher_cfg = configlib.load_json(config.TrainConfig, student_run / "teacher_config.json")
+    student = depth_student.make_student(teacher_cfg, cfg)
+    kept = depth_student.load_teacher(student_run, student, 2)
+    old = depth_student.Carry(
+        student=st.StudentState(params=params, opt_state=None),
+        teacher=kept,
+        env_state=None,
+        depth=None,
+        key=None,
+        iteration=np.int32(2),
+    )
+    run = tmp_path / "old"
+    checkpoint.save(run, 2, {checkpoint.LEGACY_ITEM: old}, cfg)
+    configlib.save_json(teacher_cfg, run / depth_student.TEACHER_CONFIG)
+    _, _, got, step = depth_student.load_student(run)
+    assert step == 2
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(params), strict=True):
+        np.testing.assert_array_equal(a, b)
+    got = depth_student.load_teacher(run, student, 2)
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(kept), strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_command_line_errors_name_the_bad_input(student_run, tmp_path, capsys):

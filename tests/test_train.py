@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from envs import parkour_env
-from mjx_parkour import checkpoint, config, configlib, metrics, train
+from mjx_parkour import checkpoint, config, configlib, metrics, stats, train
 
 pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parents[1]
@@ -77,14 +77,16 @@ def stand_in(tiny_env, monkeypatch):
             iterations = np.asarray(carry.iteration) + 1 + np.arange(length)
             finite = (iterations != stand_in.diverge_at).astype(np.float32)
             ones = np.ones(length)
-            chunk_metrics = {
-                k: ones
-                for k in ("episode/count", "episode/return_sum", "episode/length_sum")
-                + ("env/nan_resets", "env/terrain_level")
-            }
-            chunk_metrics["loss/value_loss"] = np.where(finite > 0, 1.0, np.nan)
-            chunk_metrics[train.FINITE_KEY] = finite
-            return carry.replace(iteration=carry.iteration + length), chunk_metrics
+            chunk_stats = stats.Stats(
+                means={
+                    "loss/value_loss": np.where(finite > 0, 1.0, np.nan),
+                    train.FINITE_KEY: finite,
+                },
+                counts={"env/nan_resets": ones},
+                latest={"env/terrain_level": ones},
+                episodes=stats.Episodes(count=ones, return_sum=ones, length_sum=ones),
+            )
+            return carry.replace(iteration=carry.iteration + length), chunk_stats
 
         return chunk
 
@@ -107,33 +109,33 @@ def _iterations(run_dir: Path) -> list[int]:
 def _save_run(run_dir: Path, carry, cfg: config.TrainConfig, step: int) -> None:
     """A run directory as train leaves it: config.json and a checkpoint at ``step``."""
     carry = jax.device_get(carry).replace(iteration=np.int32(step))
-    checkpoint.save(run_dir, step, carry, configlib.to_dict(cfg))
+    checkpoint.save(run_dir, step, train.checkpoint_items(carry), configlib.to_dict(cfg))
 
 
-def _metrics(m):
-    return {k: np.asarray(v) for k, v in m.items()}
+def _metrics(m: stats.Stats) -> dict[str, np.ndarray]:
+    return {k: np.asarray(v) for k, v in stats.named(m).items()}
 
 
 def test_chunks_train_switch_dr_and_resume_exactly(trainer, tmp_path):
     cfg, chunk, fresh = trainer
     c0 = fresh()
-    c1, m1 = chunk(c0)
+    c1, s1 = chunk(c0)
     saved = jax.device_get(c1)  # the chunk donates its input; keep a host copy to save
     c2, m2 = chunk(c1)
-    m1, m2 = _metrics(m1), _metrics(m2)
+    m1, m2 = _metrics(s1), _metrics(m2)
     assert chunk._cache_size() == 1, "the second chunk must not recompile"
     assert int(c2.iteration) == 4
     for k, v in {**m1, **m2}.items():
         assert np.all(np.isfinite(v)), k
     np.testing.assert_array_equal(m1[train.FINITE_KEY], [1, 1])
-    assert train.divergence(m1, first_iteration=1) is None
+    assert train.divergence(s1, first_iteration=1) is None
     # DR switches on at iteration 3, the second step of the second chunk, without a recompile.
     np.testing.assert_array_equal(m1["env/dr_on"], [0, 0])
     np.testing.assert_array_equal(m2["env/dr_on"], [0, 1])
     assert int(c2.agent.num_updates) == 4
     # Exact resume: restore iteration 2 into a carry built with another seed, run the same chunk.
-    checkpoint.save(tmp_path, 2, saved, {"name": cfg.name})
-    step, restored = checkpoint.restore(tmp_path, fresh(seed=123))
+    checkpoint.save(tmp_path, 2, train.checkpoint_items(saved), {"name": cfg.name})
+    step, restored = train.restore_carry(tmp_path, fresh(seed=123))
     assert step == 2 and int(restored.iteration) == 2
     restored = jax.device_put(restored, jax.devices()[0])
     _, m2_resumed = chunk(restored)
@@ -148,7 +150,7 @@ def test_divergence_is_flagged_inside_the_compiled_step(trainer):
     carry = fresh()
     lr = jax.device_put(jnp.float32(1e30), jax.devices()[0])  # committed, as the chunk's inputs
     _, m = chunk(carry.replace(agent=carry.agent.replace(learning_rate=lr)))
-    assert np.asarray(m[train.FINITE_KEY])[0] == 0
+    assert np.asarray(m.means[train.FINITE_KEY])[0] == 0
     message = train.divergence(m, first_iteration=5)
     assert message.startswith("training diverged at iteration 5: loss/")
     assert message.endswith((" is nan", " is inf", " is -inf"))
@@ -156,7 +158,7 @@ def test_divergence_is_flagged_inside_the_compiled_step(trainer):
 
 def test_resume_under_another_contact_budget_says_which_key(trainer, tmp_path):
     cfg, _, fresh = trainer
-    checkpoint.save(tmp_path, 2, jax.device_get(fresh()), configlib.to_dict(cfg))
+    _save_run(tmp_path, fresh(), cfg, 2)
     robot = dataclasses.replace(cfg.env.robot, max_contacts=0)
     other = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, robot=robot))
     with pytest.raises(ValueError, match="another env.robot.max_contacts than 0"):
@@ -166,7 +168,7 @@ def test_resume_under_another_contact_budget_says_which_key(trainer, tmp_path):
 
 def test_a_fresh_run_into_a_run_dir_with_checkpoints_is_refused(trainer, tmp_path):
     cfg, _, fresh = trainer
-    checkpoint.save(tmp_path, 2, jax.device_get(fresh()), {"name": cfg.name})
+    _save_run(tmp_path, fresh(), cfg, 2)
     with pytest.raises(ValueError, match=f"continue it with resume={tmp_path}"):
         train.train(cfg, tmp_path)
     assert checkpoint.all_steps(tmp_path) == [2]  # nothing saved was lost
@@ -208,13 +210,13 @@ def test_a_damaged_latest_checkpoint_is_named_and_set_aside(trainer, tmp_path, s
         _save_run(tmp_path, fresh(), cfg, step)
     _write_rows(tmp_path, (2, 4), cfg.batch_size)
     damaged = tmp_path / "checkpoints" / "4"
-    (damaged / "state" / "_METADATA").unlink()
+    (damaged / checkpoint.TRAINING_ITEM / "_METADATA").unlink()
     with caplog.at_level("WARNING"):
         train.train(cfg, tmp_path, resume=True)
     assert f"skipping damaged checkpoint {damaged}" in caplog.text
     assert checkpoint.complete_steps(tmp_path) == [2, 4] and _iterations(tmp_path) == [2, 4]
     (aside,) = (tmp_path / "set_aside").iterdir()  # kept, not deleted
-    assert (aside / "4" / "state").is_dir() and _iterations(aside) == [4]
+    assert (aside / "4" / checkpoint.TRAINING_ITEM).is_dir() and _iterations(aside) == [4]
 
 
 def test_resume_step_continues_from_an_earlier_checkpoint(trainer, tmp_path, stand_in):
@@ -300,19 +302,25 @@ def test_a_second_ctrl_c_waits_for_the_row_and_its_checkpoint(trainer, tmp_path,
     assert checkpoint.verify(tmp_path, 2) is None and stand_in.lengths == [2]
 
 
-def test_summarize_averages_over_finished_episodes():
-    m = {
-        "episode/count": np.array([2.0, 0.0]),
-        "episode/return_sum": np.array([3.0, 0.0]),
-        "episode/length_sum": np.array([100.0, 0.0]),
-        "env/nan_resets": np.array([1.0, 2.0]),
-        "env/terrain_level": np.array([0.5, 1.5]),
-        "loss/value_loss": np.array([1.0, 3.0]),
-    }
-    s = train.summarize(m)
+def test_summarize_reduces_each_kind_of_stat_by_its_rule():
+    chunk = stats.Stats(
+        means={"loss/value_loss": np.array([1.0, 3.0]), "env/nan_resets/x": np.array([1.0, 2.0])},
+        counts={"env/nan_resets": np.array([1.0, 2.0]), "falls": np.array([4.0, 0.0])},
+        latest={"env/terrain_level": np.array([0.5, 1.5])},
+        episodes=stats.Episodes(
+            count=np.array([2.0, 0.0]),
+            return_sum=np.array([3.0, 0.0]),
+            length_sum=np.array([100.0, 0.0]),
+        ),
+    )
+    s = stats.summarize(chunk)
     assert s["episode/reward"] == 1.5 and s["episode/length"] == 50.0
-    assert s["env/nan_resets"] == 3.0 and s["env/terrain_level"] == 1.5
-    assert s["loss/value_loss"] == 2.0
+    assert s["episode/count"] == 2.0
+    assert s["env/nan_resets"] == 3.0 and s["falls"] == 4.0 and s["env/terrain_level"] == 1.5
+    # By its field, not its name: a mean named like a count is still averaged.
+    assert s["loss/value_loss"] == 2.0 and s["env/nan_resets/x"] == 1.5
+    none = chunk.replace(episodes=jax.tree.map(np.zeros_like, chunk.episodes))
+    assert "episode/reward" not in stats.summarize(none)  # no episode finished: no mean
 
 
 def test_cli_rejects_bad_input(tmp_path):

@@ -90,7 +90,7 @@ def _rows(run_dir: Path) -> list[dict]:
 
 
 def _restored(run_dir: Path, target) -> dict[str, np.ndarray]:
-    step, carry = checkpoint.restore(run_dir, target)
+    step, carry = train.restore_carry(run_dir, target)
     assert step == 8
     return {k: np.asarray(v) for k, v in leaf_tree.to_storable(carry).items()}
 

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import pytest
 
 from envs import parkour_env
-from mjx_parkour import checkpoint, config, configlib, train
+from mjx_parkour import checkpoint, config, train
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = ["config=smoke", "env.num_envs=8", "unroll_length=8", "iterations_per_chunk=2"]
@@ -28,7 +28,7 @@ def no_env(monkeypatch):
 def _run_with_checkpoint(run_dir: Path, step: int, **overrides) -> config.TrainConfig:
     """A run directory with config.json and a (stand-in state) checkpoint at ``step``."""
     cfg, _ = config.load([*TINY, *(f"{k}={v}" for k, v in overrides.items())])
-    checkpoint.save(run_dir, step, {"w": jnp.ones(3)}, configlib.to_dict(cfg))
+    checkpoint.save(run_dir, step, {checkpoint.TRAINING_ITEM: {"w": jnp.ones(3)}}, cfg)
     return cfg
 
 
@@ -105,7 +105,7 @@ def test_resume_of_a_missing_directory_names_it(tmp_path, capsys):
 
 def test_resume_with_only_damaged_checkpoints_names_them(tmp_path, capsys):
     _run_with_checkpoint(tmp_path, 2)
-    (tmp_path / "checkpoints" / "2" / "state" / "_METADATA").unlink()
+    (tmp_path / "checkpoints" / "2" / checkpoint.TRAINING_ITEM / "_METADATA").unlink()
     code, err = _main([f"resume={tmp_path}"], capsys)
     assert code == 2 and "no complete checkpoint in" in err and "_METADATA is missing" in err
     code, err = _main([f"resume={tmp_path}", "resume_step=2"], capsys)

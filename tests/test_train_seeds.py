@@ -17,7 +17,7 @@ import pytest
 
 from agents import ppo
 from envs import parkour_env
-from mjx_parkour import checkpoint, config, leaf_tree, metrics, train
+from mjx_parkour import checkpoint, config, configlib, leaf_tree, metrics, stats, train
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = [
@@ -61,27 +61,40 @@ def test_divergence_names_the_seed_and_the_iteration():
     loss = np.ones((3, 3))
     finite[1, 2], loss[1, 2] = 0, np.nan  # seed 7 at iteration 11
     finite[2, 0] = 0  # seed 5 at iteration 12, its losses finite
-    m = {train.FINITE_KEY: finite, "loss/value_loss": loss}
+    m = _stats({train.FINITE_KEY: finite, "loss/value_loss": loss}, np.ones((3, 3)))
     message = train.divergence(m, first_iteration=10, seeds=(5, 6, 7))
     assert message == (
         "training diverged at iteration 11 in seed 7: loss/value_loss is nan; seed 5 diverged too"
     )
-    ok = {k: np.ones((3, 3)) for k in m}
+    ok = jax.tree.map(np.ones_like, m)
     assert train.divergence(ok, first_iteration=10, seeds=(5, 6, 7)) is None
+
+
+def _stats(means: dict, ones: np.ndarray, **episodes) -> stats.Stats:
+    """A chunk's Stats: ``means``, the terrain level 1 and one episode of return 1 and length 1
+    each iteration (``episodes`` replaces its sums)."""
+    return stats.Stats(
+        means=means,
+        counts={"env/nan_resets": 0 * ones},
+        latest={"env/terrain_level": ones},
+        episodes=stats.Episodes(
+            **{"count": ones, "return_sum": ones, "length_sum": ones, **episodes}
+        ),
+    )
 
 
 def test_seed_summaries_are_each_seeds_own_summary():
     rng = np.random.default_rng(0)
-    m = {
-        k: rng.uniform(size=(4, 3))
-        for k in ("episode/count", "episode/return_sum", "episode/length_sum")
-    }
-    m["env/terrain_level"] = rng.uniform(size=(4, 3))
-    m["loss/value_loss"] = rng.uniform(size=(4, 3))
+    m = stats.Stats(
+        means={"loss/value_loss": rng.uniform(size=(4, 3))},
+        counts={"env/nan_resets": rng.uniform(size=(4, 3))},
+        latest={"env/terrain_level": rng.uniform(size=(4, 3))},
+        episodes=stats.Episodes(*rng.uniform(size=(3, 4, 3))),
+    )
     rows = train.seed_summaries(m, (1, 2, 3))
     for j, row in enumerate(rows):
         assert row.pop(metrics.SEED_KEY) == j + 1
-        assert row == train.summarize({k: v[:, j] for k, v in m.items()})
+        assert row == stats.summarize(jax.tree.map(lambda v, j=j: v[:, j], m))
 
 
 @dataclasses.dataclass
@@ -123,11 +136,10 @@ def stand_in(monkeypatch):
             if stand_in.diverge is not None:
                 it, j = stand_in.diverge
                 finite[iterations == it, j] = 0
-            m = {k: np.ones(shape) for k in ("episode/count", "episode/length_sum")}
-            m["episode/return_sum"] = np.tile(np.arange(cfg.num_seeds, dtype=float), (length, 1))
-            m["env/terrain_level"] = m["episode/return_sum"] / 2
-            m["loss/value_loss"] = np.where(finite > 0, 1.0, np.nan)
-            m[train.FINITE_KEY] = finite
+            returns = np.tile(np.arange(cfg.num_seeds, dtype=float), (length, 1))
+            means = {"loss/value_loss": np.where(finite > 0, 1.0, np.nan), train.FINITE_KEY: finite}
+            m = _stats(means, np.ones(shape), return_sum=returns)
+            m = m.replace(latest={"env/terrain_level": returns / 2})
             return carry.replace(iteration=carry.iteration + length), m
 
         return chunk
@@ -153,7 +165,7 @@ def test_rows_console_and_tensorboard_are_per_seed(tmp_path, stand_in, capsys):
     for seed in (4, 5, 6):
         assert list((run / "tb" / f"seed_{seed}").glob("events.out.tfevents.*")), seed
     target = jax.eval_shape(lambda: _stand_in_carry(config.load([*TINY, "num_seeds=3"])[0]))
-    _, carry = checkpoint.restore(run, target)
+    _, carry = train.restore_carry(run, target)
     assert carry.agent.params["w"].shape == (3, 3) and carry.env_state["obs"].shape == (3, 8, 2)
     assert int(carry.iteration) == 4
 
@@ -175,6 +187,29 @@ def test_a_diverged_seed_is_named_and_resume_keeps_num_seeds(tmp_path, stand_in,
         (i, s) for i in (2, 4, 6) for s in (1, 2)
     ]
     assert checkpoint.complete_steps(run) == [2, 4, 6]
+
+
+def test_a_run_saved_before_checkpoints_had_items_resumes(tmp_path, stand_in):
+    """A two-seed checkpoint as earlier versions wrote it (one state item: the whole Carry)
+    resumes: the carry comes back whole and the new steps are saved as policy and training."""
+    cfg = config.load([*TINY, "num_seeds=2"])[0]
+    old = _stand_in_carry(cfg).replace(iteration=jnp.int32(2))
+    old = old.replace(env_state={"obs": jnp.arange(2 * 8 * 2.0).reshape(2, 8, 2)})
+    run = tmp_path / "run"
+    checkpoint.save(run, 2, {checkpoint.LEGACY_ITEM: old}, configlib.to_dict(cfg))
+    assert train.main([f"resume={run}"]) == 0
+    assert checkpoint.held_items(run, 2) == [checkpoint.LEGACY_ITEM]
+    assert checkpoint.held_items(run, 4) == [checkpoint.POLICY_ITEM, checkpoint.TRAINING_ITEM]
+    target = jax.eval_shape(lambda: _stand_in_carry(cfg))
+    (_, at2), (_, at4) = train.restore_carry(run, target, 2), train.restore_carry(run, target, 4)
+    assert int(at2.iteration) == 2 and int(at4.iteration) == 4
+    want, got2, got4 = (leaf_tree.to_storable(c.replace(iteration=0)) for c in (old, at2, at4))
+    assert want.keys() == got2.keys() == got4.keys()
+    for name, value in want.items():
+        np.testing.assert_array_equal(got2[name], value, err_msg=name)
+        np.testing.assert_array_equal(
+            got4[name], value, err_msg=name
+        )  # the stand-in trains nothing
 
 
 def _tiny(**overrides) -> config.TrainConfig:
@@ -248,8 +283,8 @@ def test_resume_of_a_two_seed_run_is_bitwise(tiny_env, two_seed_run, tmp_path, m
     assert rows(run) == rows(two_seed_run)
     cfg2 = _tiny(num_seeds=2)
     target = jax.eval_shape(lambda: train.init_carry(tiny_env, train.make_networks(cfg2), cfg2))
-    got = leaf_tree.to_storable(checkpoint.restore(run, target, 4)[1])
-    want = leaf_tree.to_storable(checkpoint.restore(two_seed_run, target, 4)[1])
+    got = leaf_tree.to_storable(train.restore_carry(run, target, 4)[1])
+    want = leaf_tree.to_storable(train.restore_carry(two_seed_run, target, 4)[1])
     assert got.keys() == want.keys()
     for name, value in got.items():
         assert np.asarray(value).tobytes() == np.asarray(want[name]).tobytes(), name
