@@ -210,8 +210,8 @@ def distill(
     chunk_for = functools.cache(lambda length: make_distill_chunk(env, student, cfg, length))
     start = int(carry.iteration)
     columns = (("action", "loss/action", ".4f"), ("yaw", "loss/yaw", ".4f"))
-    if resume:  # no iteration logged twice
-        metrics.truncate_jsonl(run_dir / train.METRICS_FILE, start)
+    # As train's resume: later checkpoints and rows (after a damaged step) are set aside.
+    env_steps = train.resume_records(run_dir, start, cfg.batch_size) if resume else 0
     sinks = sinks or metrics.MultiSink(
         metrics.ConsoleSink(
             total_env_steps=cfg.num_iterations * cfg.batch_size,
@@ -228,7 +228,7 @@ def distill(
             chunk_for,
             sinks,
             ckpt,
-            start * cfg.batch_size,
+            env_steps,
             items=depth_student.checkpoint_items,
         )
     finally:

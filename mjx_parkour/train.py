@@ -546,7 +546,7 @@ def _restore(cfg: TrainConfig, run_dir: Path, carry: Carry, step: int, resume_st
     return carry
 
 
-def _resume_records(run_dir: Path, start: int, batch_size: int) -> int:
+def resume_records(run_dir: Path, start: int, batch_size: int) -> int:
     """Sets aside checkpoints after ``start`` and drops the metrics rows after it; returns the
     env steps done by iteration ``start`` (from its row, as batch sizes may have changed)."""
     later = [s for s in checkpoint.all_steps(run_dir) if s > start]
@@ -602,7 +602,7 @@ def train(
         carry = _restore(cfg, run_dir, carry, step, resume_step)
         log.info("resumed %s at iteration %d", run_dir, int(carry.iteration))
     start = int(carry.iteration)
-    env_steps = _resume_records(run_dir, start, cfg.batch_size) if resume else 0
+    env_steps = resume_records(run_dir, start, cfg.batch_size) if resume else 0
     sharding = None if mesh is None else carry_sharding(carry, mesh, cfg.num_seeds)
     # Commit every leaf to its device(s): a restored carry is committed and a fresh one is not,
     # and jit would compile once more when the chunk's (committed) output comes back.

@@ -121,7 +121,11 @@ def _stand_in_loop(monkeypatch, diverge_at: int | None = None, interrupt_at: int
 
         return chunk
 
-    monkeypatch.setattr(distill, "_setup", lambda cfg, run_dir, resume: (cfg, None, None, carry))
+    def setup(cfg, run_dir, resume):
+        start = depth_student.restore_carry(run_dir, carry)[1] if resume else carry
+        return cfg, None, None, start
+
+    monkeypatch.setattr(distill, "_setup", setup)
     monkeypatch.setattr(distill, "make_distill_chunk", make_distill_chunk)
     return carry
 
@@ -148,6 +152,21 @@ def test_the_host_loop_is_the_trainers_divergence_and_ctrl_c(tmp_path, monkeypat
     np.testing.assert_array_equal(restored.student.params["w"], carry.student.params["w"])
     np.testing.assert_array_equal(restored.teacher["actor"]["w"], carry.teacher["actor"]["w"])
     assert int(restored.iteration) == 2
+
+
+def test_a_resume_past_a_damaged_checkpoint_sets_the_later_one_aside(tmp_path, monkeypatch):
+    cfg = depth_student.DistillConfig(num_iterations=8, iterations_per_chunk=2, checkpoint_every=4)
+    _stand_in_loop(monkeypatch)
+    distill.distill(cfg, tmp_path)
+    (tmp_path / "checkpoints" / "8" / checkpoint.TRAINING_ITEM / "_METADATA").unlink()
+    distill.distill(cfg, tmp_path, resume=True)  # from 4: 8 is saved again, not refused
+    assert checkpoint.complete_steps(tmp_path) == [4, 8]
+    rows = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert [(r["iteration"], r["step"]) for r in rows] == [
+        (i, i * cfg.batch_size) for i in (2, 4, 6, 8)
+    ]
+    (aside,) = (tmp_path / "set_aside").iterdir()
+    assert (aside / "8").is_dir()
 
 
 @pytest.fixture(scope="module")

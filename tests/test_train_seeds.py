@@ -259,8 +259,9 @@ def test_seed_k_of_a_two_seed_run_is_the_run_of_seed_k(tiny_env, two_seed_run):
     chunk1 = train.make_train_chunk(tiny_env, networks, _tiny())
     for k in range(2):
         _, m1 = chunk1(jax.device_put(alone[k], jax.devices()[0]))
-        for name, v in m1.items():
-            v, w = np.asarray(v), np.asarray(m2[name])[:, k]
+        both_named = stats.named(m2)
+        for name, v in stats.named(m1).items():
+            v, w = np.asarray(v), np.asarray(both_named[name])[:, k]
             assert np.all(np.isfinite(w)), name
             np.testing.assert_allclose(w[0], v[0], rtol=1e-4, atol=1e-6, err_msg=name)
     rows = metrics.read_jsonl(two_seed_run / "metrics.jsonl")
