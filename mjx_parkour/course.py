@@ -84,6 +84,44 @@ class CourseConfig:
         return self
 
 
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Benchmark:
+    """One evaluation: the benchmark and protocol, robots, time limit, checkpoint step and key.
+
+    Attributes:
+        benchmark: rocky_field (unseen) or training_terrains (the run's training grid).
+        protocol: report (10 robots on one field) or statistical (1024 robots on 32 fields).
+        num_robots: robots; none takes the protocol's.
+        time_limit_s: seconds each robot has; none takes the protocol's.
+        step: the checkpoint step; none takes the newest complete one.
+        seed: PRNG seed of the robots' joint noise and velocity commands.
+        field_seed: the first rocky field's seed (the others follow it).
+        rock_height_scale: multiplies every rock's peak height (rocky_field only).
+    """
+
+    benchmark: str = "rocky_field"
+    protocol: str = "report"
+    num_robots: int | None = None
+    time_limit_s: float | None = None
+    step: int | None = None
+    seed: int = 0
+    field_seed: int = 0
+    rock_height_scale: float = 1.0
+
+    def row(self, course: CourseConfig, time_limit_s: float) -> dict[str, Any]:
+        """The keys of a result row that say what was run."""
+        rocky = self.benchmark == "rocky_field"
+        return {
+            "benchmark": self.benchmark,
+            "protocol": self.protocol,
+            "time_limit_s": time_limit_s,
+            "field_seeds": course.field_seeds if rocky else None,
+            "rock_height_m": course.rocky.height_m if rocky else None,
+            "goal_radius_m": course.goal_radius_m,
+            "seed": self.seed,
+        }
+
+
 @struct.dataclass
 class Lanes:
     """Per-robot course geometry, world frame."""

@@ -68,6 +68,7 @@ from mjx_parkour import cli, depth_student, saved_policy, student_eval, train
 from mjx_parkour.config import TrainConfig
 from mjx_parkour.course import (
     BENCHMARKS,
+    Benchmark,
     Course,
     CourseConfig,
     Lanes,
@@ -234,29 +235,30 @@ def benchmark_setup(
     return course, int(num_robots), float(time_limit_s)
 
 
-def run_benchmark(
-    run_dir: str | Path,
-    *,
-    benchmark: str = "rocky_field",
-    protocol: str = "report",
-    num_robots: int | None = None,
-    time_limit_s: float | None = None,
-    step: int | None = None,
-    seed: int = 0,
-    field_seed: int = 0,
-    rock_height_scale: float = 1.0,
-) -> dict[str, Any]:
-    """Loads a checkpoint, evaluates it and returns the JSON result row.
+def setup_of(config: TrainConfig, bench: Benchmark) -> tuple[CourseConfig, int, float]:
+    """``benchmark_setup`` of a ``Benchmark``."""
+    return benchmark_setup(
+        config,
+        bench.benchmark,
+        bench.protocol,
+        bench.num_robots,
+        bench.time_limit_s,
+        bench.field_seed,
+        bench.rock_height_scale,
+    )
+
+
+def run_benchmark(run_dir: str | Path, bench: Benchmark | None = None) -> dict[str, Any]:
+    """Loads a checkpoint, evaluates it on ``bench`` (None: the defaults) and returns the row.
 
     Raises:
         FileNotFoundError, ValueError: bad run directory, step, config or checkpoint; the
             message names the path and what is wrong.
     """
-    cfg, step = saved_policy.load_config(run_dir, step)
-    course, num_robots, time_limit_s = benchmark_setup(
-        cfg, benchmark, protocol, num_robots, time_limit_s, field_seed, rock_height_scale
-    )
-    log.info("building %s course for %d robots", benchmark, num_robots)
+    bench = Benchmark() if bench is None else bench
+    cfg, step = saved_policy.load_config(run_dir, bench.step)
+    course, num_robots, time_limit_s = setup_of(cfg, bench)
+    log.info("building %s course for %d robots", bench.benchmark, num_robots)
     # Seeds share everything the rollout compiles for (networks, env): one evaluator for all.
     evaluator = make_evaluator(
         dataclasses.replace(cfg, num_seeds=1), course, num_robots, time_limit_s
@@ -267,12 +269,12 @@ def run_benchmark(
         for i in range(cfg.num_seeds)
     ]
     # Ahead-of-time compile, so the row tells compile time from run time.
-    args = evaluator.args(per_seed[0], jax.random.key(seed))
+    args = evaluator.args(per_seed[0], jax.random.key(bench.seed))
     t0 = time.perf_counter()
     compiled = evaluator.run.lower(*args).compile()
     t1 = time.perf_counter()
     outcomes = [  # every seed on the same robots, key and course
-        jax.block_until_ready(compiled(*evaluator.args(p, jax.random.key(seed)))[0])
+        jax.block_until_ready(compiled(*evaluator.args(p, jax.random.key(bench.seed)))[0])
         for p in per_seed
     ]
     t2 = time.perf_counter()
@@ -282,17 +284,11 @@ def run_benchmark(
         else summarize_seeds(outcomes, evaluator.course, cfg.seeds)
     )
     row = {
-        "benchmark": benchmark,
-        "protocol": protocol,
+        **bench.row(course, time_limit_s),
         "checkpoint": str(run_dir),
         "step": step,
         "config": cfg.name,
         "actor": cfg.network.actor,
-        "time_limit_s": time_limit_s,
-        "field_seeds": course.field_seeds if benchmark == "rocky_field" else None,
-        "rock_height_m": course.rocky.height_m if benchmark == "rocky_field" else None,
-        "goal_radius_m": course.goal_radius_m,
-        "seed": seed,
         **summary,
         "compile_s": t1 - t0,
         "run_s": t2 - t1,  # all robots (of every seed), the whole time limit, after compile
@@ -305,41 +301,23 @@ def run_benchmark(
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
-class EvaluateArgs:
-    """The command line of ``python -m mjx_parkour.evaluate``.
+class EvaluateArgs(Benchmark):
+    """The command line of ``python -m mjx_parkour.evaluate``: a ``Benchmark`` and where.
 
     Attributes:
         checkpoint: a run directory of mjx_parkour.train, distill or export.
-        benchmark: rocky_field (unseen) or training_terrains (the run's training grid).
-        protocol: report (10 robots on one field) or statistical (1024 robots on 32 fields).
-        num_robots: robots; none takes the protocol's.
-        time_limit_s: seconds each robot has; none takes the protocol's.
-        step: the checkpoint step; none takes the newest complete one.
-        seed: PRNG seed of the robots' joint noise and velocity commands.
-        field_seed: the first rocky field's seed (the others follow it).
-        rock_height_scale: multiplies every rock's peak height (rocky_field only).
         with_teacher: a depth student's run only: add its teacher's row on the same course.
         out: a JSONL file the row is appended to; none prints it only.
     """
 
     checkpoint: str
-    benchmark: str = "rocky_field"
-    protocol: str = "report"
-    num_robots: int | None = None
-    time_limit_s: float | None = None
-    step: int | None = None
-    seed: int = 0
-    field_seed: int = 0
-    rock_height_scale: float = 1.0
     with_teacher: bool = False
     out: Path | None = None
 
-    def benchmark_args(self) -> dict[str, Any]:
-        """The keyword arguments of ``run_benchmark`` (and of ``student_eval``'s)."""
-        fields = dataclasses.asdict(self)
-        for key in ("checkpoint", "with_teacher", "out"):
-            del fields[key]
-        return fields
+    def bench(self) -> Benchmark:
+        """The benchmark alone (what ``run_benchmark`` takes)."""
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(Benchmark)}
+        return Benchmark(**fields)
 
 
 def log_to_run_dir(run_dir: str | Path, name: str = "evaluate.log") -> None:
@@ -361,10 +339,7 @@ def _evaluate_cli(args: EvaluateArgs, argv: Sequence[str]) -> int:
     log_to_run_dir(args.checkpoint)
     if depth_student.is_student_run(args.checkpoint):  # a depth student of mjx_parkour.distill
         rows = student_eval.run_benchmark(
-            args.checkpoint,
-            benchmark_setup,
-            with_teacher=args.with_teacher,
-            **args.benchmark_args(),
+            args.checkpoint, setup_of, args.bench(), with_teacher=args.with_teacher
         )
     elif args.with_teacher:
         raise ValueError(
@@ -372,7 +347,7 @@ def _evaluate_cli(args: EvaluateArgs, argv: Sequence[str]) -> int:
             f"{args.checkpoint!r} holds no {depth_student.TEACHER_CONFIG}"
         )
     else:
-        rows = [run_benchmark(args.checkpoint, **args.benchmark_args())]
+        rows = [run_benchmark(args.checkpoint, args.bench())]
     for row in rows:
         if "policy" in row:  # a student's row, or its teacher's
             teacher = f"teacher config {row['teacher_config']}, {row['actor']} actor"

@@ -32,9 +32,9 @@ from mjx_parkour.config import TrainConfig
 from mjx_parkour.depth_student import DistillConfig
 
 POLICIES = ("student", "teacher")
-# evaluate.benchmark_setup: evaluate passes it in when it dispatches here, so this module stays
-# below evaluate in the import graph.
-SetupFn = Callable[..., tuple[course.CourseConfig, int, float]]
+# evaluate.setup_of: evaluate passes it in when it dispatches here, so this module stays below
+# evaluate in the import graph.
+SetupFn = Callable[[TrainConfig, course.Benchmark], tuple[course.CourseConfig, int, float]]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -125,50 +125,33 @@ def _timed(evaluator: CourseEvaluator, params: student_lib.Params, seed: int) ->
 def run_benchmark(
     run_dir: str | Path,
     setup: SetupFn,
+    bench: course.Benchmark,
     *,
     with_teacher: bool = False,
-    benchmark: str = "rocky_field",
-    protocol: str = "report",
-    num_robots: int | None = None,
-    time_limit_s: float | None = None,
-    step: int | None = None,
-    seed: int = 0,
-    field_seed: int = 0,
-    rock_height_scale: float = 1.0,
 ) -> list[dict[str, Any]]:
-    """Loads a student run and evaluates it (and its teacher); returns the JSON rows.
+    """Loads a student run and evaluates it (and its teacher) on ``bench``; returns the rows.
 
     Args:
         run_dir: a run directory of ``mjx_parkour.distill``.
-        setup: ``evaluate.benchmark_setup``.
+        setup: ``evaluate.setup_of``.
+        bench: the benchmark, protocol, robots, limit, step and key.
         with_teacher: add the teacher's row, same course, robots and key.
-        benchmark ... rock_height_scale: as ``evaluate.run_benchmark``'s.
     Raises:
         FileNotFoundError, ValueError: bad run directory, step, config or checkpoint.
     """
     cfg, teacher_cfg = depth_student.load_configs(run_dir)
-    course_cfg, num_robots, time_limit_s = setup(
-        setup_config(cfg, teacher_cfg),
-        benchmark,
-        protocol,
-        num_robots,
-        time_limit_s,
-        field_seed,
-        rock_height_scale,
-    )
-    _, student, params, step = depth_student.load_student(run_dir, step)
+    course_cfg, num_robots, time_limit_s = setup(setup_config(cfg, teacher_cfg), bench)
+    _, student, params, step = depth_student.load_student(run_dir, bench.step)
     policies = {"student": params}
     if with_teacher:
         policies["teacher"] = depth_student.load_teacher(run_dir, student, step)
-    rocky = benchmark == "rocky_field"
     rows = []
     for policy, policy_params in policies.items():
         evaluator = make_evaluator(
             cfg, teacher_cfg, course_cfg, num_robots, time_limit_s, policy=policy
         )
         row = {
-            "benchmark": benchmark,
-            "protocol": protocol,
+            **bench.row(course_cfg, time_limit_s),
             "checkpoint": str(run_dir),
             "step": step,
             "policy": policy,
@@ -177,14 +160,9 @@ def run_benchmark(
             "teacher_step": cfg.teacher_step,
             "teacher_config": teacher_cfg.name,
             "actor": teacher_cfg.network.actor,
-            "time_limit_s": time_limit_s,
-            "field_seeds": course_cfg.field_seeds if rocky else None,
-            "rock_height_m": course_cfg.rocky.height_m if rocky else None,
-            "goal_radius_m": course_cfg.goal_radius_m,
-            "seed": seed,
             "action_delay": True,
             "camera_pitch_deg": depth_student.EVAL_PITCH_DEG if policy == "student" else None,
-            **_timed(evaluator, policy_params, seed),
+            **_timed(evaluator, policy_params, bench.seed),
         }
         rows.append(eval_report.json_safe(row))
     return rows

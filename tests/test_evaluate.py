@@ -477,7 +477,8 @@ def test_a_two_seed_run_evaluates_each_seed_with_one_compiled_rollout(smoke_eval
     run = tmp_path / "run"
     cfg, params = _save_two_seed_run(run, wild=30.0)
     hits = evaluate.make_evaluator.cache_info().hits
-    row = evaluate.run_benchmark(run, num_robots=NUM_ROBOTS, time_limit_s=TIME_LIMIT_S, seed=4)
+    bench = course_lib.Benchmark(num_robots=NUM_ROBOTS, time_limit_s=TIME_LIMIT_S, seed=4)
+    row = evaluate.run_benchmark(run, bench)
     assert evaluate.make_evaluator.cache_info().hits == hits + 1  # the fixture's evaluator
     assert [s["seed"] for s in row["per_seed"]] == [1, 2] and row["num_seeds"] == 2
     assert row["num_robots"] == 2 * NUM_ROBOTS and row["robots_per_seed"] == NUM_ROBOTS

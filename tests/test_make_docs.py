@@ -23,66 +23,31 @@ def _write(path: Path, rows: list[dict]) -> None:
     path.write_text("".join(json.dumps(r) + "\n" for r in rows))
 
 
+def _env_row(commit: str, name: str, variant: str, env_steps_per_s: int) -> dict:
+    row = dict(
+        device="gpu:NVIDIA H100 80GB HBM3 x1",
+        date="d",
+        command="c",
+        commit=commit,
+        name=name,
+        variant=variant,
+        num_envs=8192,
+        env_steps_per_s=env_steps_per_s,
+        physics_steps_per_s=4,
+        compile_s=1.0,
+    )
+    if name == "a1_parkour":
+        row.update(num_contacts=32 if variant == "all_slots" else 16, obs_size=753, hfield=[38, 34])
+    return row
+
+
 def test_headlines_take_the_last_matching_row_and_its_call():
-    call = dict(device="gpu:NVIDIA H100 80GB HBM3 x1", date="d", command="c")
     env = [
-        dict(
-            call,
-            commit="a",
-            name="a1_parkour",
-            variant="default",
-            num_contacts=16,
-            num_envs=8192,
-            env_steps_per_s=1,
-            physics_steps_per_s=4,
-            compile_s=1.0,
-            obs_size=753,
-            hfield=[38, 34],
-        ),
-        dict(
-            call,
-            commit="a",
-            name="playground_go1_rough",
-            variant="impl=jax",
-            num_envs=8192,
-            env_steps_per_s=2,
-            physics_steps_per_s=10,
-            compile_s=1.0,
-        ),
-        dict(
-            call,
-            commit="b",
-            name="a1_parkour",
-            variant="default",
-            num_contacts=16,
-            num_envs=8192,
-            env_steps_per_s=123_456,
-            physics_steps_per_s=4,
-            compile_s=1.0,
-            obs_size=753,
-            hfield=[38, 34],
-        ),
-        dict(
-            call,
-            commit="b",
-            name="playground_go1_rough",
-            variant="impl=jax",
-            num_envs=8192,
-            env_steps_per_s=654_321,
-            physics_steps_per_s=10,
-            compile_s=1.0,
-        ),
-        dict(
-            call,
-            commit="c",
-            name="a1_parkour",
-            variant="all_slots",
-            num_contacts=32,
-            num_envs=8192,
-            env_steps_per_s=999,
-            physics_steps_per_s=4,
-            compile_s=1.0,
-        ),
+        _env_row("a", "a1_parkour", "default", 1),
+        _env_row("a", "playground_go1_rough", "impl=jax", 2),
+        _env_row("b", "a1_parkour", "default", 123_456),
+        _env_row("b", "playground_go1_rough", "impl=jax", 654_321),
+        _env_row("c", "a1_parkour", "all_slots", 999),
     ]
     lines = headlines._env_headline(env)
     text = "\n".join(lines)

@@ -16,24 +16,14 @@ import pytest
 
 from envs import parkour_env
 from mjx_parkour import checkpoint, config, configlib, metrics, stats, train
+from tests import tiny_run
 
 pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parents[1]
 
 
-_TINY_ARGV = [
-    "config=smoke",
-    "env.num_envs=8",
-    "unroll_length=8",
-    "iterations_per_chunk=2",
-    "num_iterations=4",
-    "checkpoint_every=2",
-    "dr_start_iteration=3",
-]
-
-
 def tiny_config() -> config.TrainConfig:
-    return config.load(_TINY_ARGV)[0]
+    return config.load(tiny_run.ARGV)[0]
 
 
 @pytest.fixture(scope="module")
@@ -238,7 +228,7 @@ def test_divergence_stops_the_run_and_keeps_the_last_finite_checkpoint(
 ):
     stand_in.diverge_at = 3
     run_dir = tmp_path / "run"
-    assert train.main([*_TINY_ARGV, f"run_dir={run_dir}"]) == 3
+    assert train.main([*tiny_run.ARGV, f"run_dir={run_dir}"]) == 3
     err = capsys.readouterr().err
     assert "error: training diverged at iteration 3: loss/value_loss is nan" in err
     assert f"continue from it with resume={run_dir}" in err
@@ -263,7 +253,7 @@ def test_a_full_disk_during_a_save_is_one_line_and_keeps_the_earlier_checkpoint(
 
     monkeypatch.setattr(atomicity.AtomicRenameTemporaryPath, "finalize", finalize)
     run_dir = tmp_path / "run"
-    assert train.main([*_TINY_ARGV, f"run_dir={run_dir}"]) == 2
+    assert train.main([*tiny_run.ARGV, f"run_dir={run_dir}"]) == 2
     err = capsys.readouterr().err.splitlines()
     assert err[-2].startswith("error: could not write checkpoint 4 to")
     assert err[-2].endswith("No space left on device")
@@ -277,7 +267,7 @@ def test_an_interrupt_before_any_checkpoint_does_not_offer_resume(
     trainer, tmp_path, stand_in, capsys
 ):
     stand_in.interrupt = True
-    assert train.main([*_TINY_ARGV, f"run_dir={tmp_path / 'run'}"]) == 130
+    assert train.main([*tiny_run.ARGV, f"run_dir={tmp_path / 'run'}"]) == 130
     err = capsys.readouterr().err
     assert "interrupted before any checkpoint was saved" in err and "resume=" not in err
 

@@ -16,21 +16,12 @@ import numpy as np
 import pytest
 
 from envs import parkour_env
-from mjx_parkour import checkpoint, config, leaf_tree, metrics, train
+from mjx_parkour import checkpoint, config, leaf_tree, train
+from tests import tiny_run
 
 pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parents[1]
-ARGV = [
-    "config=smoke",
-    "env.num_envs=8",
-    "unroll_length=8",
-    "iterations_per_chunk=2",
-    "num_iterations=8",
-    "checkpoint_every=2",
-    "keep_checkpoints=1",
-    "dr_start_iteration=3",
-]
-TIMING_KEYS = ("wall_time", "perf/env_steps_per_s", "perf/chunk_s")
+ARGV = [*tiny_run.ARGV, "num_iterations=8", "keep_checkpoints=1"]
 
 # Runs train.main after arranging a SIGKILL of this process at one point of one save.
 DRIVER = """
@@ -84,11 +75,6 @@ def _finish(process: subprocess.Popen) -> tuple[int, str]:
     return process.returncode, err
 
 
-def _rows(run_dir: Path) -> list[dict]:
-    rows = metrics.read_jsonl(run_dir / "metrics.jsonl")
-    return [{k: v for k, v in r.items() if k not in TIMING_KEYS} for r in rows]
-
-
 def _restored(run_dir: Path, target) -> dict[str, np.ndarray]:
     step, carry = train.restore_carry(run_dir, target)
     assert step == 8
@@ -115,7 +101,7 @@ def test_sigkill_around_saves_then_resume_equals_an_uninterrupted_run(tmp_path):
         code, err = _finish(process)
         assert code == 0, err[-3000:]
 
-    rows, expected = _rows(run), _rows(reference)
+    rows, expected = tiny_run.rows_without_timings(run), tiny_run.rows_without_timings(reference)
     assert [r["iteration"] for r in rows] == [2, 4, 6, 8]
     assert rows == expected  # bitwise: json floats round-trip exactly
     assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["8"]

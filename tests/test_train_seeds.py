@@ -18,18 +18,10 @@ import pytest
 from agents import ppo
 from envs import parkour_env
 from mjx_parkour import checkpoint, config, configlib, leaf_tree, metrics, stats, train
+from tests import tiny_run
 
 REPO = Path(__file__).resolve().parents[1]
-TINY = [
-    "config=smoke",
-    "env.num_envs=8",
-    "unroll_length=8",
-    "iterations_per_chunk=2",
-    "num_iterations=4",
-    "checkpoint_every=2",
-    "dr_start_iteration=3",
-]
-TIMING_KEYS = ("wall_time", "perf/env_steps_per_s", "perf/chunk_s")
+TINY = tiny_run.ARGV
 
 
 def test_a_bad_num_seeds_is_one_clear_error(capsys):
@@ -275,13 +267,7 @@ def test_resume_of_a_two_seed_run_is_bitwise(tiny_env, two_seed_run, tmp_path, m
     monkeypatch.setattr(parkour_env, "ParkourEnv", lambda cfg: tiny_env)
     train.train(_tiny(num_seeds=2), run, resume=True, resume_step=2)
 
-    def rows(d):
-        return [
-            {k: v for k, v in r.items() if k not in TIMING_KEYS}
-            for r in metrics.read_jsonl(d / "metrics.jsonl")
-        ]
-
-    assert rows(run) == rows(two_seed_run)
+    assert tiny_run.rows_without_timings(run) == tiny_run.rows_without_timings(two_seed_run)
     cfg2 = _tiny(num_seeds=2)
     target = jax.eval_shape(lambda: train.init_carry(tiny_env, train.make_networks(cfg2), cfg2))
     got = leaf_tree.to_storable(train.restore_carry(run, target, 4)[1])

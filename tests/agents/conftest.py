@@ -13,23 +13,12 @@ import pytest
 
 from agents import network_config, ppo
 from agents import networks as nw
+from tests.agents.tiny_agents import SMALL
 
 LAYOUT = network_config.ObsLayout(
     n_proprio=6, n_scan=8, n_priv_explicit=3, n_priv_latent=4, history_len=6
 )
 ACTIONS = 4
-SMALL = dict(
-    actor_hidden=(16,),
-    critic_hidden=(16,),
-    gate_hidden=(8,),
-    scan_hidden=(8,),
-    scan_latent_size=4,
-    priv_hidden=(8,),
-    latent_size=3,
-    history_step_size=5,
-    history_channels=(4, 3),
-    estimator_hidden=(8,),
-)
 _CANONICAL = {
     "moe": dict(actor="moe", top_k=2, load_coef=0.01),
     "mlp": dict(actor="mlp", init_std=0.7),

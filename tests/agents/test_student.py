@@ -12,23 +12,12 @@ import pytest
 from agents import network_config
 from agents import networks as nw
 from agents import student as st
+from tests.agents.tiny_agents import SMALL
 
 LAYOUT = network_config.ObsLayout(
     n_proprio=10, n_scan=8, n_priv_explicit=3, n_priv_latent=4, history_len=6
 )
 IMAGE = (12, 16)
-SMALL = dict(
-    actor_hidden=(16,),
-    critic_hidden=(8,),
-    gate_hidden=(8,),
-    scan_hidden=(8,),
-    scan_latent_size=4,
-    priv_hidden=(8,),
-    latent_size=3,
-    history_step_size=5,
-    history_channels=(4, 3),
-    estimator_hidden=(8,),
-)
 CFG = st.StudentConfig(
     conv_channels=(4, 4), backbone_hidden=8, backbone_out=4, combination_hidden=8, gru_size=6
 )
