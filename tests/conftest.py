@@ -53,3 +53,8 @@ def compiled_env() -> CompiledEnv:
     reset = jax.jit(lambda key: wrappers.reset(env, key, NUM_ENVS, randomize_episode_step=False))
     step = jax.jit(lambda state, action: wrappers.step(env, state, action))
     return CompiledEnv(env=env, reset=reset, step=step)
+
+
+def pytest_collection_modifyitems(items):
+    """The notebooks first: the longest test file, it then runs beside the rest (pytest -n)."""
+    items.sort(key=lambda item: not item.nodeid.startswith("tests/test_notebooks.py"))
