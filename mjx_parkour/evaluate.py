@@ -314,11 +314,6 @@ class EvaluateArgs(Benchmark):
     with_teacher: bool = False
     out: Path | None = None
 
-    def bench(self) -> Benchmark:
-        """The benchmark alone (what ``run_benchmark`` takes)."""
-        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(Benchmark)}
-        return Benchmark(**fields)
-
 
 def log_to_run_dir(run_dir: str | Path, name: str = "evaluate.log") -> None:
     """Attaches ``run_dir/name`` as the log file (orbax's lines) if the run directory exists and
@@ -339,7 +334,7 @@ def _evaluate_cli(args: EvaluateArgs, argv: Sequence[str]) -> int:
     log_to_run_dir(args.checkpoint)
     if depth_student.is_student_run(args.checkpoint):  # a depth student of mjx_parkour.distill
         rows = student_eval.run_benchmark(
-            args.checkpoint, setup_of, args.bench(), with_teacher=args.with_teacher
+            args.checkpoint, setup_of, args, with_teacher=args.with_teacher
         )
     elif args.with_teacher:
         raise ValueError(
@@ -347,7 +342,7 @@ def _evaluate_cli(args: EvaluateArgs, argv: Sequence[str]) -> int:
             f"{args.checkpoint!r} holds no {depth_student.TEACHER_CONFIG}"
         )
     else:
-        rows = [run_benchmark(args.checkpoint, args.bench())]
+        rows = [run_benchmark(args.checkpoint, args)]  # the args are a Benchmark
     for row in rows:
         if "policy" in row:  # a student's row, or its teacher's
             teacher = f"teacher config {row['teacher_config']}, {row['actor']} actor"
