@@ -73,6 +73,41 @@ _UPDATE_COUNT_COLS = [
     result_rows.col("update TFLOP", "update_tflop", 3),
     result_rows.col("MFLOP per sample", "mflop_per_sample", 3),
 ]
+_RESUME_COLS = [
+    result_rows.col("config", "config"),
+    ("XLA flags", lambda r: r.get("xla_flags") or "none"),
+    ("iteration", lambda r: f"{r['compared_iteration']} after resume at {r['resumed_at']}"),
+    result_rows.col("bitwise equal", "bitwise_equal"),
+    ("max param diff", lambda r: f"{r['max_abs_param_diff']:.2g}"),
+    ("max metric diff", lambda r: f"{r['max_abs_metric_diff']:.2g}"),
+    ("worst metric", lambda r: r.get("worst_metric") or ""),
+]
+_DEPTH_COLS = [
+    result_rows.col("run", "name"),
+    ("config", lambda r: r.get("config") or ""),
+    result_rows.col("envs", "num_envs"),
+    ("march unroll", lambda r: r.get("unroll", "")),
+    result_rows.col("frames/s", "frames_per_s"),
+    result_rows.col("env steps/s", "env_steps_per_s"),
+    result_rows.col("compile s", "compile_s", 1),
+    result_rows.col("peak GB", "peak_mem_gb", 2),
+]
+_SEEDS_COLS = [
+    result_rows.col("config", "config"),
+    ("seeds x envs", lambda r: r.get("layout", "")),
+    (
+        "env steps/s",
+        lambda r: (
+            result_rows.fmt(r.get("env_steps_per_s"))
+            if "error" not in r
+            else ("out of memory" if r.get("oom") else "failed")
+        ),
+    ),
+    ("vs 1x8192", lambda r: result_rows.fmt(r.get("vs_1x8192"), 2)),
+    result_rows.col("peak GB", "peak_mem_gb", 1),
+    result_rows.col("program GB", "program_mem_gb", 1),
+    result_rows.col("compile s", "compile_s", 1),
+]
 _CONTACT_COLS = [
     ("collider", lambda r: r.get("terrain_collider", r.get("sphere_collider", "mjx"))),
     result_rows.col("actions", "actions"),
@@ -294,6 +329,29 @@ _SECTIONS: list[tuple[str, str, str, Callable[[list[Row]], list[str]]]] = [
         "`python -m mjx_parkour.evaluate benchmark=training_terrains`: robots from the tile "
         "origins of the training grid; success is reaching the last waypoint in time.",
         _eval_section,
+    ),
+    (
+        "resume_check.jsonl",
+        "Resume equality",
+        "`benchmarks/resume_check.py`: the iteration after a resume (a new process restoring the "
+        "checkpoint) against the same iteration of the run that went on; 0 is bitwise equal.",
+        _simple(_RESUME_COLS),
+    ),
+    (
+        "depth_throughput.jsonl",
+        "Depth frames and distillation",
+        "`benchmarks/depth_throughput.py`: depth frames per second ray-marched through the "
+        "height grid, and one distillation iteration's env steps per second beside phase 1's "
+        "training chunk in the same call.",
+        _simple(_DEPTH_COLS),
+    ),
+    (
+        "seeds_throughput.jsonl",
+        "Seeds as a batch axis",
+        "`benchmarks/seeds_throughput.py`: env steps per second over all seeds of a "
+        "`num_seeds` x `env.num_envs` layout, each layout in a process of its own, with its "
+        "peak and compiled memory.",
+        _simple(_SEEDS_COLS),
     ),
     (
         "collider_check.jsonl",

@@ -66,3 +66,63 @@ def test_every_results_file_gets_a_section(tmp_path: Path):
 def test_readme_needs_its_markers():
     with pytest.raises(ValueError, match="must hold the lines"):
         make_docs.render_readme("# no markers\n", result_rows.load())
+
+
+def test_resume_depth_and_seeds_rows_get_their_tables():
+    call = dict(device="gpu:NVIDIA H100 80GB HBM3 x1", commit="c", date="d", command="x")
+    data = {
+        "resume_check.jsonl": [
+            dict(
+                call,
+                name="resume_check",
+                config="smoke",
+                resumed_at=4,
+                compared_iteration=5,
+                bitwise_equal=False,
+                max_abs_param_diff=3e-7,
+                max_abs_metric_diff=1e-5,
+                worst_metric="loss/value",
+            ),
+            dict(
+                call,
+                name="resume_check",
+                config="smoke",
+                resumed_at=4,
+                compared_iteration=5,
+                bitwise_equal=True,
+                max_abs_param_diff=0.0,
+                max_abs_metric_diff=0.0,
+                worst_metric=None,
+                xla_flags="--xla_gpu_deterministic_ops=true",
+            ),
+        ],
+        "depth_throughput.jsonl": [
+            dict(call, name="depth_frames", num_envs=8192, unroll=4, frames_per_s=123_456),
+        ],
+        "seeds_throughput.jsonl": [
+            dict(
+                call,
+                name="a1_parkour_train_seeds",
+                config="moe_dense",
+                layout="4x2048",
+                env_steps_per_s=654_321,
+                vs_1x8192=0.93,
+                peak_mem_gb=12.3,
+            ),
+            dict(
+                call,
+                name="a1_parkour_train_seeds",
+                config="moe_dense",
+                layout="16x2048",
+                error="RESOURCE_EXHAUSTED",
+                oom=True,
+            ),
+        ],
+    }
+    text = make_docs.render_docs({**result_rows.load(), **data})
+    assert "no section in benchmarks/make_docs.py" not in text
+    assert "| smoke | none | 5 after resume at 4 | False | 3e-07 | 1e-05 | loss/value |" in text
+    assert "| --xla_gpu_deterministic_ops=true | 5 after resume at 4 | True | 0 | 0 |" in text
+    assert "| depth_frames |  | 8,192 | 4 | 123,456 |" in text
+    assert "| moe_dense | 4x2048 | 654,321 | 0.93 | 12.3 |" in text
+    assert "| moe_dense | 16x2048 | out of memory |" in text
