@@ -254,6 +254,32 @@ def _eval_section(rows: list[Row]) -> list[str]:
     return out + notes.lines()
 
 
+def _last_matched(r: Row) -> str:
+    last = r["terrain_level_last_matched"]
+    low, high = last["ci95"]
+    return f"{last['mean']:.2f} ({low:.2f}–{high:.2f}) at {last['iteration']}"
+
+
+_SEEDS_LEARNING_COLS = [
+    result_rows.col("config", "config"),
+    result_rows.col("envs a seed", "num_envs"),
+    result_rows.col("seeds", "num_seeds"),
+    result_rows.col("iterations", "iterations"),
+    result_rows.col("training s", "train_wall_s"),
+    ("level: mean (95% over seeds) at iteration", _last_matched),
+    (
+        "level by seed",
+        lambda r: ", ".join(f"{x:.2f}" for x in r["terrain_level_last_matched"]["by_seed"]),
+    ),
+    (
+        "first at 3, by seed",
+        lambda r: ", ".join(
+            str(f["first_iteration_at_level"].get("3") or "–") for f in r["per_seed"].values()
+        ),
+    ),
+]
+
+
 def _learning_section(data: Data) -> list[str]:
     out = []
     for name in sorted(n for n in data if n.startswith("learning_") and "_metrics" not in n):
@@ -265,7 +291,9 @@ def _learning_section(data: Data) -> list[str]:
             if p.name != name
         ]
         out += ["", f"[`{name}`](../benchmarks/results/{name}):", ""]
-        out += result_rows.call_table(data[name], _LEARNING_COLS, notes) + notes.lines()
+        seeds = data[name][0]["name"] == "learning_check_seeds"
+        cols = _SEEDS_LEARNING_COLS if seeds else _LEARNING_COLS
+        out += result_rows.call_table(data[name], cols, notes) + notes.lines()
         out += ["", f"Curves and per-iteration metrics: {', '.join(extra)}."] if extra else []
     return out
 

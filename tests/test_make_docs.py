@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import headlines, make_docs, result_rows
+from benchmarks import headlines, learning_summary, make_docs, result_rows
 
 
 def test_committed_docs_are_generated_from_the_committed_rows():
@@ -126,3 +126,54 @@ def test_resume_depth_and_seeds_rows_get_their_tables():
     assert "| depth_frames |  | 8,192 | 4 | 123,456 |" in text
     assert "| moe_dense | 4x2048 | 654,321 | 0.93 | 12.3 |" in text
     assert "| moe_dense | 16x2048 | out of memory |" in text
+
+
+def _run_dir(tmp_path: Path, levels_by_seed: dict[int | None, list[float]]) -> Path:
+    """A run directory with the config and metrics fields that learning_summary reads."""
+    run = tmp_path / "run"
+    run.mkdir()
+    cfg = dict(
+        name="moe_dense",
+        network=dict(actor="moe"),
+        env=dict(
+            num_envs=2048,
+            terrain=dict(num_rows=10, num_cols=40),
+            robot=dict(trunk_shape="box", leg_collisions=True),
+        ),
+    )
+    (run / "config.json").write_text(json.dumps(cfg))
+    rows = []
+    for i in range(len(next(iter(levels_by_seed.values())))):
+        for seed, levels in levels_by_seed.items():
+            row = {
+                "iteration": 10 * (i + 1),
+                "step": 491_520 * (i + 1),
+                "wall_time": 5.0 * i,
+                "perf/chunk_s": 5.0,
+                "env/terrain_level": levels[i],
+                "episode/reward": 0.1 * i,
+                "episode/length": 100.0,
+            }
+            rows.append(row if seed is None else {**row, "seed": seed})
+    _write(run / "metrics.jsonl", rows)
+    return run
+
+
+def test_a_learning_check_of_seeds_gets_its_band_and_each_seed(tmp_path: Path):
+    run = _run_dir(tmp_path, {0: [1.0, 0.5, 2.0, 3.5], 1: [1.0, 0.2, 1.5, 2.5]})
+    row = learning_summary.summarize(run, note="two seeds")
+    assert row["name"] == "learning_check_seeds" and row["seeds"] == [0, 1]
+    assert row["per_seed"]["0"]["first_iteration_at_level"]["3"] == 40
+    assert row["per_seed"]["1"]["first_iteration_at_level"]["3"] is None
+    last = row["terrain_level_last_matched"]
+    assert last["iteration"] == 40 and last["mean"] == 3.0 and last["by_seed"] == [3.5, 2.5]
+    assert last["ci95"][0] < 2.5 and last["ci95"][1] > 3.5  # t(1) interval of two seeds is wide
+    text = make_docs.render_docs({**result_rows.load(), "learning_h100_seeds.jsonl": [row]})
+    assert "| moe_dense | 2,048 | 2 | 40 | 20 | 3.00 (" in text
+    assert ") at 40 | 3.50, 2.50 | 40, – |" in text
+
+
+def test_a_one_seed_learning_check_counts_levels_after_the_curriculums_fall(tmp_path: Path):
+    row = learning_summary.summarize(_run_dir(tmp_path, {None: [1.2, 0.1, 1.0, 2.0]}))
+    assert row["name"] == "learning_check" and row["terrain_level_min"] == 0.1
+    assert row["first_iteration_at_level"] == {"1": 30, "2": 40, "3": None, "4": None, "5": None}
