@@ -282,13 +282,16 @@ _SEEDS_LEARNING_COLS = [
 
 def _learning_section(data: Data) -> list[str]:
     out = []
-    for name in sorted(n for n in data if n.startswith("learning_") and "_metrics" not in n):
+    tables = sorted(n for n in data if n.startswith("learning_") and "_metrics" not in n)
+    for name in tables:
         notes = result_rows.Notes()
         stem = name.removesuffix(".jsonl")
+        # learning_h100_seeds.* belong to their own table, not to learning_h100's
+        others = [t.removesuffix(".jsonl") for t in tables if t != name and t.startswith(stem)]
         extra = [
             f"[{p.name}](../benchmarks/results/{p.name})"
             for p in sorted(RESULTS.glob(f"{stem}*"))
-            if p.name != name
+            if p.name != name and not any(p.name.startswith(o) for o in others)
         ]
         out += ["", f"[`{name}`](../benchmarks/results/{name}):", ""]
         seeds = data[name][0]["name"] == "learning_check_seeds"
