@@ -70,25 +70,18 @@ def test_readme_needs_its_markers():
 
 def test_resume_depth_and_seeds_rows_get_their_tables():
     call = dict(device="gpu:NVIDIA H100 80GB HBM3 x1", commit="c", date="d", command="x")
+    resume = dict(call, name="resume_check", config="smoke", resumed_at=4, compared_iteration=5)
     data = {
         "resume_check.jsonl": [
             dict(
-                call,
-                name="resume_check",
-                config="smoke",
-                resumed_at=4,
-                compared_iteration=5,
+                resume,
                 bitwise_equal=False,
                 max_abs_param_diff=3e-7,
                 max_abs_metric_diff=1e-5,
                 worst_metric="loss/value",
             ),
             dict(
-                call,
-                name="resume_check",
-                config="smoke",
-                resumed_at=4,
-                compared_iteration=5,
+                resume,
                 bitwise_equal=True,
                 max_abs_param_diff=0.0,
                 max_abs_metric_diff=0.0,
