@@ -86,7 +86,8 @@ _DEPTH_COLS = [
     result_rows.col("run", "name"),
     ("config", lambda r: r.get("config") or ""),
     result_rows.col("envs", "num_envs"),
-    ("march unroll", lambda r: r.get("unroll", "")),
+    # phase 1's training rows in this file carry the rollout's unroll, not the march's
+    ("march unroll", lambda r: r["unroll"] if r["name"] == "depth_frames" else ""),
     result_rows.col("frames/s", "frames_per_s"),
     result_rows.col("env steps/s", "env_steps_per_s"),
     result_rows.col("compile s", "compile_s", 1),

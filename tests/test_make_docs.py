@@ -91,6 +91,14 @@ def test_resume_depth_and_seeds_rows_get_their_tables():
         ],
         "depth_throughput.jsonl": [
             dict(call, name="depth_frames", num_envs=8192, unroll=4, frames_per_s=123_456),
+            dict(
+                call,
+                name="a1_parkour_train",
+                config="moe_dense",
+                num_envs=1024,
+                unroll=24,
+                env_steps_per_s=98_765,
+            ),
         ],
         "seeds_throughput.jsonl": [
             dict(
@@ -117,6 +125,7 @@ def test_resume_depth_and_seeds_rows_get_their_tables():
     assert "| smoke | none | 5 after resume at 4 | False | 3e-07 | 1e-05 | loss/value |" in text
     assert "| --xla_gpu_deterministic_ops=true | 5 after resume at 4 | True | 0 | 0 |" in text
     assert "| depth_frames |  | 8,192 | 4 | 123,456 |" in text
+    assert "| a1_parkour_train | moe_dense | 1,024 |  | – | 98,765 |" in text
     assert "| moe_dense | 4x2048 | 654,321 | 0.93 | 12.3 |" in text
     assert "| moe_dense | 16x2048 | out of memory |" in text
 
