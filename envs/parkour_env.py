@@ -93,6 +93,23 @@ def wrap_angle(a: jax.Array) -> jax.Array:
 # into a vertical wall; a triangle whose normal is tilted further than this is such a wall.
 WALL_NORMAL_Z = 1.0 / np.sqrt(1.0 + 1.5**2)
 
+# Per-step diagnostics in EnvState.metrics (averaged over steps): the fraction of steps in which
+# each body group touches the terrain (the base, thighs, calves above 0.1 N as §9 counts them;
+# feet above 2 N, the contact filter's rule), crawling (the trunk down and at most two feet), a
+# total reward clipped to 0 (§9's only_positive_rewards) and the base's height above the terrain
+# sample under it.
+DIAGNOSTICS = (
+    "contact/trunk",
+    "contact/thighs",
+    "contact/calves",
+    "contact/feet",
+    "contact/crawl",
+    "env/reward_clipped",
+    "env/base_height_m",
+)
+# Why an episode ended, one cause each (the first in this order), 1 on the step that ends it.
+END_CAUSES = ("end/nonfinite", "end/fall", "end/roll", "end/pitch", "end/goal", "end/timeout")
+
 
 class ParkourEnv:
     """A1 parkour on one heightfield grid shared by all envs."""
@@ -208,6 +225,8 @@ class ParkourEnv:
     def _zero_metrics(self) -> dict[str, jax.Array]:
         m = {f"reward/{name}": jnp.zeros(()) for name in rewards.TERMS}
         m["env/nan_resets"] = jnp.zeros(())
+        for name in (*DIAGNOSTICS, *END_CAUSES):
+            m[name] = jnp.zeros(())
         return m
 
     def effective_dr(self, state: EnvState) -> dict[str, jax.Array]:
@@ -273,7 +292,7 @@ class ParkourEnv:
             goal_timer=goal_timer,
             key=key,
         )
-        terminated, truncated = self._termination(state, finite)
+        terminated, truncated, causes = self._termination(state, finite)
         goal = self._goals_local(state)[jnp.minimum(goal_idx, self.num_goals - 1)]
         inputs = self._reward_inputs(state, applied, torques, contact, goal)
         reward, terms = rewards.compute(inputs, self.cfg.rewards)
@@ -283,6 +302,8 @@ class ParkourEnv:
         )
         metrics = {f"reward/{k}": jnp.where(finite, v, 0.0) for k, v in terms.items()}
         metrics["env/nan_resets"] = (~finite).astype(jnp.float32)
+        metrics.update(self._diagnostics(state, contact, terms, finite))
+        metrics.update({k: v.astype(jnp.float32) for k, v in causes.items()})
         return state.replace(
             obs=jnp.where(finite, obs, 0.0),
             reward=reward,
@@ -341,18 +362,41 @@ class ParkourEnv:
         goal_idx = state.goal_idx + advance.astype(jnp.int32)
         return goal_idx, jnp.where(advance, 0, state.goal_timer) + near.astype(jnp.int32)
 
-    def _termination(self, state: EnvState, finite: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """(terminated: tilted, fallen or not finite; truncated: time limit or last goal)."""
+    def _termination(self, state: EnvState, finite: jax.Array):
+        """(terminated: tilted, fallen or not finite; truncated: time limit or last goal; the
+        cause of an end, one of ``END_CAUSES`` [] bool each, the first that applies in order)."""
         cfg, qpos = self.cfg, state.data.qpos
         rpy = _euler(qpos[3:7])
-        terminated = (
-            (jnp.abs(rpy[0]) > cfg.max_tilt_rad)
-            | (jnp.abs(rpy[1]) > cfg.max_tilt_rad)
-            | (qpos[2] < cfg.fall_height_m)
-            | ~finite
-        )
-        truncated = (state.step_count >= cfg.max_episode_steps) | (state.goal_idx >= self.num_goals)
-        return terminated, truncated
+        roll = jnp.abs(rpy[0]) > cfg.max_tilt_rad
+        pitch = jnp.abs(rpy[1]) > cfg.max_tilt_rad
+        fall = qpos[2] < cfg.fall_height_m
+        goal = state.goal_idx >= self.num_goals
+        timeout = state.step_count >= cfg.max_episode_steps
+        terminated = roll | pitch | fall | ~finite
+        causes, taken = {}, jnp.zeros((), bool)
+        for name, fired in zip(END_CAUSES, (~finite, fall, roll, pitch, goal, timeout), strict=True):
+            causes[name] = fired & ~taken
+            taken = taken | fired
+        return terminated, timeout | goal, causes
+
+    def _diagnostics(self, state, contact, terms, finite) -> dict[str, jax.Array]:
+        """One step's ``DIAGNOSTICS`` (0 where the step was not finite): which body groups
+        touch the terrain, crawling, a total reward clipped to 0, the base's height."""
+        bodies = contact["body_touch"]  # [9]: the base, 4 thighs, 4 calves
+        feet_down = jnp.sum(contact["now"])
+        trunk = bodies[0]
+        base = state.data.qpos[:3]
+        ground = heightmap.height_at(self.heightmap, base[:2] + self.frame_xy(state))
+        values = {
+            "contact/trunk": trunk,
+            "contact/thighs": jnp.any(bodies[1:5]),
+            "contact/calves": jnp.any(bodies[5:9]),
+            "contact/feet": feet_down > 0,
+            "contact/crawl": trunk & (feet_down <= 2),
+            "env/reward_clipped": sum(terms.values()) < 0.0,
+            "env/base_height_m": base[2] - ground,
+        }
+        return {k: jnp.where(finite, jnp.asarray(v, jnp.float32), 0.0) for k, v in values.items()}
 
     def physics(self, model: mjx.Model, data: mjx.Data, target, kp, kd):
         """The decimation physics substeps under explicit PD control towards `target` [12].
@@ -398,6 +442,7 @@ class ParkourEnv:
         return {
             "now": now,
             "stumble": jnp.any(stumble),
+            "body_touch": body_force > 0.1,
             "num_collisions": jnp.sum(body_force > 0.1).astype(jnp.int32),
             "foot_xy": data.geom_xpos[self.foot_geoms, :2],
         }

@@ -29,6 +29,18 @@ class StepInfo:
     episode_return: jax.Array  # [B] return of the episode that ended here (0 where none ended)
     episode_length: jax.Array  # [B] length in steps of the episode that ended here
     done: jax.Array  # [B] bool
+    # The curriculum's signal at the end of the episode (0 where none ended):
+    end_distance: jax.Array  # [B] m from the tile's origin
+    promoted: jax.Array  # [B] bool: further than the promotion distance
+    demoted: jax.Array  # [B] bool: short of the demotion distance
+
+
+def distance_signal(env: ParkourEnv, state: EnvState) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(distance from the tile's origin, past the promotion distance, short of the demotion
+    distance): the curriculum's distance rule of §6 for the episode that `state` ends."""
+    dist = jnp.linalg.norm(state.data.qpos[:2])  # the env's frame is its tile's origin
+    threshold = state.v_cmd * env.cfg.episode_length_s
+    return dist, dist > 0.8 * threshold, dist < 0.4 * threshold
 
 
 def next_level(env: ParkourEnv, state: EnvState, key: jax.Array) -> jax.Array:
@@ -36,11 +48,10 @@ def next_level(env: ParkourEnv, state: EnvState, key: jax.Array) -> jax.Array:
     cfg = env.cfg
     if not cfg.curriculum:
         return state.level
-    dist = jnp.linalg.norm(state.data.qpos[:2])  # the env's frame is its tile's origin
-    threshold = state.v_cmd * cfg.episode_length_s
+    _, far, short = distance_signal(env, state)
     finished = (state.goal_idx >= env.num_goals) & cfg.promote_on_finish
-    up = (dist > 0.8 * threshold) | finished
-    down = (dist < 0.4 * threshold) & ~finished
+    up = far | finished
+    down = short & ~finished
     level = state.level + up.astype(jnp.int32) - down.astype(jnp.int32)
     random_level = jax.random.randint(key, (), 0, env.num_rows)
     return jnp.where(level >= env.num_rows, random_level, jnp.maximum(level, 0))
@@ -61,11 +72,15 @@ def _step_one(env: ParkourEnv, state: EnvState, action: jax.Array):
         metrics=stepped.metrics,
     )
     new = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, stepped)
+    dist, far, short = distance_signal(env, stepped)
     info = StepInfo(
         terminal_obs=stepped.obs,
         episode_return=jnp.where(done, stepped.episode_return, 0.0),
         episode_length=jnp.where(done, stepped.episode_steps, 0),
         done=done,
+        end_distance=jnp.where(done, dist, 0.0),
+        promoted=done & far,
+        demoted=done & short,
     )
     return new, info
 

@@ -71,6 +71,9 @@ def _estimated_inputs(networks, params, obs, history) -> dict[str, jax.Array]:
 
 # The env's per-env NaN-reset indicator (``EnvState.metrics``): counted, not averaged.
 NAN_RESETS = "env/nan_resets"
+# Per-episode values of a finished episode, logged as their means over the finished episodes:
+# the env's end causes (``END_CAUSES``, 1 on an episode's last step) and the curriculum's signal.
+END_PREFIX = "end/"
 
 
 def step_stats(
@@ -78,9 +81,14 @@ def step_stats(
 ) -> stats_lib.Stats:
     """One batched step's Stats: env means, NaN resets (in all and, given num_cols, per terrain
     column, to show any that grow with the distance from the world origin) and the episodes
-    that finished."""
+    that finished, with their end causes and distances."""
     env_metrics = dict(next_state.metrics)
     nan = env_metrics.pop(NAN_RESETS)
+    ends = {
+        "end_" + k.removeprefix(END_PREFIX): jnp.sum(env_metrics.pop(k))
+        for k in list(env_metrics)
+        if k.startswith(END_PREFIX)
+    }
     means = {k: jnp.mean(v) for k, v in env_metrics.items()}
     means["env/terminated"] = jnp.mean(next_state.terminated.astype(jnp.float32))
     counts = {NAN_RESETS: jnp.sum(nan)}
@@ -91,5 +99,11 @@ def step_stats(
         count=jnp.sum(step_info.done.astype(jnp.float32)),
         return_sum=jnp.sum(step_info.episode_return),
         length_sum=jnp.sum(step_info.episode_length.astype(jnp.float32)),
+        sums={
+            **ends,
+            "distance_m": jnp.sum(step_info.end_distance),
+            "promoted": jnp.sum(step_info.promoted.astype(jnp.float32)),
+            "demoted": jnp.sum(step_info.demoted.astype(jnp.float32)),
+        },
     )
     return stats_lib.Stats(means=means, counts=counts, latest={}, episodes=episodes)

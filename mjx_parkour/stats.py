@@ -4,7 +4,8 @@ A rollout step's statistics, an iteration's and a chunk's are one ``Stats`` pytr
 them along a leading axis and :func:`reduce` combines that axis by each field's rule, so no
 metric's name decides how it is reduced. :func:`summarize` gives a chunk's logged row: the keys of
 ``means``, ``counts`` and ``latest`` as they are, and the finished episodes as ``episode/count``
-and the per-episode means ``episode/reward`` and ``episode/length``.
+and the per-episode means ``episode/reward``, ``episode/length`` and ``episode/<name>`` of each
+of their ``sums``.
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ class Episodes:
     count: jax.Array  # [] finished episodes
     return_sum: jax.Array  # [] the sum of their returns
     length_sum: jax.Array  # [] the sum of their lengths in control steps
+    # Other per-episode values summed over them (end causes, the curriculum's distance signal).
+    sums: Metrics = struct.field(default_factory=dict)
 
 
 @struct.dataclass
@@ -60,6 +63,8 @@ def summarize(chunk: Stats) -> dict[str, float]:
     if count > 0:
         row[metrics.REWARD_KEY] = float(s.episodes.return_sum) / count
         row[metrics.EPISODE_LENGTH_KEY] = float(s.episodes.length_sum) / count
+        for k, v in s.episodes.sums.items():
+            row[f"episode/{k}"] = float(v) / count
     return row
 
 
@@ -69,5 +74,6 @@ def named(stats: Stats) -> dict[str, Any]:
         EPISODE_COUNT_KEY: stats.episodes.count,
         "episode/return_sum": stats.episodes.return_sum,
         "episode/length_sum": stats.episodes.length_sum,
+        **{f"episode/{k}_sum": v for k, v in stats.episodes.sums.items()},
     }
     return {**stats.means, **stats.counts, **stats.latest, **episodes}
