@@ -3,7 +3,10 @@
 Reads each run directory's config.json and metrics.jsonl (written by `python -m mjx_parkour.train`)
 and prints, with the usual provenance, the config, env count, iterations and wall time reached,
 the mean terrain level at the first and last logged chunk and its minimum in between, and the
-curve of terrain level, episode reward and episode length at every logged chunk. A run of
+curve of terrain level, episode reward and episode length at every logged chunk, and, for runs
+that logged them, the env's diagnostics (body-group contacts, crawling, clipped rewards, base
+height, episode ends by cause, the curriculum's distance signal) in the curve and averaged near
+the last iteration that all the one-seed runs given logged (``diagnostics_at``). A run of
 num_seeds > 1 gives one "learning_check_seeds" row: each seed's figures, and at the iterations
 every seed logged the mean with its 95% Student-t band (as `mjx_parkour.plot` draws it) and the
 spread of terrain level across seeds (min, max, standard deviation).
@@ -31,6 +34,27 @@ CURVE_KEYS = {
     "episode_reward": metrics.REWARD_KEY,
     "episode_length": metrics.EPISODE_LENGTH_KEY,
 }
+# Why a run stalls (the env's diagnostics, in the curve of runs that logged them): which body
+# groups touch the terrain, crawling, clipped rewards, base height, episode ends by cause and
+# the curriculum's distance signal.
+DIAGNOSTIC_KEYS = {
+    "trunk_contact": "contact/trunk",
+    "thigh_contact": "contact/thighs",
+    "calf_contact": "contact/calves",
+    "foot_contact": "contact/feet",
+    "crawl": "contact/crawl",
+    "reward_clipped": "env/reward_clipped",
+    "base_height_m": "env/base_height_m",
+    "end_roll": "episode/end_roll",
+    "end_pitch": "episode/end_pitch",
+    "end_fall": "episode/end_fall",
+    "end_nonfinite": "episode/end_nonfinite",
+    "end_timeout": "episode/end_timeout",
+    "end_goal": "episode/end_goal",
+    "end_distance_m": "episode/distance_m",
+    "promoted": "episode/promoted",
+    "demoted": "episode/demoted",
+}
 
 
 def first_iterations_at_levels(iterations, level, levels=(1, 2, 3, 4, 5)) -> dict[str, int | None]:
@@ -44,9 +68,27 @@ def first_iterations_at_levels(iterations, level, levels=(1, 2, 3, 4, 5)) -> dic
     }
 
 
-def summarize(run_dir: Path, device: str | None = None, note: str | None = None) -> dict:
+def read_rows(run_dir: Path) -> list[dict]:
+    return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+
+
+def matched_iteration(run_dirs: list[Path]) -> int | None:
+    """The last iteration that every run logged (one-seed rows), to compare runs at."""
+    logged = [{r[metrics.ITERATION_KEY] for r in read_rows(d)} for d in run_dirs]
+    common_its = set.intersection(*logged) if logged else set()
+    return max(common_its) if common_its else None
+
+
+def summarize(
+    run_dir: Path,
+    device: str | None = None,
+    note: str | None = None,
+    at_iteration: int | None = None,
+) -> dict:
+    """One run's row; ``at_iteration`` adds its diagnostics at that iteration (``diagnostics_at``,
+    the mean of the logged chunks up to it over its last tenth of iterations)."""
     cfg = json.loads((run_dir / "config.json").read_text())
-    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    rows = read_rows(run_dir)
     if not rows:
         raise ValueError(f"{run_dir}/metrics.jsonl has no rows")
     seeds = list(dict.fromkeys(r[metrics.SEED_KEY] for r in rows if metrics.SEED_KEY in r))
@@ -65,6 +107,8 @@ def summarize(run_dir: Path, device: str | None = None, note: str | None = None)
         row = common.row("learning_check_seeds", **run, **_seed_fields(rows, seeds))
     else:
         row = common.row("learning_check", **run, **_curve_fields(rows))
+        at = rows[-1][metrics.ITERATION_KEY] if at_iteration is None else at_iteration
+        row["diagnostics_at"] = diagnostics_at(rows, at)
     if device:  # the training ran elsewhere than this summary (e.g. a CPU run summarised later)
         row["device"] = device
     if note:
@@ -89,8 +133,32 @@ def _curve_fields(rows: list[dict]) -> dict:
         curve={
             "iteration": [r[metrics.ITERATION_KEY] for r in rows],
             **{name: [round(r[key], 4) for r in rows] for name, key in CURVE_KEYS.items()},
+            **{
+                name: [_rounded(r.get(key)) for r in rows]
+                for name, key in DIAGNOSTIC_KEYS.items()
+                if any(key in r for r in rows)
+            },
         },
     )
+
+
+def _rounded(x: float | None) -> float | None:
+    return None if x is None else round(x, 4)
+
+
+def diagnostics_at(rows: list[dict], iteration: int) -> dict:
+    """The diagnostics (and terrain level) averaged over the chunks logged in the last tenth of
+    the iterations up to ``iteration``: a window, as one chunk's episode counts are small."""
+    window = [
+        r for r in rows if 0.9 * iteration <= r[metrics.ITERATION_KEY] <= iteration
+    ] or [min(rows, key=lambda r: abs(r[metrics.ITERATION_KEY] - iteration))]
+    out: dict = {"iteration": iteration, "chunks": len(window)}
+    keys = {"terrain_level": metrics.TERRAIN_LEVEL_KEY, **DIAGNOSTIC_KEYS}
+    for name, key in keys.items():
+        values = [r[key] for r in window if key in r and r[key] is not None]
+        if values:
+            out[name] = round(float(np.mean(values)), 4)
+    return out
 
 
 def _seed_fields(rows: list[dict], seeds: list[int]) -> dict:
@@ -138,8 +206,10 @@ def main() -> None:
     p.add_argument("--note", default=None, help="e.g. the training command")
     p.add_argument("--out", default=None)
     args = p.parse_args()
+    one_seed = [d for d in args.run_dirs if not any(metrics.SEED_KEY in r for r in read_rows(d))]
+    at = matched_iteration(one_seed)
     for run_dir in args.run_dirs:
-        common.emit(summarize(run_dir, args.device, args.note), args.out)
+        common.emit(summarize(run_dir, args.device, args.note, at_iteration=at), args.out)
 
 
 if __name__ == "__main__":
