@@ -22,8 +22,9 @@
 #          (stopped by SIGINT, checkpoint every 20 iterations; TRAIN_ARGS adds overrides to all,
 #          e.g. TRAIN_ARGS=network.activation_dtype=bfloat16). A run whose /tmp/runs/<name> exists
 #          (an earlier call on this warm machine) resumes instead. Then contact_profile.py under
-#          each trained policy. TAR=1 brings each run's latest params back: cat agents.tgz.part-*
-#          | tar xz.
+#          each trained policy (PROFILE_S each; PROFILE_S=0 skips it: every run's metrics hold
+#          the body-group contact fractions anyway). TAR=1 brings each run's latest params and
+#          config back: cat agents.tgz.part-* | tar xz.
 #   eval:  for each run in /tmp/runs ($STAT_CONFIGS): the rocky field (statistical: 1024 robots
 #          x 75 s, timed, one at a time, EVAL_S each) and the training terrains, then the report
 #          protocol of $REPORT_CONFIGS side by side (REPORT_S; REPORT_CONFIGS= skips it).
@@ -122,7 +123,8 @@ if has learn; then
   fi
   python3 benchmarks/learning_summary.py $(for n in $names; do echo /tmp/runs/$n; done) \
       --note "TRAIN_S=${TRAIN_S:-300} ${TRAIN_ARGS:-}, the runs side by side on one GPU" --out $OUT/learning.jsonl > /dev/null 2>&1
-  for n in $names; do  # active contacts under each trained policy (physics counts, any device)
+  for n in $names; do  # active contacts under each trained policy (PROFILE_S=0 skips them)
+    [ "${PROFILE_S:-90}" -gt 0 ] || break
     timeout ${PROFILE_S:-90} python3 benchmarks/contact_profile.py --envs 256 --steps 250 --checkpoint /tmp/runs/$n \
         --out $OUT/contact_profile.jsonl > /tmp/profile_$n.log 2>&1
   done
