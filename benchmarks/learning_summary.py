@@ -149,9 +149,9 @@ def _rounded(x: float | None) -> float | None:
 def diagnostics_at(rows: list[dict], iteration: int) -> dict:
     """The diagnostics (and terrain level) averaged over the chunks logged in the last tenth of
     the iterations up to ``iteration``: a window, as one chunk's episode counts are small."""
-    window = [
-        r for r in rows if 0.9 * iteration <= r[metrics.ITERATION_KEY] <= iteration
-    ] or [min(rows, key=lambda r: abs(r[metrics.ITERATION_KEY] - iteration))]
+    window = [r for r in rows if 0.9 * iteration <= r[metrics.ITERATION_KEY] <= iteration] or [
+        min(rows, key=lambda r: abs(r[metrics.ITERATION_KEY] - iteration))
+    ]
     out: dict = {"iteration": iteration, "chunks": len(window)}
     keys = {"terrain_level": metrics.TERRAIN_LEVEL_KEY, **DIAGNOSTIC_KEYS}
     for name, key in keys.items():

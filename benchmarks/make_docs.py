@@ -155,8 +155,17 @@ def _recovered(r: Row) -> str:
     return "–" if not points else "{} ({})".format(*max(points))
 
 
+def _robot(r: Row) -> str:
+    robot = r.get("robot")
+    if not robot:
+        return ""
+    box = robot.get("trunk_shape") == "box" and robot.get("leg_collisions")
+    return "original's collision set" if box else "feet and trunk"
+
+
 _LEARNING_COLS = [
     result_rows.col("config", "config"),
+    ("robot", _robot),
     result_rows.col("envs", "num_envs"),
     ("grid", lambda r: " x ".join(map(str, r["grid"]))),
     result_rows.col("iterations", "iterations"),
@@ -281,6 +290,36 @@ _SEEDS_LEARNING_COLS = [
 ]
 
 
+def _share(key: str) -> Col:
+    return key, lambda r: result_rows.fmt(r["diagnostics_at"].get(key), 3)
+
+
+_DIAGNOSTIC_COLS = [
+    result_rows.col("config", "config"),
+    ("robot", _robot),
+    ("iteration (chunks)", lambda r: "{iteration} ({chunks})".format(**r["diagnostics_at"])),
+    ("level", lambda r: result_rows.fmt(r["diagnostics_at"].get("terrain_level"), 2)),
+    *(
+        _share(k)
+        for k in (
+            "trunk_contact",
+            "thigh_contact",
+            "calf_contact",
+            "crawl",
+            "reward_clipped",
+            "base_height_m",
+            "end_roll",
+            "end_pitch",
+            "end_fall",
+            "end_timeout",
+            "end_goal",
+            "promoted",
+            "demoted",
+        )
+    ),
+]
+
+
 def _learning_section(data: Data) -> list[str]:
     out = []
     tables = sorted(n for n in data if n.startswith("learning_") and "_metrics" not in n)
@@ -298,6 +337,18 @@ def _learning_section(data: Data) -> list[str]:
         seeds = data[name][0]["name"] == "learning_check_seeds"
         cols = _SEEDS_LEARNING_COLS if seeds else _LEARNING_COLS
         out += result_rows.call_table(data[name], cols, notes) + notes.lines()
+        diagnosed = [r for r in data[name] if "diagnostics_at" in r]
+        if diagnosed:
+            notes = result_rows.Notes()
+            out += [
+                "",
+                "Why they climb or stall, near the last iteration all runs of a call logged: the "
+                "share of steps with each body group on the terrain, crawling (trunk down, at most "
+                "two feet) and a total reward clipped to 0; the base's height; the share of ended "
+                "episodes by cause and past the promotion or short of the demotion distance.",
+                "",
+            ]
+            out += result_rows.call_table(diagnosed, _DIAGNOSTIC_COLS, notes) + notes.lines()
         out += ["", f"Curves and per-iteration metrics: {', '.join(extra)}."] if extra else []
     return out
 

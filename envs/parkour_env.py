@@ -374,7 +374,8 @@ class ParkourEnv:
         timeout = state.step_count >= cfg.max_episode_steps
         terminated = roll | pitch | fall | ~finite
         causes, taken = {}, jnp.zeros((), bool)
-        for name, fired in zip(END_CAUSES, (~finite, fall, roll, pitch, goal, timeout), strict=True):
+        fired_by = (~finite, fall, roll, pitch, goal, timeout)
+        for name, fired in zip(END_CAUSES, fired_by, strict=True):
             causes[name] = fired & ~taken
             taken = taken | fired
         return terminated, timeout | goal, causes

@@ -179,3 +179,18 @@ def test_a_one_seed_learning_check_counts_levels_after_the_curriculums_fall(tmp_
     row = learning_summary.summarize(_run_dir(tmp_path, {None: [1.2, 0.1, 1.0, 2.0]}))
     assert row["name"] == "learning_check" and row["terrain_level_min"] == 0.1
     assert row["first_iteration_at_level"] == {"1": 30, "2": 40, "3": None, "4": None, "5": None}
+
+
+def test_a_learning_check_reports_the_diagnostics_near_the_matched_iteration(tmp_path: Path):
+    run = _run_dir(tmp_path, {None: [1.2, 0.1, 1.0, 2.0]})
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    for r, crawl in zip(rows, [0.5, 0.4, 0.2, 0.1], strict=True):
+        r.update({"contact/crawl": crawl, "episode/end_roll": 2 * crawl})
+    _write(run / "metrics.jsonl", rows)
+    row = learning_summary.summarize(run, at_iteration=30)
+    assert row["curve"]["crawl"] == [0.5, 0.4, 0.2, 0.1]
+    assert "trunk_contact" not in row["curve"]  # not logged: no curve of Nones
+    at = row["diagnostics_at"]  # the chunks of iterations 27-30: iteration 30's alone
+    assert at == {"iteration": 30, "chunks": 1, "terrain_level": 1.0, "crawl": 0.2, "end_roll": 0.4}
+    assert learning_summary.summarize(run)["diagnostics_at"]["iteration"] == 40
+    assert learning_summary.matched_iteration([run, run]) == 40

@@ -301,10 +301,12 @@ def test_summarize_reduces_each_kind_of_stat_by_its_rule():
             count=np.array([2.0, 0.0]),
             return_sum=np.array([3.0, 0.0]),
             length_sum=np.array([100.0, 0.0]),
+            sums={"end_roll": np.array([1.0, 0.0]), "distance_m": np.array([7.0, 0.0])},
         ),
     )
     s = stats.summarize(chunk)
     assert s["episode/reward"] == 1.5 and s["episode/length"] == 50.0
+    assert s["episode/end_roll"] == 0.5 and s["episode/distance_m"] == 3.5  # per episode
     assert s["episode/count"] == 2.0
     assert s["env/nan_resets"] == 3.0 and s["falls"] == 4.0 and s["env/terrain_level"] == 1.5
     # By its field, not its name: a mean named like a count is still averaged.

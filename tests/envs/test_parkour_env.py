@@ -83,6 +83,13 @@ def test_robot_stands_for_two_seconds(compiled_env):
     assert np.all((z > 0.22) & (z < 0.36)), z
     assert np.all(np.asarray(state.obs[:, 49:53]) == 0.5), "all four feet should be in contact"
     assert np.all(np.asarray(state.reward) >= 0.0)
+    # The diagnostics of a standing robot: feet down, nothing else, its height above the ground.
+    m = {k: np.asarray(v) for k, v in state.metrics.items()}
+    np.testing.assert_array_equal(m["contact/feet"], 1.0)
+    for group in ("trunk", "thighs", "calves", "crawl"):
+        np.testing.assert_array_equal(m[f"contact/{group}"], 0.0, err_msg=group)
+    np.testing.assert_allclose(m["env/base_height_m"], z, atol=1e-5)
+    assert not any(np.asarray(m[k]).any() for k in parkour_env.END_CAUSES)
 
 
 def test_autoreset_on_termination_keeps_terminal_obs_and_applies_curriculum(compiled_env):
@@ -112,6 +119,12 @@ def test_autoreset_on_termination_keeps_terminal_obs_and_applies_curriculum(comp
     np.testing.assert_allclose(world[:, :2], origin, atol=1e-6)
     # The clock ran out for env 1, but each episode length counts the one step it took.
     assert info.episode_length.tolist() == [1, 1, 0, 0, 0]
+    # Each end has one cause; the distance signal of both is "short of demotion".
+    causes = {k: np.asarray(new.metrics[k]).tolist() for k in parkour_env.END_CAUSES}
+    assert causes["end/roll"] == [1, 0, 0, 0, 0] and causes["end/timeout"] == [0, 1, 0, 0, 0]
+    assert sum(sum(v) for v in causes.values()) == 2
+    assert info.demoted.tolist() == [True, True, False, False, False]
+    assert not info.promoted.any() and info.end_distance.tolist()[2:] == [0, 0, 0]
     assert int(new.episode_steps[0]) == 0 and int(new.episode_steps[2]) == 1
 
 
@@ -121,6 +134,8 @@ def test_nan_state_is_reset_and_counted(compiled_env):
     state = state.replace(data=state.data.replace(qvel=qvel))
     new, info = compiled_env.step(state, _zeros())
     assert np.asarray(new.metrics["env/nan_resets"]).tolist() == [0, 0, 1, 0, 0]
+    assert np.asarray(new.metrics["end/nonfinite"]).tolist() == [0, 0, 1, 0, 0]
+    assert float(new.metrics["env/base_height_m"][2]) == 0.0  # not finite: no diagnostics
     assert bool(new.terminated[2]) and float(new.reward[2]) == 0.0
     assert bool(jnp.isfinite(info.terminal_obs).all()) and bool(jnp.isfinite(new.obs).all())
     assert bool(jnp.isfinite(new.data.qvel).all()) and int(new.step_count[2]) == 0
