@@ -143,11 +143,13 @@ def _placeholder_menagerie_meshes() -> None:
             path.write_bytes(tetra)
 
 
-def playground_go1(num_envs: int, unroll: int) -> dict:
+def playground_go1(num_envs: int, unroll: int, impl: str = "jax") -> dict:
+    """Playground's Go1JoystickRoughTerrain under ``impl``: "jax" (MJX) or "warp" (MuJoCo Warp,
+    Playground 0.2.0's default; needs warp-lang)."""
     _placeholder_menagerie_meshes()
     from mujoco_playground import registry, wrapper
 
-    env = registry.load("Go1JoystickRoughTerrain", config_overrides={"impl": "jax"})
+    env = registry.load("Go1JoystickRoughTerrain", config_overrides={"impl": impl})
     env = wrapper.wrap_for_brax_training(env, episode_length=1000, action_repeat=1)
     # Brax's wrappers read the batch shape from raw uint32 keys ([B, 2]), not typed keys.
     keys = jax.random.split(jax.random.PRNGKey(0), num_envs)
@@ -155,7 +157,7 @@ def playground_go1(num_envs: int, unroll: int) -> dict:
     substeps = int(round(env.unwrapped._config.ctrl_dt / env.unwrapped._config.sim_dt))
     return measure(
         "playground_go1_rough",
-        "impl=jax",
+        f"impl={impl}",
         state,
         env.step,
         num_envs,
@@ -179,6 +181,13 @@ def main() -> None:
     p.add_argument(
         "--peer", action="store_true", help="also run Playground Go1JoystickRoughTerrain"
     )
+    p.add_argument(
+        "--peer-impl",
+        nargs="+",
+        default=["jax"],
+        choices=["jax", "warp"],
+        help="the peer's engines, each a row (warp: MuJoCo Warp, needs warp-lang)",
+    )
     p.add_argument("--out", default=None)
     args = p.parse_args()
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
@@ -186,8 +195,8 @@ def main() -> None:
     for n in sorted(args.envs, reverse=True):
         if "default" in args.variants:
             common.emit(parkour(n, "default", args.unroll, args.rows, args.cols), args.out)
-        if args.peer:
-            common.emit(playground_go1(n, args.unroll), args.out)
+        for impl in args.peer_impl if args.peer else ():
+            common.emit(playground_go1(n, args.unroll, impl), args.out)
     for variant in args.variants:
         if variant != "default":
             common.emit(

@@ -134,7 +134,9 @@ def _wall_sps(marks: list[tuple[int, float]]) -> list[int]:
     return [round((s1 - s0) / (t1 - t0)) for (s0, t0), (s1, t1) in pairs]
 
 
-def brax_ppo_go1(num_envs: int) -> dict:
+def brax_ppo_go1(num_envs: int, impl: str = "jax") -> dict:
+    """Brax PPO on Playground's Go1 rough under ``impl`` ("jax" or "warp"), timed by the wall
+    clock between its progress calls."""
     _shim_device_put_replicated()
     env_throughput._placeholder_menagerie_meshes()
     from brax.training.agents.ppo import networks as ppo_networks
@@ -143,8 +145,8 @@ def brax_ppo_go1(num_envs: int) -> dict:
     from mujoco_playground.config import locomotion_params
 
     name = "Go1JoystickRoughTerrain"
-    env = registry.load(name, config_overrides={"impl": "jax"})
-    params = locomotion_params.brax_ppo_config(name, "jax")
+    env = registry.load(name, config_overrides={"impl": impl})
+    params = locomotion_params.brax_ppo_config(name, impl)
     params = params.to_dict()
     net = dict(params.pop("network_factory"))
     params.pop("num_timesteps", None)
@@ -175,6 +177,7 @@ def brax_ppo_go1(num_envs: int) -> dict:
     return common.row(
         "brax_ppo_go1_rough",
         num_envs=num_envs,
+        impl=impl,
         # Timed from outside Brax: env steps between consecutive progress calls over the wall
         # clock between them (the last interval; progress comes after each eval period, and
         # the compile is in the first period, before any interval). Brax 0.14.2's own
@@ -208,6 +211,9 @@ def main() -> None:
     p.add_argument("--brax", action="store_true", help="also run Brax PPO on Playground Go1 rough")
     p.add_argument("--brax-envs", type=int, default=8192)
     p.add_argument(
+        "--brax-impl", nargs="+", default=["jax"], choices=["jax", "warp"], help="Go1's engines"
+    )
+    p.add_argument(
         "--split", action="store_true", help="also time rollout and update apart (per config)"
     )
     p.add_argument("--out", default=None)
@@ -221,8 +227,8 @@ def main() -> None:
             common.emit(row, args.out)
             if args.split:  # the same env config: its terrain and model are reused
                 common.emit(parkour_train_split(name, n, args.rows, args.cols, env), args.out)
-        if args.brax and i == 0:
-            common.emit(brax_ppo_go1(args.brax_envs), args.out)
+        for impl in args.brax_impl if args.brax and i == 0 else ():
+            common.emit(brax_ppo_go1(args.brax_envs, impl), args.out)
 
 
 if __name__ == "__main__":
