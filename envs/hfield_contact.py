@@ -187,11 +187,16 @@ def _surface_under(h, block, p: jax.Array, lookup: str = "gather"):
     """Height and upward unit normal of the triangle under each point p [P, 3] (hfield frame)."""
     z, c0, r0, dx, dy = block
     nx, ny = z.shape[0] - 1, z.shape[1] - 1
-    u = (p[:, 0] + h.size[0]) / dx - c0
-    v = (p[:, 1] + h.size[1]) / dy - r0
-    i = jnp.clip(jnp.floor(u).astype(jnp.int32), 0, nx - 1)
-    j = jnp.clip(jnp.floor(v).astype(jnp.int32), 0, ny - 1)
-    fu, fv = u - i, v - j
+    # The cell is the floor of the grid coordinate itself and the fraction is clipped to it: XLA
+    # recomputes u in each fusion and may fuse `u - c0` into an FMA in some, and a cell from one
+    # rounding with a fraction from another put a boundary point a cell off (float32 u is good
+    # to 1e-4 cells far from the centre): boxes 1 cm clear of rough ground touched it.
+    u = (p[:, 0] + h.size[0]) / dx
+    v = (p[:, 1] + h.size[1]) / dy
+    i = jnp.clip(jnp.floor(u).astype(jnp.int32) - c0, 0, nx - 1)
+    j = jnp.clip(jnp.floor(v).astype(jnp.int32) - r0, 0, ny - 1)
+    fu = jnp.clip(u - (c0 + i), 0.0, 1.0)
+    fv = jnp.clip(v - (r0 + j), 0.0, 1.0)
     z00, z10, z01, z11 = _cell_corners(z, i, j, lookup)
     # MuJoCo's split along the (p00, p11) diagonal: (p00, p10, p11) where fu >= fv, else
     # (p00, p11, p01).

@@ -94,6 +94,39 @@ def test_boxes_touch_when_they_penetrate_and_not_when_they_clear_by_a_centimetre
         assert np.all(np.isfinite(np.asarray(n)))
 
 
+def test_corners_on_cell_boundaries_far_from_the_centre_see_the_surface_under_them():
+    """Boxes with a corner on a row boundary 65-85 m from the heightfield's centre (where a
+    float32 grid coordinate is good to 1e-4 cells), over ground that rises up to 10 cm per cell:
+    1 cm clear never touches, 1 cm in always does. A cell index and a fraction taken from two
+    roundings of the coordinate had evaluated such corners on the neighbouring cell's plane."""
+    rng = np.random.default_rng(1)
+    data = rng.uniform(0.0, 0.1, (3480, 40))  # rows along y, as tall as the training grid
+    m, h = _hfield(data)
+    sy = m.hfield_size[0, 1]
+    u = rng.uniform(-1, 1, (3000, 3))
+    axis = rng.integers(0, 3, 3000)
+    u[np.arange(3000), axis] = np.sign(u[np.arange(3000), axis])
+    corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
+    unit = np.concatenate([corners, u])
+    for half in SIZES:
+        centers, rots, depth = [], [], []
+        for _ in range(80):
+            rot = _random_rotation(rng)
+            p = (unit * half) @ rot.T
+            low = p[np.argmin(p[:8, 2])]  # the lowest corner, put on a row boundary
+            x, y = rng.uniform(-0.6, 0.6) - low[0], 0.05 * rng.integers(3200, 3400) - sy - low[1]
+            lowest = max(_surface(m, x + a, y + b) - c for a, b, c in p)
+            target = rng.choice([-1.0, 1.0]) * rng.uniform(0.01, 0.03)
+            centers.append((x, y, lowest - target))
+            rots.append(rot)
+            depth.append(target)
+        dist, _, _ = _collide(h, half)(jnp.asarray(centers), jnp.asarray(rots))
+        ours = np.asarray(dist).min(axis=1)
+        depth = np.array(depth)
+        assert not np.any((depth > 0) & (ours >= 0)), f"{half}: a box 1 cm in is missed"
+        assert not np.any((depth < 0) & (ours < 0)), f"{half}: a box 1 cm clear touches"
+
+
 def test_a_spike_under_the_middle_of_a_face_is_found():
     """A single raised sample pokes 1 cm into the trunk box's bottom while its edges clear the
     ground: only the terrain-samples-inside-the-box candidates can find it."""
