@@ -187,12 +187,10 @@ def _surface_under(h, block, p: jax.Array, lookup: str = "gather"):
     """Height and upward unit normal of the triangle under each point p [P, 3] (hfield frame)."""
     z, c0, r0, dx, dy = block
     nx, ny = z.shape[0] - 1, z.shape[1] - 1
-    # The cell comes from the floor of the point's grid coordinate itself, and the fraction is
-    # clipped to the cell. XLA recomputes u and v in each fusion that reads them and may fuse
-    # a multiply and a subtraction into one FMA in some of them; a cell taken from one rounding
-    # and a fraction from another put a point at a cell boundary one cell away from its corners
-    # (float32 u is only good to 1e-4 cells far from the heightfield's centre), a height error
-    # of a whole cell's rise: a box a centimetre clear of rough ground touched it.
+    # The cell is the floor of the grid coordinate itself and the fraction is clipped to it: XLA
+    # recomputes u in each fusion and may fuse `u - c0` into an FMA in some, and a cell from one
+    # rounding with a fraction from another put a boundary point a cell off (float32 u is good
+    # to 1e-4 cells far from the centre): boxes 1 cm clear of rough ground touched it.
     u = (p[:, 0] + h.size[0]) / dx
     v = (p[:, 1] + h.size[1]) / dy
     i = jnp.clip(jnp.floor(u).astype(jnp.int32) - c0, 0, nx - 1)
