@@ -61,7 +61,8 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-from mjx_parkour import configlib, leaf_tree
+from mjx_parkour import leaf_tree
+from mjx_parkour.config import configlib
 
 CHECKPOINT_DIR = "checkpoints"
 CONFIG_FILE = "config.json"

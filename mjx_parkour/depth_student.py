@@ -20,8 +20,8 @@ from flax import struct
 
 from agents import student as student_lib
 from envs import depth, env_config, observation, parkour_env
-from mjx_parkour import checkpoint, configlib, course, train
-from mjx_parkour.config import TrainConfig
+from mjx_parkour import checkpoint, course, train
+from mjx_parkour.config import TrainConfig, configlib
 
 TEACHER_CONFIG = "teacher_config.json"  # the teacher's TrainConfig, beside config.json
 TEACHER_ITEM = "teacher"  # the checkpoint item of the teacher a run keeps

@@ -40,18 +40,8 @@ import jax.numpy as jnp
 
 from agents import student as student_lib
 from envs import depth, parkour_env, wrappers
-from mjx_parkour import (
-    checkpoint,
-    cli,
-    configlib,
-    depth_student,
-    metrics,
-    rollout,
-    saved_policy,
-    stats,
-    train,
-)
-from mjx_parkour.config import RunArgs, TrainConfig, load_run
+from mjx_parkour import checkpoint, depth_student, metrics, rollout, saved_policy, stats, train
+from mjx_parkour.config import RunArgs, TrainConfig, cli, configlib, load_run
 from mjx_parkour.depth_student import Carry, DistillConfig
 
 log = logging.getLogger("mjx_parkour.distill")

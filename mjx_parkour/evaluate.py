@@ -64,8 +64,8 @@ import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp messa
 from agents import networks as networks_lib
 from agents import ppo
 from envs import tiles
-from mjx_parkour import cli, depth_student, saved_policy, student_eval, train
-from mjx_parkour.config import TrainConfig
+from mjx_parkour import depth_student, saved_policy, student_eval, train
+from mjx_parkour.config import TrainConfig, cli
 from mjx_parkour.course import (
     BENCHMARKS,
     Benchmark,

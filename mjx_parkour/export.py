@@ -24,7 +24,8 @@ from pathlib import Path
 from typing import Literal
 
 import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp message off stdout)
-from mjx_parkour import checkpoint, cli, saved_policy, train
+from mjx_parkour import checkpoint, saved_policy, train
+from mjx_parkour.config import cli
 
 ALL_SEEDS = "all"
 

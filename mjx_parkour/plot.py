@@ -26,7 +26,8 @@ from typing import Any
 
 from matplotlib.figure import Figure
 
-from mjx_parkour import cli, configlib, metrics
+from mjx_parkour import metrics
+from mjx_parkour.config import cli, configlib
 
 METRICS_FILE = "metrics.jsonl"
 CONFIG_FILE = "config.json"

@@ -40,7 +40,8 @@ import numpy as np
 
 import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp message off stdout)
 from envs import a1, terrain
-from mjx_parkour import cli, configlib, depth_student, evaluate, saved_policy, student_eval, train
+from mjx_parkour import depth_student, evaluate, saved_policy, student_eval, train
+from mjx_parkour.config import cli, configlib
 from mjx_parkour.course import Course, Outcome
 from mjx_parkour.course_picture import course_png, robot_colors
 

@@ -18,8 +18,8 @@ from pathlib import Path
 import jax
 
 from agents import networks as networks_lib
-from mjx_parkour import checkpoint, configlib, train
-from mjx_parkour.config import TrainConfig
+from mjx_parkour import checkpoint, train
+from mjx_parkour.config import TrainConfig, configlib
 
 
 def load_config(run_dir: str | Path, step: int | None = None) -> tuple[TrainConfig, int]:

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from envs import terrain
-from mjx_parkour import cli, configlib
+from mjx_parkour.config import cli, configlib
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

@@ -54,8 +54,8 @@ import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp messa
 from agents import network_config, ppo
 from agents import networks as networks_lib
 from envs import observation, parkour_env, wrappers
-from mjx_parkour import checkpoint, cli, configlib, leaf_tree, metrics, rollout, stats
-from mjx_parkour.config import TrainArgs, TrainConfig, load
+from mjx_parkour import checkpoint, leaf_tree, metrics, rollout, stats
+from mjx_parkour.config import TrainArgs, TrainConfig, cli, configlib, load
 
 log = logging.getLogger("mjx_parkour.train")
 

@@ -1,4 +1,4 @@
-"""mjx_parkour.cli: every entry point's key=value arguments, --help, errors and exit status."""
+"""mjx_parkour.config.cli: every entry point's key=value arguments, --help, errors, exit status."""
 
 import dataclasses
 import re
@@ -6,17 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from mjx_parkour import (
-    cli,
-    config,
-    distill,
-    evaluate,
-    export,
-    plot,
-    render,
-    terrain_picture,
-    train,
-)
+from mjx_parkour import config, distill, evaluate, export, plot, render, terrain_picture, train
+from mjx_parkour.config import cli
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

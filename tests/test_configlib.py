@@ -1,4 +1,4 @@
-"""Tests for mjx_parkour.configlib: overrides, config files, argv, JSON round trip."""
+"""Tests for mjx_parkour.config.configlib: overrides, config files, argv, JSON round trip."""
 
 import dataclasses
 import enum
@@ -9,7 +9,7 @@ from typing import Literal
 
 import pytest
 
-from mjx_parkour import configlib
+from mjx_parkour.config import configlib
 
 
 class Activation(enum.Enum):

@@ -16,16 +16,8 @@ from agents import network_config
 from agents import networks as nw
 from agents import student as st
 from envs import depth, env_config
-from mjx_parkour import (
-    checkpoint,
-    config,
-    configlib,
-    depth_student,
-    distill,
-    saved_policy,
-    stats,
-    train,
-)
+from mjx_parkour import checkpoint, config, depth_student, distill, saved_policy, stats, train
+from mjx_parkour.config import configlib
 from tests.conftest import NUM_ENVS, tiny_env_config
 
 LAYOUT = network_config.ObsLayout(

@@ -13,7 +13,8 @@ from PIL import Image
 
 from configs import smoke
 from envs import terrain
-from mjx_parkour import cli, course, course_picture, evaluate, render
+from mjx_parkour import course, course_picture, evaluate, render
+from mjx_parkour.config import cli
 
 REPO = Path(__file__).resolve().parents[1]
 

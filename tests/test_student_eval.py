@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 
 from agents import student as st
-from mjx_parkour import checkpoint, cli, config, configlib, depth_student, evaluate, render
+from mjx_parkour import checkpoint, config, depth_student, evaluate, render
+from mjx_parkour.config import cli, configlib
 from tests.conftest import tiny_env_config
 
 REPO = Path(__file__).resolve().parents[1]

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from envs import parkour_env
-from mjx_parkour import checkpoint, config, configlib, metrics, stats, train
+from mjx_parkour import checkpoint, config, metrics, stats, train
+from mjx_parkour.config import configlib
 from tests import tiny_run
 
 pytestmark = pytest.mark.slow

@@ -17,7 +17,8 @@ import pytest
 
 from agents import ppo
 from envs import parkour_env
-from mjx_parkour import checkpoint, config, configlib, leaf_tree, metrics, stats, train
+from mjx_parkour import checkpoint, config, leaf_tree, metrics, stats, train
+from mjx_parkour.config import configlib
 from tests import tiny_run
 
 REPO = Path(__file__).resolve().parents[1]

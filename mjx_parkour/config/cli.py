@@ -16,8 +16,8 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
-from mjx_parkour import configlib
-from mjx_parkour.configparse import type_name
+from mjx_parkour.config import configlib
+from mjx_parkour.config.parse import type_name
 
 HELP_FLAGS = ("-h", "--help")
 BAD_INPUT = 2  # the exit status of every entry point for bad arguments, paths or checkpoints

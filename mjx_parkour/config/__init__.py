@@ -1,9 +1,9 @@
 """TrainConfig: the env, network and PPO configs composed with the run's own fields.
 
 `load(argv)` runs a configs/*.py file (or a path), applies dotted `key.sub=value` overrides and
-validates the result; see `mjx_parkour.configlib` for the override syntax and error messages.
-The run's own keys (`config=`, `resume=`, ...) are `TrainArgs`, parsed as every entry point's
-arguments are (`mjx_parkour.cli`).
+validates the result; see `mjx_parkour.config.configlib` for the override syntax and error
+messages. The run's own keys (`config=`, `resume=`, ...) are `TrainArgs`, parsed as every entry
+point's arguments are (`mjx_parkour.config.cli`).
 """
 
 from __future__ import annotations
@@ -16,9 +16,9 @@ from typing import Any
 
 from agents import network_config, ppo_config
 from envs import env_config
-from mjx_parkour import configlib
+from mjx_parkour.config import configlib
 
-CONFIGS_DIR = Path(__file__).resolve().parents[1] / "configs"
+CONFIGS_DIR = Path(__file__).resolve().parents[2] / "configs"
 
 
 DR_SCHEDULES = ("report", "original")

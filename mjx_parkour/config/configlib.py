@@ -6,10 +6,10 @@ each override is parsed according to the declared type of the field it sets and 
 ``dataclasses.replace``, and then every dataclass in the tree that defines ``validate()`` is
 validated. Resolved configs round-trip through JSON with :func:`save_json` / :func:`load_json`.
 :func:`from_items` builds any dataclass from ``key=value`` items the same way: it parses the
-arguments of every entry point (``mjx_parkour.cli``).
+arguments of every entry point (``mjx_parkour.config.cli``).
 
-This module knows nothing about the concrete ``TrainConfig``; ``mjx_parkour/config.py`` composes
-these functions.
+This module knows nothing about the concrete ``TrainConfig``; the package's ``__init__.py``
+(``mjx_parkour.config``) composes these functions.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from collections.abc import Collection, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from mjx_parkour.configparse import BadValue, convert, type_name
+from mjx_parkour.config.parse import BadValue, convert, type_name
 
 
 class ConfigError(ValueError):

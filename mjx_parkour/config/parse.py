@@ -1,6 +1,6 @@
 """Parsing of config values: command-line strings and JSON values to a field's declared type.
 
-Used by ``mjx_parkour.configlib`` for overrides (``key=value``, ``text=True``) and for JSON
+Used by ``mjx_parkour.config.configlib`` for overrides (``key=value``, ``text=True``) and for JSON
 configs (``text=False``). :func:`convert` raises :class:`BadValue` when a value does not fit the
 type; the caller turns it into a ``ConfigError`` naming the key, with :func:`type_name` for the
 expected type.
