@@ -27,7 +27,8 @@ import numpy as np  # noqa: E402
 from agents import ppo  # noqa: E402
 from benchmarks import common  # noqa: E402
 from envs import a1, env_config, mjx_internal, parkour_env, wrappers  # noqa: E402
-from mjx_parkour import saved_policy, train  # noqa: E402
+from mjx_parkour import saved_policy  # noqa: E402
+from mjx_parkour.train import train_step  # noqa: E402
 
 
 def pair_stats(dist: jax.Array, pos: jax.Array, idx: np.ndarray) -> dict[str, jax.Array]:
@@ -145,7 +146,7 @@ def main() -> None:
     env = parkour_env.ParkourEnv(cfg)
     if args.checkpoint:
         params = saved_policy.restore_params(args.checkpoint, tcfg, step)
-        networks = train.make_networks(tcfg)
+        networks = train_step.make_networks(tcfg)
         policy = lambda obs: ppo.act_deterministic(networks, params, obs)  # noqa: E731
     row = profile(env, args.envs, args.steps, policy)
     common.emit(

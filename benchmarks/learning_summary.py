@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from benchmarks import common  # noqa: E402
-from mjx_parkour import metrics  # noqa: E402
+from mjx_parkour.train import metrics  # noqa: E402
 
 CURVE_KEYS = {
     "terrain_level": metrics.TERRAIN_LEVEL_KEY,

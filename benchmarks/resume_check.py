@@ -30,7 +30,8 @@ import numpy as np  # noqa: E402
 
 from benchmarks import common  # noqa: E402
 from envs import parkour_env  # noqa: E402
-from mjx_parkour import leaf_tree, metrics, train  # noqa: E402
+from mjx_parkour import leaf_tree  # noqa: E402
+from mjx_parkour.train import metrics, train, train_step  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 TIMING_KEYS = ("wall_time", "perf/env_steps_per_s", "perf/chunk_s")
@@ -84,7 +85,9 @@ def main() -> None:
         resume_s = _train([f"resume={resumed}", f"resume_step={n}"])
         cfg = common.load_config(args.config)
         env = parkour_env.ParkourEnv(cfg.env)
-        target = jax.eval_shape(lambda: train.init_carry(env, train.make_networks(cfg), cfg))
+        target = jax.eval_shape(
+            lambda: train_step.init_carry(env, train_step.make_networks(cfg), cfg)
+        )
         a, b = _params(went_on, n + 1, target), _params(resumed, n + 1, target)
         ra, rb = _row(went_on, n + 1), _row(resumed, n + 1)
     param_diff = max(_max_abs_diff(a[k], b[k]) for k in a)

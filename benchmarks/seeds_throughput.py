@@ -27,7 +27,7 @@ import numpy as np  # noqa: E402
 
 from benchmarks import common  # noqa: E402
 from envs import parkour_env  # noqa: E402
-from mjx_parkour import train  # noqa: E402
+from mjx_parkour.train import train_step  # noqa: E402
 
 
 def parse_layout(layout: str) -> tuple[int, int]:
@@ -56,10 +56,10 @@ def one_row(name: str, layout: str, iterations: int, rows: int, cols: int) -> di
     num_seeds, num_envs = parse_layout(layout)
     cfg = _config(name, num_seeds, num_envs, iterations, rows, cols)
     env = parkour_env.ParkourEnv(cfg.env)
-    networks = train.make_networks(cfg)
-    carry = jax.device_put(train.init_carry(env, networks, cfg), jax.devices()[0])
+    networks = train_step.make_networks(cfg)
+    carry = jax.device_put(train_step.init_carry(env, networks, cfg), jax.devices()[0])
     t0 = time.perf_counter()
-    compiled = train.make_train_chunk(env, networks, cfg).lower(carry).compile()
+    compiled = train_step.make_train_chunk(env, networks, cfg).lower(carry).compile()
     compile_s = time.perf_counter() - t0
     mem = compiled.memory_analysis()
     program = mem.argument_size_in_bytes + mem.temp_size_in_bytes

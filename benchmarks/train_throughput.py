@@ -26,7 +26,7 @@ import jax.numpy as jnp  # noqa: E402
 from agents import ppo  # noqa: E402
 from benchmarks import common, env_throughput  # noqa: E402
 from envs import parkour_env  # noqa: E402
-from mjx_parkour import rollout, train  # noqa: E402
+from mjx_parkour.train import rollout, train_step  # noqa: E402
 
 
 def _config(name: str, num_envs: int, iterations: int, rows: int, cols: int):
@@ -49,15 +49,15 @@ def _setup(name: str, num_envs: int, iterations: int, rows: int, cols: int, env=
     """(cfg, env, networks, carry) of a config at a size; `env` reuses one already built."""
     cfg = _config(name, num_envs, iterations, rows, cols)
     env = env or parkour_env.ParkourEnv(cfg.env)
-    networks = train.make_networks(cfg)
-    carry = jax.device_put(train.init_carry(env, networks, cfg), jax.devices()[0])
+    networks = train_step.make_networks(cfg)
+    carry = jax.device_put(train_step.init_carry(env, networks, cfg), jax.devices()[0])
     return cfg, env, networks, carry
 
 
 def parkour_train(name: str, num_envs: int, iterations: int, rows: int, cols: int):
     """(row, env): the fused training chunk's throughput, and the env it built."""
     cfg, env, networks, carry = _setup(name, num_envs, iterations, rows, cols)
-    chunk = train.make_train_chunk(env, networks, cfg)
+    chunk = train_step.make_train_chunk(env, networks, cfg)
     compile_s, per_call, retraced, out = common.time_jitted(chunk, carry)
     losses = {k: float(jnp.mean(v)) for k, v in out[1].means.items() if k.startswith("loss/")}
     sps = iterations * cfg.batch_size / per_call

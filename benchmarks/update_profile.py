@@ -38,7 +38,7 @@ import jax.numpy as jnp  # noqa: E402
 
 from agents import losses, ppo  # noqa: E402
 from benchmarks import common  # noqa: E402
-from mjx_parkour import train  # noqa: E402
+from mjx_parkour.train import train_step  # noqa: E402
 
 
 def synthetic_batch(networks, num_envs: int, unroll: int, key: jax.Array) -> ppo.Transition:
@@ -61,7 +61,7 @@ def synthetic_batch(networks, num_envs: int, unroll: int, key: jax.Array) -> ppo
 def _setup(name: str, num_envs: int):
     cfg = common.load_config(name)  # a name may carry overrides, as in train_throughput
     cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, num_envs=num_envs))
-    networks = train.make_networks(cfg)
+    networks = train_step.make_networks(cfg)
     agent = ppo.init_agent(networks, jax.random.key(0), cfg.ppo)
     batch = synthetic_batch(networks, num_envs, cfg.unroll_length, jax.random.key(1))
     return cfg, networks, agent, batch

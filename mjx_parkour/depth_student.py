@@ -20,8 +20,9 @@ from flax import struct
 
 from agents import student as student_lib
 from envs import depth, env_config, observation, parkour_env
-from mjx_parkour import checkpoint, course, train
+from mjx_parkour import checkpoint, course
 from mjx_parkour.config import TrainConfig, configlib
+from mjx_parkour.train import train_step
 
 TEACHER_CONFIG = "teacher_config.json"  # the teacher's TrainConfig, beside config.json
 TEACHER_ITEM = "teacher"  # the checkpoint item of the teacher a run keeps
@@ -137,7 +138,7 @@ def restore_carry(run_dir: str | Path, target: Carry, step: int | None = None) -
 
 def make_student(teacher_cfg: TrainConfig, cfg: DistillConfig) -> student_lib.Student:
     return student_lib.make_student(
-        cfg.student, train.make_networks(teacher_cfg), cfg.depth.resized_px
+        cfg.student, train_step.make_networks(teacher_cfg), cfg.depth.resized_px
     )
 
 

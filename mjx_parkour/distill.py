@@ -23,7 +23,7 @@ The teacher's actor and history encoder are read from the teacher run's policy i
 (with the teacher's config in ``teacher_config.json``), so a resumed run needs nothing from the
 teacher's directory; the student's params are its ``policy`` item. The run's config, state
 pytrees and frame step are in ``mjx_parkour.depth_student``, which evaluation reads without this
-loop. The host loop is ``mjx_parkour.train``'s (``train.run_loop``): rows, checkpoints, Ctrl-C
+loop. The host loop is the trainer's (``mjx_parkour.train.loop``): rows, checkpoints, Ctrl-C
 and the stop at a non-finite iteration (exit status 3) are the trainer's.
 """
 
@@ -40,9 +40,10 @@ import jax.numpy as jnp
 
 from agents import student as student_lib
 from envs import depth, parkour_env, wrappers
-from mjx_parkour import checkpoint, depth_student, metrics, rollout, saved_policy, stats, train
+from mjx_parkour import checkpoint, depth_student, saved_policy
 from mjx_parkour.config import RunArgs, TrainConfig, cli, configlib, load_run
 from mjx_parkour.depth_student import Carry, DistillConfig
+from mjx_parkour.train import loop, metrics, rollout, stats, train, train_step
 
 log = logging.getLogger("mjx_parkour.distill")
 
@@ -116,14 +117,14 @@ def distill_step(
 ) -> tuple[Carry, stats.Stats]:
     """One iteration: rollout, then one Adam step. Pure; jit it with the first three static.
 
-    The stats' means carry ``train.FINITE_KEY``: whether the losses and the new student state
+    The stats' means carry ``train_step.FINITE_KEY``: whether the losses and the new student state
     are finite (the host loop stops the run at the first iteration that is not).
     """
     env_state, ds, batch, roll_stats = unroll(env, student, cfg, carry)
     state, update_metrics = student_lib.update(student, carry.student, batch)
-    finite = train.all_finite((update_metrics, state)).astype(jnp.float32)
+    finite = train_step.all_finite((update_metrics, state)).astype(jnp.float32)
     step_stats = roll_stats.replace(
-        means={**roll_stats.means, **update_metrics, train.FINITE_KEY: finite},
+        means={**roll_stats.means, **update_metrics, train_step.FINITE_KEY: finite},
         latest={"env/terrain_level": wrappers.terrain_level(env_state)},
     )
     new = carry.replace(student=state, env_state=env_state, depth=ds, iteration=carry.iteration + 1)
@@ -186,11 +187,11 @@ def distill(
 ) -> Carry:
     """Distils (or continues) the run in run_dir on one device; returns the final carry.
 
-    The host loop is ``train.run_loop``'s: a row then its checkpoint, Ctrl-C stops after the
+    The host loop is ``loop.run_loop``'s: a row then its checkpoint, Ctrl-C stops after the
     running chunk and saves it, and a non-finite iteration stops the run.
 
     Raises:
-        train.TrainingDiverged: an iteration was not finite; the latest checkpoint is the last
+        loop.TrainingDiverged: an iteration was not finite; the latest checkpoint is the last
             finite state.
         KeyboardInterrupt: after saving the last finished chunk if it had its metrics row.
     """
@@ -211,7 +212,7 @@ def distill(
     )
     ckpt = checkpoint.Checkpointer(run_dir, keep=cfg.keep_checkpoints)
     try:
-        return train.run_loop(
+        return loop.run_loop(
             cfg,
             carry,
             chunk_for,
@@ -232,7 +233,7 @@ def load(argv: list[str]) -> tuple[DistillConfig, RunArgs]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    train.setup_cli_logging()
+    cli.setup_cli_logging()
     argv = cli.argv_or_sys(argv)
     if cli.wants_help(argv):
         print(cli.help_text(RunArgs, __doc__, config=DistillConfig()))
@@ -243,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
         run_dir = args.directory(cfg.runs_dir, cfg.name)
         log.info("run directory: %s (%s)", run_dir, jax.devices()[0])
         distill(cfg, run_dir, resume=args.resume is not None)
-    except train.TrainingDiverged as e:
+    except loop.TrainingDiverged as e:
         print(f"error: {e}", file=sys.stderr)
         return 3
     except (ValueError, OSError) as e:

@@ -11,8 +11,8 @@ import jax
 import numpy as np
 
 from envs import terrain
-from mjx_parkour import metrics
 from mjx_parkour.course import Course, Outcome
+from mjx_parkour.train import metrics
 
 _Z95 = 1.959963984540054
 

@@ -64,7 +64,7 @@ import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp messa
 from agents import networks as networks_lib
 from agents import ppo
 from envs import tiles
-from mjx_parkour import depth_student, saved_policy, student_eval, train
+from mjx_parkour import depth_student, saved_policy, student_eval
 from mjx_parkour.config import TrainConfig, cli
 from mjx_parkour.course import (
     BENCHMARKS,
@@ -79,6 +79,7 @@ from mjx_parkour.course import (
     run_course,
 )
 from mjx_parkour.eval_report import format_table, json_safe, summarize, summarize_seeds
+from mjx_parkour.train import train_step
 
 log = logging.getLogger("mjx_parkour.evaluate")
 
@@ -134,7 +135,7 @@ def make_evaluator(
 ) -> Evaluator:
     """Builds (once per process for the same arguments) the course and its compiled rollout."""
     built = build_course(config.env, course, num_robots, float(time_limit_s))
-    networks = train.make_networks(config)
+    networks = train_step.make_networks(config)
     scoring = Scoring(
         goal_radius_m=course.goal_radius_m,
         ctrl_dt=built.env.cfg.ctrl_dt,
@@ -320,12 +321,12 @@ def log_to_run_dir(run_dir: str | Path, name: str = "evaluate.log") -> None:
     is writable; otherwise those lines are dropped."""
     if Path(run_dir).is_dir():
         with contextlib.suppress(OSError):
-            train.attach_log_file(Path(run_dir) / name)
+            cli.attach_log_file(Path(run_dir) / name)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI entry point; returns the exit code (2 for bad arguments or checkpoints)."""
-    train.setup_cli_logging()
+    cli.setup_cli_logging()
     argv = cli.argv_or_sys(argv)
     return cli.run(EvaluateArgs, functools.partial(_evaluate_cli, argv=argv), argv, __doc__)
 

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Literal
 
 import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp message off stdout)
-from mjx_parkour import checkpoint, saved_policy, train
+from mjx_parkour import checkpoint, saved_policy
 from mjx_parkour.config import cli
 
 ALL_SEEDS = "all"
@@ -76,7 +76,7 @@ def export_agent(
 
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI entry point; returns the exit code (2 for bad arguments or checkpoints)."""
-    train.setup_cli_logging()
+    cli.setup_cli_logging()
     return cli.run(ExportArgs, _export_cli, argv, __doc__)
 
 

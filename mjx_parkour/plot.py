@@ -26,8 +26,8 @@ from typing import Any
 
 from matplotlib.figure import Figure
 
-from mjx_parkour import metrics
 from mjx_parkour.config import cli, configlib
+from mjx_parkour.train import metrics
 
 METRICS_FILE = "metrics.jsonl"
 CONFIG_FILE = "config.json"

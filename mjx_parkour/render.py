@@ -40,7 +40,7 @@ import numpy as np
 
 import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp message off stdout)
 from envs import a1, terrain
-from mjx_parkour import depth_student, evaluate, saved_policy, student_eval, train
+from mjx_parkour import depth_student, evaluate, saved_policy, student_eval
 from mjx_parkour.config import cli, configlib
 from mjx_parkour.course import Course, Outcome
 from mjx_parkour.course_picture import course_png, robot_colors
@@ -363,7 +363,7 @@ class RenderArgs:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI entry point; returns the exit code (2 for bad arguments, checkpoints or no GL)."""
-    train.setup_cli_logging()
+    cli.setup_cli_logging()
     errors = (OSError, ValueError, RenderError)
     return cli.run(RenderArgs, _render_cli, argv, __doc__, errors=errors)
 

@@ -4,7 +4,7 @@ Evaluation, rendering, export and distillation's ``teacher=`` read a run of ``mj
 here, without its training state: only the policy item (the agent's params) is read, into a
 target built from the config's networks by ``jax.eval_shape``, so nothing is compiled and a run
 saved under another env (e.g. another contact budget) reads too. A checkpoint saved before items
-(one state: the whole ``train.Carry``) reads the same way, from its ``agent.params``.
+(one state: the whole ``train_step.Carry``) reads the same way, from its ``agent.params``.
 
 A run of ``num_seeds=N`` keeps one agent per seed, leaves [N, ...]: :func:`restore_params`
 picks one (``seed=``), :func:`restore_seed_params` gives them all. :func:`save` writes a
@@ -18,8 +18,9 @@ from pathlib import Path
 import jax
 
 from agents import networks as networks_lib
-from mjx_parkour import checkpoint, train
+from mjx_parkour import checkpoint
 from mjx_parkour.config import TrainConfig, configlib
+from mjx_parkour.train import train, train_step
 
 
 def load_config(run_dir: str | Path, step: int | None = None) -> tuple[TrainConfig, int]:
@@ -67,7 +68,7 @@ def check_seed(run_dir: str | Path, config: TrainConfig, seed: int | None) -> No
 def params_target(config: TrainConfig) -> networks_lib.Params:
     """The policy item's shapes and dtypes (``jax.ShapeDtypeStruct`` leaves, with the seed axis
     of a ``num_seeds > 1`` run), from the config's networks; nothing is run."""
-    params = jax.eval_shape(train.make_networks(config).init, jax.random.key(0))
+    params = jax.eval_shape(train_step.make_networks(config).init, jax.random.key(0))
     if config.num_seeds == 1:
         return params
     return jax.tree.map(

@@ -6,8 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from mjx_parkour import config, distill, evaluate, export, plot, render, terrain_picture, train
+from mjx_parkour import config, distill, evaluate, export, plot, render, terrain_picture
 from mjx_parkour.config import cli
+from mjx_parkour.train import train
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

@@ -16,8 +16,9 @@ from agents import network_config
 from agents import networks as nw
 from agents import student as st
 from envs import depth, env_config
-from mjx_parkour import checkpoint, config, depth_student, distill, saved_policy, stats, train
+from mjx_parkour import checkpoint, config, depth_student, distill, saved_policy
 from mjx_parkour.config import configlib
+from mjx_parkour.train import loop, stats, train_step
 from tests.conftest import NUM_ENVS, tiny_env_config
 
 LAYOUT = network_config.ObsLayout(
@@ -104,7 +105,10 @@ def _stand_in_loop(monkeypatch, diverge_at: int | None = None, interrupt_at: int
             finite = (iterations != diverge_at).astype(np.float32)
             ones = np.ones(length)
             out = stats.Stats(
-                means={"loss/action": np.where(finite > 0, 1.0, np.nan), train.FINITE_KEY: finite},
+                means={
+                    "loss/action": np.where(finite > 0, 1.0, np.nan),
+                    train_step.FINITE_KEY: finite,
+                },
                 counts={"env/nan_resets": 0 * ones},
                 latest={"env/terrain_level": ones},
                 episodes=stats.Episodes(count=ones, return_sum=ones, length_sum=ones),
@@ -128,7 +132,7 @@ def test_the_host_loop_is_the_trainers_divergence_and_ctrl_c(tmp_path, monkeypat
     cfg = depth_student.DistillConfig(num_iterations=8, iterations_per_chunk=2, checkpoint_every=4)
     _stand_in_loop(monkeypatch, diverge_at=7)
     run = tmp_path / "run"
-    with pytest.raises(train.TrainingDiverged, match="diverged at iteration 7: loss/action is nan"):
+    with pytest.raises(loop.TrainingDiverged, match="diverged at iteration 7: loss/action is nan"):
         distill.distill(cfg, run)
     assert checkpoint.complete_steps(run) == [4]  # the last finite state
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
@@ -167,7 +171,7 @@ def test_a_resume_past_a_damaged_checkpoint_sets_the_later_one_aside(tmp_path, m
 def tiny_run(tmp_path_factory, compiled_env):
     """A teacher (the smoke config's networks, untrained) and a 2-iteration run of 2 frames."""
     teacher_cfg = dataclasses.replace(config.load(["config=smoke"])[0], env=tiny_env_config())
-    params = train.make_networks(teacher_cfg).init(jax.random.key(0))
+    params = train_step.make_networks(teacher_cfg).init(jax.random.key(0))
     teacher_dir = tmp_path_factory.mktemp("teacher")
     saved_policy.save(teacher_dir, 3, params, teacher_cfg)
     cfg = depth_student.DistillConfig(

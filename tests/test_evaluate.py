@@ -17,8 +17,9 @@ import pytest
 from agents import ppo
 from configs import smoke
 from envs import terrain, tiles, wrappers
-from mjx_parkour import checkpoint, eval_report, evaluate, export, metrics, saved_policy, train
+from mjx_parkour import checkpoint, eval_report, evaluate, export, saved_policy
 from mjx_parkour import course as course_lib
+from mjx_parkour.train import metrics, train, train_step
 
 NUM_ROBOTS = 2
 TIME_LIMIT_S = 1.0  # 50 control steps
@@ -262,7 +263,7 @@ def test_rollout_resets_exits_freezes_finishers_and_compiles_once(smoke_eval):
 
 def _save_fresh_run(run_dir: Path, cfg, saved_cfg, env, step: int = 0) -> dict:
     """A checkpoint of an untrained Carry (env state zeros) without compiling the env."""
-    agent = ppo.init_agent(train.make_networks(cfg), jax.random.key(7), cfg.ppo)
+    agent = ppo.init_agent(train_step.make_networks(cfg), jax.random.key(7), cfg.ppo)
     shapes = jax.eval_shape(lambda k: wrappers.reset(env, k, cfg.env.num_envs), jax.random.key(0))
 
     def concrete(s):
@@ -270,7 +271,7 @@ def _save_fresh_run(run_dir: Path, cfg, saved_cfg, env, step: int = 0) -> dict:
             return jax.random.split(jax.random.key(0), s.shape[0])
         return jnp.zeros(s.shape, s.dtype)
 
-    carry = train.Carry(
+    carry = train_step.Carry(
         agent=agent,
         env_state=jax.tree.map(concrete, shapes),
         key=jax.random.key(1),
@@ -315,8 +316,10 @@ def test_checkpoint_restore_cli_and_bad_checkpoints(smoke_eval, tmp_path, capsys
     assert evaluate.main([f"checkpoint={exported}", *argv[1:]]) == 0
     assert evaluate.make_evaluator.cache_info().hits == hits + 2
     key = jax.random.key(0)
-    full = train.Carry(
-        agent=jax.eval_shape(lambda k: ppo.init_agent(train.make_networks(cfg), k, cfg.ppo), key),
+    full = train_step.Carry(
+        agent=jax.eval_shape(
+            lambda k: ppo.init_agent(train_step.make_networks(cfg), k, cfg.ppo), key
+        ),
         env_state=jax.eval_shape(lambda k: wrappers.reset(env, k, cfg.env.num_envs), key),
         key=jax.eval_shape(lambda: key),
         iteration=jax.ShapeDtypeStruct((), jnp.int32),
@@ -376,13 +379,13 @@ def _save_two_seed_run(
     ``wild`` scales seed 2's actor weights (30: its robots fall within a second); ``legacy``
     saves it as earlier versions did, the whole carry as one state item."""
     cfg = dataclasses.replace(smoke.get_config(), num_seeds=2)
-    networks = train.make_networks(cfg)
+    networks = train_step.make_networks(cfg)
     keys = jax.random.split(jax.random.key(9), 2)
     init = lambda k: ppo.init_agent(networks, k, cfg.ppo)  # noqa: E731
-    agent = jax.vmap(init, out_axes=train.SEED_AXES.agent)(keys)
+    agent = jax.vmap(init, out_axes=train_step.SEED_AXES.agent)(keys)
     actor = jax.tree.map(lambda x: x.at[1].multiply(wild), agent.params["actor"])
     agent = agent.replace(params={**agent.params, "actor": actor})
-    carry = train.Carry(agent=agent, env_state=None, key=None, iteration=jnp.int32(step))
+    carry = train_step.Carry(agent=agent, env_state=None, key=None, iteration=jnp.int32(step))
     items = {checkpoint.LEGACY_ITEM: carry} if legacy else train.checkpoint_items(carry)
     checkpoint.save(run_dir, step, items, cfg)
     return cfg, agent.params

@@ -97,7 +97,7 @@ def test_no_import_cycles():
 def test_imports_point_one_way():
     graph = import_graph(ROOT)
     # The graph is not empty: the packages meet where the layering says they do.
-    assert {"envs.parkour_env", "agents.ppo"} <= graph["mjx_parkour.rollout"]
+    assert {"envs.parkour_env", "agents.ppo"} <= graph["mjx_parkour.train.rollout"]
     wrong = sorted(
         f"{src} imports {dst}"
         for src, dsts in graph.items()

@@ -1,4 +1,4 @@
-"""Tests for mjx_parkour.metrics sinks, the mjx_parkour.plot CLI and the CLIs' terminal logging."""
+"""mjx_parkour.train.metrics sinks, the mjx_parkour.plot CLI and the CLIs' terminal logging."""
 
 import io
 import json
@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mjx_parkour import metrics, plot
+from mjx_parkour import plot
+from mjx_parkour.train import metrics
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -177,8 +178,9 @@ def test_cli_logging_shows_our_info_lines_and_only_warnings_of_other_libraries()
     code = """
 import logging
 from absl import logging as absl_logging
-from mjx_parkour import train  # imports orbax, which installs a root handler
-train.setup_cli_logging()
+from mjx_parkour import checkpoint  # imports orbax, which installs a root handler
+from mjx_parkour.config import cli
+cli.setup_cli_logging()
 absl_logging.info("orbax-style chatter")
 logging.getLogger("jax").info("jax chatter")
 logging.getLogger("jax").warning("a library warning")
@@ -200,9 +202,10 @@ def test_cli_logging_sends_orbax_and_asyncio_noise_to_the_log_file(tmp_path: Pat
 import asyncio, logging
 from absl import logging as absl_logging
 from pathlib import Path
-from mjx_parkour import train
-train.setup_cli_logging()
-train.attach_log_file(Path({str(tmp_path / "train.log")!r}))
+from mjx_parkour import checkpoint  # imports orbax, as the CLIs do
+from mjx_parkour.config import cli
+cli.setup_cli_logging()
+cli.attach_log_file(Path({str(tmp_path / "train.log")!r}))
 absl_logging.warning("orbax-style warning")
 logging.getLogger("asyncio").error("asyncio-style error")
 logging.getLogger("mjx_parkour.train").info("our progress line")

@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 from envs import parkour_env
-from mjx_parkour import checkpoint, config, metrics, stats, train
+from mjx_parkour import checkpoint, config
 from mjx_parkour.config import configlib
+from mjx_parkour.train import loop, metrics, stats, train, train_step
 from tests import tiny_run
 
 pytestmark = pytest.mark.slow
@@ -36,10 +37,10 @@ def tiny_env():
 def trainer(tiny_env):
     cfg = tiny_config()
     env = tiny_env
-    networks = train.make_networks(cfg)
-    chunk = train.make_train_chunk(env, networks, cfg)
+    networks = train_step.make_networks(cfg)
+    chunk = train_step.make_train_chunk(env, networks, cfg)
     fresh = lambda seed=cfg.seed: jax.device_put(  # noqa: E731
-        train.init_carry(env, networks, dataclasses.replace(cfg, seed=seed)), jax.devices()[0]
+        train_step.init_carry(env, networks, dataclasses.replace(cfg, seed=seed)), jax.devices()[0]
     )
     return cfg, chunk, fresh
 
@@ -71,7 +72,7 @@ def stand_in(tiny_env, monkeypatch):
             chunk_stats = stats.Stats(
                 means={
                     "loss/value_loss": np.where(finite > 0, 1.0, np.nan),
-                    train.FINITE_KEY: finite,
+                    train_step.FINITE_KEY: finite,
                 },
                 counts={"env/nan_resets": ones},
                 latest={"env/terrain_level": ones},
@@ -118,8 +119,8 @@ def test_chunks_train_switch_dr_and_resume_exactly(trainer, tmp_path):
     assert int(c2.iteration) == 4
     for k, v in {**m1, **m2}.items():
         assert np.all(np.isfinite(v)), k
-    np.testing.assert_array_equal(m1[train.FINITE_KEY], [1, 1])
-    assert train.divergence(s1, first_iteration=1) is None
+    np.testing.assert_array_equal(m1[train_step.FINITE_KEY], [1, 1])
+    assert loop.divergence(s1, first_iteration=1) is None
     # DR switches on at iteration 3, the second step of the second chunk, without a recompile.
     np.testing.assert_array_equal(m1["env/dr_on"], [0, 0])
     np.testing.assert_array_equal(m2["env/dr_on"], [0, 1])
@@ -141,8 +142,8 @@ def test_divergence_is_flagged_inside_the_compiled_step(trainer):
     carry = fresh()
     lr = jax.device_put(jnp.float32(1e30), jax.devices()[0])  # committed, as the chunk's inputs
     _, m = chunk(carry.replace(agent=carry.agent.replace(learning_rate=lr)))
-    assert np.asarray(m.means[train.FINITE_KEY])[0] == 0
-    message = train.divergence(m, first_iteration=5)
+    assert np.asarray(m.means[train_step.FINITE_KEY])[0] == 0
+    message = loop.divergence(m, first_iteration=5)
     assert message.startswith("training diverged at iteration 5: loss/")
     assert message.endswith((" is nan", " is inf", " is -inf"))
 
@@ -368,8 +369,9 @@ def test_forced_host_devices_shard_the_env_axis(tmp_path):
 import json, sys
 sys.path.insert(0, {str(REPO)!r})
 import jax
-from mjx_parkour import config, train
-from mjx_parkour import metrics as m
+from mjx_parkour import config
+from mjx_parkour.train import train
+from mjx_parkour.train import metrics as m
 assert jax.device_count() == {num_devices}
 cfg, _ = config.load(["config=smoke", "env.num_envs=8", "unroll_length=8", "iterations_per_chunk=2",
                       "num_iterations=2", "checkpoint_every=2"])

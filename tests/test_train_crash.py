@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from envs import parkour_env
-from mjx_parkour import checkpoint, config, leaf_tree, train
+from mjx_parkour import checkpoint, config, leaf_tree
+from mjx_parkour.train import train, train_step
 from tests import tiny_run
 
 pytestmark = pytest.mark.slow
@@ -28,7 +29,8 @@ DRIVER = """
 import os, shutil, signal, sys
 from pathlib import Path
 from orbax.checkpoint._src.path import atomicity
-from mjx_parkour import checkpoint, train
+from mjx_parkour import checkpoint
+from mjx_parkour.train import train
 
 point, step = sys.argv[1], sys.argv[2]
 die = lambda: os.kill(os.getpid(), signal.SIGKILL)
@@ -108,7 +110,7 @@ def test_sigkill_around_saves_then_resume_equals_an_uninterrupted_run(tmp_path):
     assert not (run / "set_aside").exists()
     cfg = config.load(ARGV)[0]
     env = parkour_env.ParkourEnv(cfg.env)
-    target = jax.eval_shape(lambda: train.init_carry(env, train.make_networks(cfg), cfg))
+    target = jax.eval_shape(lambda: train_step.init_carry(env, train_step.make_networks(cfg), cfg))
     got, want = _restored(run, target), _restored(reference, target)
     assert got.keys() == want.keys()
     for name, value in got.items():

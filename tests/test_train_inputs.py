@@ -10,7 +10,8 @@ import jax.numpy as jnp
 import pytest
 
 from envs import parkour_env
-from mjx_parkour import checkpoint, config, train
+from mjx_parkour import checkpoint, config
+from mjx_parkour.train import train
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = ["config=smoke", "env.num_envs=8", "unroll_length=8", "iterations_per_chunk=2"]
@@ -122,7 +123,8 @@ def test_a_config_file_that_raises_is_named(tmp_path, capsys):
 
 def test_cli_imports_keep_stdout_clean():
     """MJX prints "Failed to import warp" on stdout; the CLIs' stdout carries their results."""
-    code = "import mjx_parkour.train, mjx_parkour.evaluate, mjx_parkour.render, mjx_parkour.export"
+    modules = ("train.train", "evaluate", "render", "export")
+    code = "import " + ", ".join(f"mjx_parkour.{m}" for m in modules)
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=REPO
     )

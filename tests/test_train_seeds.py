@@ -17,8 +17,9 @@ import pytest
 
 from agents import ppo
 from envs import parkour_env
-from mjx_parkour import checkpoint, config, leaf_tree, metrics, stats, train
+from mjx_parkour import checkpoint, config, leaf_tree
 from mjx_parkour.config import configlib
+from mjx_parkour.train import loop, metrics, stats, train, train_step
 from tests import tiny_run
 
 REPO = Path(__file__).resolve().parents[1]
@@ -39,14 +40,14 @@ def test_a_bad_num_seeds_is_one_clear_error(capsys):
 
 
 def test_mesh_splits_the_seed_axis_first_then_each_seeds_envs():
-    assert train.mesh_shape(1, 8, 4) == (1, 4)
-    assert train.mesh_shape(2, 8, 2) == (2, 1)
-    assert train.mesh_shape(4, 8, 8) == (4, 2)
-    assert train.mesh_shape(3, 8, 2) == (1, 2)  # 3 seeds do not split over 2 devices
+    assert train_step.mesh_shape(1, 8, 4) == (1, 4)
+    assert train_step.mesh_shape(2, 8, 2) == (2, 1)
+    assert train_step.mesh_shape(4, 8, 8) == (4, 2)
+    assert train_step.mesh_shape(3, 8, 2) == (1, 2)  # 3 seeds do not split over 2 devices
     with pytest.raises(ValueError, match=r"env.num_envs \(6\) must divide over 4 devices "):
-        train.mesh_shape(2, 6, 8)
+        train_step.mesh_shape(2, 6, 8)
     with pytest.raises(ValueError, match="or num_seeds a multiple of 8"):
-        train.mesh_shape(2, 6, 8)
+        train_step.mesh_shape(2, 6, 8)
 
 
 def test_divergence_names_the_seed_and_the_iteration():
@@ -54,13 +55,13 @@ def test_divergence_names_the_seed_and_the_iteration():
     loss = np.ones((3, 3))
     finite[1, 2], loss[1, 2] = 0, np.nan  # seed 7 at iteration 11
     finite[2, 0] = 0  # seed 5 at iteration 12, its losses finite
-    m = _stats({train.FINITE_KEY: finite, "loss/value_loss": loss}, np.ones((3, 3)))
-    message = train.divergence(m, first_iteration=10, seeds=(5, 6, 7))
+    m = _stats({train_step.FINITE_KEY: finite, "loss/value_loss": loss}, np.ones((3, 3)))
+    message = loop.divergence(m, first_iteration=10, seeds=(5, 6, 7))
     assert message == (
         "training diverged at iteration 11 in seed 7: loss/value_loss is nan; seed 5 diverged too"
     )
     ok = jax.tree.map(np.ones_like, m)
-    assert train.divergence(ok, first_iteration=10, seeds=(5, 6, 7)) is None
+    assert loop.divergence(ok, first_iteration=10, seeds=(5, 6, 7)) is None
 
 
 def _stats(means: dict, ones: np.ndarray, **episodes) -> stats.Stats:
@@ -84,7 +85,7 @@ def test_seed_summaries_are_each_seeds_own_summary():
         latest={"env/terrain_level": rng.uniform(size=(4, 3))},
         episodes=stats.Episodes(*rng.uniform(size=(3, 4, 3))),
     )
-    rows = train.seed_summaries(m, (1, 2, 3))
+    rows = loop.seed_summaries(m, (1, 2, 3))
     for j, row in enumerate(rows):
         assert row.pop(metrics.SEED_KEY) == j + 1
         assert row == stats.summarize(jax.tree.map(lambda v, j=j: v[:, j], m))
@@ -95,7 +96,7 @@ class StandIn:
     diverge: tuple[int, int] | None = None  # (iteration, seed index) whose loss is NaN
 
 
-def _stand_in_carry(cfg: config.TrainConfig) -> train.Carry:
+def _stand_in_carry(cfg: config.TrainConfig) -> train_step.Carry:
     """An N-seed carry of the real layout (SEED_AXES) with tiny leaves, built without the env."""
     n = cfg.num_seeds
     agent = ppo.AgentState(
@@ -107,7 +108,7 @@ def _stand_in_carry(cfg: config.TrainConfig) -> train.Carry:
         learning_rate=jnp.full((n,), cfg.ppo.learning_rate, jnp.float32),
         num_updates=jnp.zeros((), jnp.int32),
     )
-    return train.Carry(
+    return train_step.Carry(
         agent=agent,
         env_state={"obs": jnp.zeros((n, cfg.env.num_envs, 2))},
         key=jax.vmap(jax.random.key)(jnp.asarray(cfg.seeds)),
@@ -130,7 +131,10 @@ def stand_in(monkeypatch):
                 it, j = stand_in.diverge
                 finite[iterations == it, j] = 0
             returns = np.tile(np.arange(cfg.num_seeds, dtype=float), (length, 1))
-            means = {"loss/value_loss": np.where(finite > 0, 1.0, np.nan), train.FINITE_KEY: finite}
+            means = {
+                "loss/value_loss": np.where(finite > 0, 1.0, np.nan),
+                train_step.FINITE_KEY: finite,
+            }
             m = _stats(means, np.ones(shape), return_sum=returns)
             m = m.replace(latest={"env/terrain_level": returns / 2})
             return carry.replace(iteration=carry.iteration + length), m
@@ -224,7 +228,7 @@ def two_seed_run(tiny_env, tmp_path_factory):
     return run
 
 
-def _per_seed(carry: train.Carry):
+def _per_seed(carry: train_step.Carry):
     """The leaves with a seed axis in an N-seed carry (all but the iteration and counter)."""
     return carry.agent.replace(num_updates=None), carry.env_state, carry.key
 
@@ -238,18 +242,18 @@ def test_seed_k_of_a_two_seed_run_is_the_run_of_seed_k(tiny_env, two_seed_run):
     """Same initial state bitwise; the first iteration's metrics (rollout and update, vmapped)
     to float tolerance. Later iterations drift apart as float differences grow in the physics."""
     cfg2 = _tiny(num_seeds=2)
-    networks = train.make_networks(cfg2)
-    chunk2 = train.make_train_chunk(tiny_env, networks, cfg2)
-    both = train.init_carry(tiny_env, networks, cfg2)
+    networks = train_step.make_networks(cfg2)
+    chunk2 = train_step.make_train_chunk(tiny_env, networks, cfg2)
+    both = train_step.init_carry(tiny_env, networks, cfg2)
     assert both.iteration.shape == () and both.agent.num_updates.shape == ()
     assert both.key.shape == (2,) and both.agent.learning_rate.shape == (2,)
-    alone = [train.init_carry(tiny_env, networks, _tiny(seed=seed)) for seed in cfg2.seeds]
+    alone = [train_step.init_carry(tiny_env, networks, _tiny(seed=seed)) for seed in cfg2.seeds]
     for k in range(2):
         mine = jax.tree.map(lambda x, k=k: x[k], _per_seed(both))
         for a, b in zip(jax.tree.leaves(_per_seed(alone[k])), jax.tree.leaves(mine), strict=True):
             np.testing.assert_array_equal(_host(a), _host(b))
     _, m2 = chunk2(jax.device_put(both, jax.devices()[0]))  # donates both
-    chunk1 = train.make_train_chunk(tiny_env, networks, _tiny())
+    chunk1 = train_step.make_train_chunk(tiny_env, networks, _tiny())
     for k in range(2):
         _, m1 = chunk1(jax.device_put(alone[k], jax.devices()[0]))
         both_named = stats.named(m2)
@@ -270,7 +274,9 @@ def test_resume_of_a_two_seed_run_is_bitwise(tiny_env, two_seed_run, tmp_path, m
 
     assert tiny_run.rows_without_timings(run) == tiny_run.rows_without_timings(two_seed_run)
     cfg2 = _tiny(num_seeds=2)
-    target = jax.eval_shape(lambda: train.init_carry(tiny_env, train.make_networks(cfg2), cfg2))
+    target = jax.eval_shape(
+        lambda: train_step.init_carry(tiny_env, train_step.make_networks(cfg2), cfg2)
+    )
     got = leaf_tree.to_storable(train.restore_carry(run, target, 4)[1])
     want = leaf_tree.to_storable(train.restore_carry(two_seed_run, target, 4)[1])
     assert got.keys() == want.keys()
@@ -285,7 +291,8 @@ def test_forced_host_devices_shard_the_seed_axis(tmp_path):
 import json, sys
 sys.path.insert(0, {str(REPO)!r})
 import jax
-from mjx_parkour import config, train
+from mjx_parkour import config
+from mjx_parkour.train import train
 assert jax.device_count() == 2
 cfg, _ = config.load({TINY!r} + ["num_seeds=2", "num_iterations=2"])
 rows = []

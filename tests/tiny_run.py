@@ -3,7 +3,7 @@ compilation cache of tests/conftest.py."""
 
 from pathlib import Path
 
-from mjx_parkour import metrics
+from mjx_parkour.train import metrics
 
 ARGV = [
     "config=smoke",

@@ -5,15 +5,19 @@ arguments as a frozen dataclass and parses them here, with the machinery of trai
 (``configlib.from_items``: values parsed by the field's type, non-finite floats refused, an
 unknown key answered with the valid ones). A bad argument prints ``error: ...`` on stderr and
 exits with status 2; ``-h``/``--help`` prints the module's doc and every key with its type,
-default and the line the dataclass's ``Attributes:`` section gives it.
+default and the line the dataclass's ``Attributes:`` section gives it. ``setup_cli_logging``
+puts our own log lines on the terminal and other libraries' (orbax's, absl's) in a run's log
+file only (``attach_log_file``).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import inspect
+import logging
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any, TypeVar
 
 from mjx_parkour.config import configlib
@@ -186,3 +190,56 @@ def field_docs(cls: type) -> dict[str, str]:
             elif depth > indent and name is not None:
                 docs[name] = f"{docs[name]} {line.strip()}"
     return docs
+
+
+# Loggers whose records go to the run's log file only (orbax logs hundreds of lines a save).
+_NOISY_LOGGERS = ("absl", "orbax", "asyncio", "etils", "tensorstore", "py.unraisable")
+
+
+class _TerminalFilter(logging.Filter):
+    """Our records; other libraries' warnings, except the noisy ones (those: log file only)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if getattr(record, "file_only", False):
+            return False
+        if record.name.startswith("mjx_parkour"):
+            return True
+        return record.levelno >= logging.WARNING and not record.name.startswith(_NOISY_LOGGERS)
+
+
+def _log_unraisable(unraisable) -> None:
+    # asyncio coroutines that orbax abandons on a failed read print "Exception ignored in"
+    # blocks at exit; they go to the log file.
+    logging.getLogger("py.unraisable").warning(
+        "%s: %s",
+        unraisable.err_msg or "Exception ignored in",
+        unraisable.object,
+        exc_info=(unraisable.exc_type, unraisable.exc_value, unraisable.exc_traceback),
+    )
+
+
+def setup_cli_logging() -> None:
+    """Our own progress lines on the terminal, and other libraries' warnings except orbax's,
+    absl's and asyncio's, which (with everyone's INFO) go only to a log file if one is
+    attached (:func:`attach_log_file`).
+    force: importing orbax installs a root handler, which would make basicConfig a no-op."""
+    terminal = logging.StreamHandler(sys.stderr)
+    terminal.setFormatter(logging.Formatter("%(message)s"))
+    terminal.addFilter(_TerminalFilter())
+    logging.basicConfig(level=logging.INFO, handlers=[terminal], force=True)
+    sys.unraisablehook = _log_unraisable
+
+
+def attach_log_file(path: Path) -> None:
+    """Sends every log record at INFO and above to ``path`` too (appending).
+
+    Raises:
+        OSError: the file cannot be opened (one line, naming it).
+    """
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        handler = logging.FileHandler(path)
+    except OSError as e:
+        raise OSError(f"cannot write {str(path)!r}: {e.strerror or e}") from e
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    logging.getLogger().addHandler(handler)

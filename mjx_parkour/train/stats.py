@@ -15,7 +15,7 @@ import jax
 import numpy as np
 from flax import struct
 
-from mjx_parkour import metrics
+from mjx_parkour.train import metrics
 
 Metrics = dict[str, jax.Array]
 EPISODE_COUNT_KEY = "episode/count"

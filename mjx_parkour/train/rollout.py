@@ -8,7 +8,7 @@ import jax.numpy as jnp
 from agents import networks as networks_lib
 from agents import ppo
 from envs import parkour_env, wrappers
-from mjx_parkour import stats as stats_lib
+from mjx_parkour.train import stats as stats_lib
 
 
 def unroll(
