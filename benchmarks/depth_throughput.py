@@ -29,7 +29,7 @@ import numpy as np  # noqa: E402
 
 from benchmarks import common, train_throughput  # noqa: E402
 from envs import depth, heightmap, parkour_env, terrain  # noqa: E402
-from mjx_parkour import depth_student, distill  # noqa: E402
+from mjx_parkour.distill import depth_student, distill  # noqa: E402
 
 
 def _poses(grid: terrain.TerrainGrid, hm: heightmap.HeightMap, num_envs: int, key: jax.Array):

@@ -11,7 +11,7 @@ one frame step at a time) stay a few GB.
 """
 
 from envs import env_config
-from mjx_parkour import depth_student
+from mjx_parkour.distill import depth_student
 
 
 def get_config() -> depth_student.DistillConfig:

@@ -9,10 +9,11 @@ C MuJoCo ``MjData`` and drawn with ``mujoco.Renderer`` from a camera that follow
 the other robots are added to the first one's scene with ``mjv_addGeoms``, each robot tinted
 with its colour in the picture. ``out=none`` skips the video and writes only the picture.
 
-A run of ``mjx_parkour.distill`` (a depth student) is simulated by ``mjx_parkour.student_eval``'s
-rollout (the student's evaluation settings: action delay on, camera pitch U(0, 1) degrees), and
-``depth=true`` tiles, right of each video frame, the depth frame the first robot's encoder saw
-at that step (near bright, 2 m and beyond black; a new one every 5 control steps, 100 ms old).
+A run of ``mjx_parkour.distill`` (a depth student) is simulated by
+``mjx_parkour.evaluate.student_eval``'s rollout (the student's evaluation settings: action delay on,
+camera pitch U(0, 1) degrees), and ``depth=true`` tiles, right of each video frame, the depth frame
+the first robot's encoder saw at that step (near bright, 2 m and beyond black; a new one every 5
+control steps, 100 ms old).
 
 OpenGL: MuJoCo reads ``MUJOCO_GL`` once, when it is first imported, so set it in the shell:
 
@@ -40,10 +41,12 @@ import numpy as np
 
 import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp message off stdout)
 from envs import a1, terrain
-from mjx_parkour import depth_student, evaluate, saved_policy, student_eval
+from mjx_parkour import saved_policy
 from mjx_parkour.config import cli, configlib
-from mjx_parkour.course import Course, Outcome
-from mjx_parkour.course_picture import course_png, robot_colors
+from mjx_parkour.distill import depth_student
+from mjx_parkour.evaluate import evaluate, student_eval
+from mjx_parkour.evaluate.course import Course, Outcome
+from mjx_parkour.evaluate.picture import course_png, robot_colors
 
 log = logging.getLogger("mjx_parkour.render")
 

@@ -15,7 +15,7 @@ import numpy as np
 from flax import struct
 
 from envs.heightmap import HeightMap
-from mjx_parkour import course
+from mjx_parkour.evaluate import course
 
 
 @struct.dataclass

@@ -6,8 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from mjx_parkour import config, distill, evaluate, export, plot, render, terrain_picture
+from mjx_parkour import config, export, plot, render, terrain_picture
 from mjx_parkour.config import cli
+from mjx_parkour.distill import distill
+from mjx_parkour.evaluate import evaluate
 from mjx_parkour.train import train
 
 

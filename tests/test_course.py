@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from flax import struct
 
-from mjx_parkour import course
+from mjx_parkour.evaluate import course
 from tests import fake_course_env
 
 STEPS = 10

@@ -13,7 +13,8 @@ from agents import network_config
 from agents import networks as nw
 from agents import student as st
 from envs import depth
-from mjx_parkour import course, depth_student
+from mjx_parkour.distill import depth_student
+from mjx_parkour.evaluate import course
 from tests import fake_course_env
 
 LAYOUT = network_config.ObsLayout(

@@ -16,8 +16,9 @@ from agents import network_config
 from agents import networks as nw
 from agents import student as st
 from envs import depth, env_config
-from mjx_parkour import checkpoint, config, depth_student, distill, saved_policy
+from mjx_parkour import checkpoint, config, saved_policy
 from mjx_parkour.config import configlib
+from mjx_parkour.distill import depth_student, distill
 from mjx_parkour.train import loop, stats, train_step
 from tests.conftest import NUM_ENVS, tiny_env_config
 

@@ -17,8 +17,9 @@ import pytest
 from agents import ppo
 from configs import smoke
 from envs import terrain, tiles, wrappers
-from mjx_parkour import checkpoint, eval_report, evaluate, export, saved_policy
-from mjx_parkour import course as course_lib
+from mjx_parkour import checkpoint, export, saved_policy
+from mjx_parkour.evaluate import course as course_lib
+from mjx_parkour.evaluate import evaluate, report
 from mjx_parkour.train import metrics, train, train_step
 
 NUM_ROBOTS = 2
@@ -70,7 +71,7 @@ def test_success_detection_on_synthetic_trajectories():
     ],
 )
 def test_wilson_interval_known_values(k, n, lo, hi):
-    got = eval_report.wilson_interval(k, n)
+    got = report.wilson_interval(k, n)
     np.testing.assert_allclose(got, (lo, hi), atol=1e-4)
     assert (got[0] == 0.0) == (k == 0) and (got[1] == 1.0) == (k == n)
 
@@ -88,9 +89,9 @@ def test_summary_counts_first_try_successes_apart():
         exits=jnp.array([0, 0, 1, 0], jnp.int32),
         progress_m=jnp.array([12.0, 12.0, 12.0, 3.0]),
     )
-    row = eval_report.summarize(out, course)
+    row = report.summarize(out, course)
     assert row["successes"] == 3 and row["first_try_successes"] == 1
-    assert row["first_try_ci95"] == list(eval_report.wilson_interval(1, 4))
+    assert row["first_try_ci95"] == list(report.wilson_interval(1, 4))
     assert row["mean_time_to_goal_s"] == 30.0 and row["robots_fallen"] == 2
 
 
@@ -154,7 +155,7 @@ def test_training_terrains_setup_and_table():
     tile_ij = np.array([[0, 0], [0, 0], [1, 0], [1, 4], [0, 3]])
     success = np.array([True, False, True, False, True])
     progress = np.array([1.0, 0.5, 1.0, 0.25, 1.0])
-    table = eval_report.per_type_level(success, tiles, tile_ij, progress)
+    table = report.per_type_level(success, tiles, tile_ij, progress)
     first, last, fourth = tiles.col_names[0], tiles.col_names[4], tiles.col_names[3]
     assert table[first] == {
         "levels": [0, 1],
@@ -164,7 +165,7 @@ def test_training_terrains_setup_and_table():
     }
     assert table[last]["success_rate"] == [0.0] and table[fourth]["success_rate"] == [1.0]
     assert table[last]["progress"] == [0.25]
-    assert "progress" not in eval_report.per_type_level(success, tiles, tile_ij)[first]
+    assert "progress" not in report.per_type_level(success, tiles, tile_ij)[first]
     row = {
         "benchmark": "training_terrains",
         "protocol": "report",
@@ -180,7 +181,7 @@ def test_training_terrains_setup_and_table():
         "success_rate": 0.6,
         "by_type": table,
     }
-    text = eval_report.format_table(row)
+    text = report.format_table(row)
     assert "success % per type" in text and "mean progress % per type" in text
     progress_rows = [r.split() for r in text.split("mean progress % per type")[1].splitlines()]
     assert [last, "25"] in [r[:2] for r in progress_rows]
@@ -235,7 +236,7 @@ def test_zero_action_policy_scores_zero(smoke_eval):
     assert np.isinf(np.asarray(out.time_to_goal_s)).all()
     np.testing.assert_array_equal(out.falls, 0)  # it stands at its start
     assert float(out.progress_m.max()) < 0.3
-    row = eval_report.summarize(out, smoke_eval.evaluator.course)
+    row = report.summarize(out, smoke_eval.evaluator.course)
     assert row["success_rate"] == 0.0 and row["ci95"][0] == 0.0 and row["course_length_m"] == 12.0
 
 
@@ -457,16 +458,16 @@ def test_an_n_seed_row_has_each_seed_the_seed_mean_and_the_pooled_wilson_interva
             progress_m=jnp.where(success, 12.0, 6.0),
         )
 
-    row = eval_report.summarize_seeds([outcome(k) for k in (1, 2, 4)], course, (1, 2, 3))
+    row = report.summarize_seeds([outcome(k) for k in (1, 2, 4)], course, (1, 2, 3))
     assert [(s["seed"], s["successes"]) for s in row["per_seed"]] == [(1, 1), (2, 2), (3, 4)]
-    assert row["per_seed"][0]["ci95"] == list(eval_report.wilson_interval(1, 4))
+    assert row["per_seed"][0]["ci95"] == list(report.wilson_interval(1, 4))
     assert (row["num_robots"], row["successes"], row["robots_per_seed"]) == (12, 7, 4)
-    assert row["ci95"] == list(eval_report.wilson_interval(7, 12))  # pooled over every robot
+    assert row["ci95"] == list(report.wilson_interval(7, 12))  # pooled over every robot
     mean, lo, hi = metrics.seed_interval([0.25, 0.5, 1.0])
     assert row["seed_mean_success_rate"] == pytest.approx(mean) == pytest.approx(7 / 12)
     assert row["seed_ci95"] == [max(lo, 0.0), min(hi, 1.0)] and row["seed_ci95"][1] == 1.0
     assert "Student t over the per-seed success rates" in row["seed_ci_method"]
-    table = eval_report.format_table(
+    table = report.format_table(
         {"benchmark": "rocky_field", "protocol": "report", "checkpoint": "run", "step": 3, **row}
     )
     assert "(3 seeds x 4 robots, pooled)" in table
@@ -493,7 +494,7 @@ def test_a_two_seed_run_evaluates_each_seed_with_one_compiled_rollout(smoke_eval
             NUM_ROBOTS,
             TIME_LIMIT_S,
         )
-        want = eval_report.summarize(alone, smoke_eval.evaluator.course)
+        want = report.summarize(alone, smoke_eval.evaluator.course)
         for name in ("successes", "falls_per_robot", "mean_progress_m"):
             assert entry[name] == pytest.approx(want[name], rel=1e-6), name
     falls = [s["falls_per_robot"] for s in row["per_seed"]]

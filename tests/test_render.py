@@ -13,8 +13,9 @@ from PIL import Image
 
 from configs import smoke
 from envs import terrain
-from mjx_parkour import course, course_picture, evaluate, render
+from mjx_parkour import render
 from mjx_parkour.config import cli
+from mjx_parkour.evaluate import course, evaluate, picture
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -31,11 +32,11 @@ def test_course_png_and_paths_break_at_resets(tmp_path):
     t = np.linspace(0.0, 1.0, 40)[:, None]
     xy = starts[None] + t[..., None] * (goals - starts)[None]  # [40, 2, 2] straight walks
     xy[20:, 1] = xy[:20, 1]  # robot 1 falls at step 20 and restarts from its start
-    paths = course_picture.broken_paths(xy)
+    paths = picture.broken_paths(xy)
     assert np.isnan(paths[:, 1, 0]).nonzero()[0].tolist() == [20]
     assert not np.isnan(paths[:, 0]).any()
     out = tmp_path / "course.png"
-    course_picture.course_png(
+    picture.course_png(
         tiles,
         starts,
         goals,
@@ -68,7 +69,8 @@ import json, sys
 import numpy as np
 from configs import smoke
 from envs import a1, terrain
-from mjx_parkour import course, render
+from mjx_parkour import render
+from mjx_parkour.evaluate import course
 
 tiles = terrain.rocky_field(0, smoke.get_config().env.terrain)
 grid = course.lane_grid(tiles, np.zeros((2, 2), int), np.array([-1.0, 1.0]))

@@ -18,8 +18,10 @@ import numpy as np
 import pytest
 
 from agents import student as st
-from mjx_parkour import checkpoint, config, depth_student, evaluate, render
+from mjx_parkour import checkpoint, config, render
 from mjx_parkour.config import cli, configlib
+from mjx_parkour.distill import depth_student
+from mjx_parkour.evaluate import evaluate
 from tests.conftest import tiny_env_config
 
 REPO = Path(__file__).resolve().parents[1]

@@ -123,7 +123,7 @@ def test_a_config_file_that_raises_is_named(tmp_path, capsys):
 
 def test_cli_imports_keep_stdout_clean():
     """MJX prints "Failed to import warp" on stdout; the CLIs' stdout carries their results."""
-    modules = ("train.train", "evaluate", "render", "export")
+    modules = ("train.train", "evaluate.evaluate", "render", "export")
     code = "import " + ", ".join(f"mjx_parkour.{m}" for m in modules)
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=REPO

@@ -51,7 +51,6 @@ import functools
 import json
 import logging
 import math
-import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -64,9 +63,11 @@ import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp messa
 from agents import networks as networks_lib
 from agents import ppo
 from envs import tiles
-from mjx_parkour import depth_student, saved_policy, student_eval
+from mjx_parkour import saved_policy
 from mjx_parkour.config import TrainConfig, cli
-from mjx_parkour.course import (
+from mjx_parkour.distill import depth_student
+from mjx_parkour.evaluate import student_eval
+from mjx_parkour.evaluate.course import (
     BENCHMARKS,
     Benchmark,
     Course,
@@ -78,7 +79,7 @@ from mjx_parkour.course import (
     limit_steps,
     run_course,
 )
-from mjx_parkour.eval_report import format_table, json_safe, summarize, summarize_seeds
+from mjx_parkour.evaluate.report import format_table, json_safe, summarize, summarize_seeds
 from mjx_parkour.train import train_step
 
 log = logging.getLogger("mjx_parkour.evaluate")
@@ -359,7 +360,3 @@ def _evaluate_cli(args: EvaluateArgs, argv: Sequence[str]) -> int:
         with open(args.out, "a") as f:
             f.write("".join(line + "\n" for line in lines))
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -21,10 +21,10 @@ episode acts on the previous episode's held latent, as the original's student do
 The teacher's actor and history encoder are read from the teacher run's policy item
 (``mjx_parkour.saved_policy``) and kept in the carry, saved as the checkpoint's ``teacher`` item
 (with the teacher's config in ``teacher_config.json``), so a resumed run needs nothing from the
-teacher's directory; the student's params are its ``policy`` item. The run's config, state
-pytrees and frame step are in ``mjx_parkour.depth_student``, which evaluation reads without this
-loop. The host loop is the trainer's (``mjx_parkour.train.loop``): rows, checkpoints, Ctrl-C
-and the stop at a non-finite iteration (exit status 3) are the trainer's.
+teacher's directory; the student's params are its ``policy`` item. The run's config, state pytrees
+and frame step are in ``mjx_parkour.distill.depth_student``, which evaluation reads without this
+loop. The host loop is the trainer's (``mjx_parkour.train.loop``): rows, checkpoints, Ctrl-C and the
+stop at a non-finite iteration (exit status 3) are the trainer's.
 """
 
 from __future__ import annotations
@@ -40,9 +40,10 @@ import jax.numpy as jnp
 
 from agents import student as student_lib
 from envs import depth, parkour_env, wrappers
-from mjx_parkour import checkpoint, depth_student, saved_policy
+from mjx_parkour import checkpoint, saved_policy
 from mjx_parkour.config import RunArgs, TrainConfig, cli, configlib, load_run
-from mjx_parkour.depth_student import Carry, DistillConfig
+from mjx_parkour.distill import depth_student
+from mjx_parkour.distill.depth_student import Carry, DistillConfig
 from mjx_parkour.train import loop, metrics, rollout, stats, train, train_step
 
 log = logging.getLogger("mjx_parkour.distill")
@@ -254,7 +255,3 @@ def main(argv: list[str] | None = None) -> int:
         print(f"interrupted{where}", file=sys.stderr)
         return 130
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -27,9 +27,10 @@ from typing import Any
 import jax
 
 from agents import student as student_lib
-from mjx_parkour import course, depth_student, eval_report
 from mjx_parkour.config import TrainConfig
-from mjx_parkour.depth_student import DistillConfig
+from mjx_parkour.distill import depth_student
+from mjx_parkour.distill.depth_student import DistillConfig
+from mjx_parkour.evaluate import course, report
 
 POLICIES = ("student", "teacher")
 # evaluate.setup_of: evaluate passes it in when it dispatches here, so this module stays below
@@ -112,7 +113,7 @@ def _timed(evaluator: CourseEvaluator, params: student_lib.Params, seed: int) ->
     t2 = time.perf_counter()
     num_robots, steps = evaluator.course.lanes.start_xy.shape[0], evaluator.scoring.limit_steps
     return {
-        **eval_report.summarize(outcome, evaluator.course),
+        **report.summarize(outcome, evaluator.course),
         "compile_s": t1 - t0,
         "run_s": t2 - t1,
         "wall_s": t2 - t0,
@@ -164,5 +165,5 @@ def run_benchmark(
             "camera_pitch_deg": depth_student.EVAL_PITCH_DEG if policy == "student" else None,
             **_timed(evaluator, policy_params, bench.seed),
         }
-        rows.append(eval_report.json_safe(row))
+        rows.append(report.json_safe(row))
     return rows

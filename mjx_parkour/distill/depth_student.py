@@ -1,8 +1,8 @@
 """The depth student of a distillation run: its config, state pytrees, loading and acting.
 
-``mjx_parkour.distill`` trains a student with these pieces; ``mjx_parkour.student_eval`` (and
-through it ``evaluate`` and ``render``) reads a finished run with ``load_student`` and drives it
-on the evaluation course as ``course_policy``, without the training loop.
+``mjx_parkour.distill`` trains a student with these pieces; ``mjx_parkour.evaluate.student_eval``
+(and through it ``evaluate`` and ``render``) reads a finished run with ``load_student`` and drives
+it on the evaluation course as ``course_policy``, without the training loop.
 
 A frame step (``observe_frame``) is Extreme Parkour's (§12.1): the encoder sees the previous
 frame, about 100 ms old, except at an episode's first frame step, where it sees the new one and
@@ -20,8 +20,9 @@ from flax import struct
 
 from agents import student as student_lib
 from envs import depth, env_config, observation, parkour_env
-from mjx_parkour import checkpoint, course
+from mjx_parkour import checkpoint
 from mjx_parkour.config import TrainConfig, configlib
+from mjx_parkour.evaluate import course
 from mjx_parkour.train import train_step
 
 TEACHER_CONFIG = "teacher_config.json"  # the teacher's TrainConfig, beside config.json

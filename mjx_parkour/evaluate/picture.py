@@ -1,6 +1,6 @@
 """The top-down picture of an evaluation course (matplotlib): heights, starts, goals, paths.
 
-``mjx_parkour.render`` writes it beside its videos (``png=``) and re-exports ``course_png``.
+``mjx_parkour.render`` writes it beside its videos (``png=``).
 """
 
 from __future__ import annotations

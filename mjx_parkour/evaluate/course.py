@@ -5,8 +5,8 @@ spreads the robots over them in lanes and builds the env on a 1 x R lane grid. `
 runs every robot on its lane in one ``lax.scan`` with resets after falls and exits, scoring each
 control step with ``tally_step``; ``score_trajectory`` rescores a recorded trajectory with the
 same rules. The policy is a function of the observation (a trained teacher) or a
-``StatefulPolicy`` with per-robot memory (the depth student, ``mjx_parkour.depth_student``). The
-protocols (robots, limits, fields) are in ``mjx_parkour.evaluate``.
+``StatefulPolicy`` with per-robot memory (the depth student, ``student_eval.course_policy``).
+The protocols (robots, limits, fields) are in ``mjx_parkour.evaluate.evaluate``.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Host-side summaries of an evaluation: the result row's aggregates, the Wilson interval, the
 per-type table of the training grid, the per-seed and across-seed figures of an N-seed run and
-the terminal table. Re-exported by ``evaluate``."""
+the terminal table, for ``evaluate``'s and ``student_eval``'s rows."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import jax
 import numpy as np
 
 from envs import terrain
-from mjx_parkour.course import Course, Outcome
+from mjx_parkour.evaluate.course import Course, Outcome
 from mjx_parkour.train import metrics
 
 _Z95 = 1.959963984540054
