@@ -1,4 +1,4 @@
-"""depth_student.course_policy on the course: frame timing, the previous frame seen, and a robot
+"""student_eval.course_policy on the course: frame timing, the previous frame seen, and a robot
 restarted by the course seeing its new episode's frame from a zero GRU state.
 
 The course is run_course's on the point robot of tests/fake_course_env.py over a bumpy height
@@ -14,7 +14,7 @@ from agents import networks as nw
 from agents import student as st
 from envs import depth
 from mjx_parkour.distill import depth_student
-from mjx_parkour.evaluate import course
+from mjx_parkour.evaluate import course, student_eval
 from tests import fake_course_env
 
 LAYOUT = network_config.ObsLayout(
@@ -62,7 +62,7 @@ def test_course_policy_sees_the_previous_frame_and_restarts_fresh():
     networks = nw.make_networks(network_config.NetworkConfig(**TINY_NET), LAYOUT, 4)
     student = st.make_student(TINY_STUDENT, networks, CAMERA.resized_px)
     params = student.init(jax.random.key(0), networks.init(jax.random.key(1)))
-    policy = depth_student.course_policy(env, student, params, CAMERA)
+    policy = student_eval.course_policy(env, student, params, CAMERA)
     scoring = course.Scoring(goal_radius_m=0.3, ctrl_dt=0.02, limit_steps=STEPS)
     key = jax.random.key(3)
     run = jax.jit(

@@ -1,8 +1,8 @@
-"""The depth student of a distillation run: its config, state pytrees, loading and acting.
+"""The depth student of a distillation run: its config, state pytrees, loading, frame step.
 
 ``mjx_parkour.distill`` trains a student with these pieces; ``mjx_parkour.evaluate.student_eval``
 (and through it ``evaluate`` and ``render``) reads a finished run with ``load_student`` and drives
-it on the evaluation course as ``course_policy``, without the training loop.
+it on the evaluation course (its ``course_policy``), without the training loop.
 
 A frame step (``observe_frame``) is Extreme Parkour's (§12.1): the encoder sees the previous
 frame, about 100 ms old, except at an episode's first frame step, where it sees the new one and
@@ -22,7 +22,6 @@ from agents import student as student_lib
 from envs import depth, env_config, observation, parkour_env
 from mjx_parkour import checkpoint
 from mjx_parkour.config import TrainConfig, configlib
-from mjx_parkour.evaluate import course
 from mjx_parkour.train import train_step
 
 TEACHER_CONFIG = "teacher_config.json"  # the teacher's TrainConfig, beside config.json
@@ -215,55 +214,3 @@ def load_teacher(
     teacher = {k: shapes[k] for k in student_lib.ACTOR_KEYS}
     _, items = checkpoint.restore(run_dir, {TEACHER_ITEM: teacher}, step, legacy=LEGACY_PREFIXES)
     return items[TEACHER_ITEM]
-
-
-@struct.dataclass
-class CourseState:
-    """The student's state on an evaluation course (``course_policy``)."""
-
-    depth: DepthState  # [R]
-    seen: jax.Array  # [R, H, W] the frame the encoder saw at the last frame step
-    steps: jax.Array  # [] int32 control steps taken; a frame step where steps % interval == 0
-
-
-def course_policy(
-    env: parkour_env.ParkourEnv,
-    student: student_lib.Student,
-    params: student_lib.Params,
-    cfg: depth.DepthConfig,
-) -> course.StatefulPolicy:
-    """The student as ``course.run_course``'s policy, with the frame timing of distillation.
-
-    Every ``cfg.update_interval`` control steps, from the first, a frame is rendered from the
-    robots' world qpos and the encoder takes a frame step (``observe_frame``); a robot that the
-    course restarts is ``fresh``: its next frame step sees the new frame from a zero GRU state,
-    and until then it acts on its previous latent, as in distillation. The camera pitch is
-    drawn per robot from ``cfg.pitch_deg`` (``EVAL_PITCH_DEG`` for the original's evaluation).
-    The view (what ``record`` keeps) is the frame the first robot's encoder last saw.
-    """
-    n_proprio = student.networks.layout.n_proprio
-
-    def init(key: jax.Array, env_state: parkour_env.EnvState) -> CourseState:
-        ds = init_depth_state(student, env_state.obs.shape[0], key, cfg)
-        return CourseState(depth=ds, seen=ds.frame, steps=jnp.zeros((), jnp.int32))
-
-    def frame_step(state: CourseState, env_state: parkour_env.EnvState) -> CourseState:
-        qpos = jax.vmap(env.world_qpos)(env_state)
-        new = depth.frames(env.heightmap, qpos, state.depth.pitch, cfg)
-        proprio = env_state.obs[:, :n_proprio]
-        ds, seen, _ = observe_frame(student, params, state.depth, new, proprio)
-        return state.replace(depth=ds, seen=seen)
-
-    def step(state: CourseState, env_state: parkour_env.EnvState):
-        due = state.steps % cfg.update_interval == 0
-        state = jax.lax.cond(due, frame_step, lambda s, _: s, state, env_state)
-        ds = state.depth
-        action = student_lib.act(student, params, env_state.obs, ds.latent, ds.yaw)
-        return action, state.replace(steps=state.steps + 1)
-
-    def reset(state: CourseState, restart: jax.Array) -> CourseState:
-        return state.replace(depth=state.depth.replace(fresh=state.depth.fresh | restart))
-
-    return course.StatefulPolicy(
-        init=init, step=step, reset=reset, view=lambda state: state.seen[0]
-    )

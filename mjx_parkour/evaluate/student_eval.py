@@ -7,7 +7,7 @@ and scoring are evaluate's for the same benchmark and protocol (``evaluate.bench
 student's env config), so the fields and lanes are those a teacher is scored on. The student
 runs with the original's evaluation settings: the camera pitch U(0, 1) degrees per robot, the
 one-step action delay on, physics DR and pushes off, a frame every 5 control steps of which the
-encoder sees the previous one (``depth_student.course_policy``).
+encoder sees the previous one (``course_policy``).
 
 ``with_teacher=true`` adds a row for the teacher that the run's checkpoint keeps, on the same
 course, robots, PRNG key and delay, acting as it labelled the student: scandots and the history
@@ -25,11 +25,19 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
+from flax import struct
 
 from agents import student as student_lib
+from envs import depth, parkour_env
 from mjx_parkour.config import TrainConfig
 from mjx_parkour.distill import depth_student
-from mjx_parkour.distill.depth_student import DistillConfig
+from mjx_parkour.distill.depth_student import (
+    DepthState,
+    DistillConfig,
+    init_depth_state,
+    observe_frame,
+)
 from mjx_parkour.evaluate import course, report
 
 POLICIES = ("student", "teacher")
@@ -61,6 +69,58 @@ class CourseEvaluator:
 def setup_config(cfg: DistillConfig, teacher_cfg: TrainConfig) -> TrainConfig:
     """The teacher's TrainConfig on the student's env: what ``evaluate.benchmark_setup`` reads."""
     return dataclasses.replace(teacher_cfg, env=cfg.env)
+
+
+@struct.dataclass
+class CourseState:
+    """The student's state on an evaluation course (``course_policy``)."""
+
+    depth: DepthState  # [R]
+    seen: jax.Array  # [R, H, W] the frame the encoder saw at the last frame step
+    steps: jax.Array  # [] int32 control steps taken; a frame step where steps % interval == 0
+
+
+def course_policy(
+    env: parkour_env.ParkourEnv,
+    student: student_lib.Student,
+    params: student_lib.Params,
+    cfg: depth.DepthConfig,
+) -> course.StatefulPolicy:
+    """The student as ``course.run_course``'s policy, with the frame timing of distillation.
+
+    Every ``cfg.update_interval`` control steps, from the first, a frame is rendered from the
+    robots' world qpos and the encoder takes a frame step (``observe_frame``); a robot that the
+    course restarts is ``fresh``: its next frame step sees the new frame from a zero GRU state, and
+    until then it acts on its previous latent, as in distillation. The camera pitch is drawn per
+    robot from ``cfg.pitch_deg`` (``depth_student.EVAL_PITCH_DEG`` for the original's evaluation).
+    The view (what ``record`` keeps) is the frame the first robot's encoder last saw.
+    """
+    n_proprio = student.networks.layout.n_proprio
+
+    def init(key: jax.Array, env_state: parkour_env.EnvState) -> CourseState:
+        ds = init_depth_state(student, env_state.obs.shape[0], key, cfg)
+        return CourseState(depth=ds, seen=ds.frame, steps=jnp.zeros((), jnp.int32))
+
+    def frame_step(state: CourseState, env_state: parkour_env.EnvState) -> CourseState:
+        qpos = jax.vmap(env.world_qpos)(env_state)
+        new = depth.frames(env.heightmap, qpos, state.depth.pitch, cfg)
+        proprio = env_state.obs[:, :n_proprio]
+        ds, seen, _ = observe_frame(student, params, state.depth, new, proprio)
+        return state.replace(depth=ds, seen=seen)
+
+    def step(state: CourseState, env_state: parkour_env.EnvState):
+        due = state.steps % cfg.update_interval == 0
+        state = jax.lax.cond(due, frame_step, lambda s, _: s, state, env_state)
+        ds = state.depth
+        action = student_lib.act(student, params, env_state.obs, ds.latent, ds.yaw)
+        return action, state.replace(steps=state.steps + 1)
+
+    def reset(state: CourseState, restart: jax.Array) -> CourseState:
+        return state.replace(depth=state.depth.replace(fresh=state.depth.fresh | restart))
+
+    return course.StatefulPolicy(
+        init=init, step=step, reset=reset, view=lambda state: state.seen[0]
+    )
 
 
 @functools.lru_cache(maxsize=4)
@@ -95,7 +155,7 @@ def make_evaluator(
 
     def run(params: student_lib.Params, key: jax.Array, lanes: course.Lanes):
         if policy == "student":
-            acting = depth_student.course_policy(built.env, student, params, camera)
+            acting = course_policy(built.env, student, params, camera)
         else:
             acting = functools.partial(student_lib.teacher_action, student.networks, params)
         return course.run_course(built.env, lanes, acting, key, scoring, record, delay_on=True)
