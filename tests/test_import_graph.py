@@ -2,7 +2,9 @@
 
 Read statically with ``ast``, so every import counts: module level, inside functions and under
 ``if TYPE_CHECKING:``. envs/ and agents/ never import each other, and neither imports
-mjx_parkour/ or configs/ (they meet in mjx_parkour/).
+mjx_parkour/ or configs/ (they meet in mjx_parkour/). Inside mjx_parkour/ the groups build on
+each other one way (config/ <- train/ <- distill/ <- evaluate/), and the pure training step
+reaches nothing of the host side that logs and checkpoints.
 """
 
 import ast
@@ -107,6 +109,81 @@ def test_imports_point_one_way():
     assert not wrong, "imports against the layering (envs, agents -> mjx_parkour):\n" + "\n".join(
         wrong
     )
+
+
+# mjx_parkour/'s groups, each building on those before it: config/ is the ground (it imports
+# nothing else of mjx_parkour/), phase 1 trains on it, phase 2 distils a phase-1 teacher, and
+# evaluation scores either. A group imports no group after it.
+GROUPS = ("mjx_parkour.config", "mjx_parkour.train", "mjx_parkour.distill", "mjx_parkour.evaluate")
+# The pure, jit-able training step, and the host side it never reaches, directly or not: the loop
+# that writes rows and checkpoints, the run and its command, checkpoints, the CLIs' logging.
+TRAIN_STEP = "mjx_parkour.train.train_step"
+HOST_SIDE = {
+    "mjx_parkour.train.loop",
+    "mjx_parkour.train.train",
+    "mjx_parkour.checkpoint",
+    "mjx_parkour.config.cli",
+}
+
+
+def _group(module: str) -> int | None:
+    """The index in GROUPS of the group that holds ``module``; None outside them."""
+    return next(
+        (i for i, g in enumerate(GROUPS) if module.startswith(g + ".") or module == g), None
+    )
+
+
+def against_group_order(src: str, dst: str) -> bool:
+    """Whether ``src`` importing ``dst`` goes against GROUPS' order."""
+    src_group, dst_group = _group(src), _group(dst)
+    if src_group is None or not dst.startswith("mjx_parkour."):
+        return False
+    if src_group == 0:  # config/, the ground
+        return dst_group != 0
+    return dst_group is not None and dst_group > src_group
+
+
+def reachable(graph: dict[str, set[str]], start: str) -> set[str]:
+    """The modules that ``start`` imports, directly or through others."""
+    seen, stack = set(), [start]
+    while stack:
+        for nxt in graph.get(stack.pop(), ()):
+            if nxt not in seen:
+                seen.add(nxt)
+                stack.append(nxt)
+    return seen
+
+
+def test_groups_build_on_each_other_one_way():
+    graph = import_graph(ROOT)
+    # The groups meet: the student's networks are the teacher's, evaluation scores a student.
+    assert "mjx_parkour.train.train_step" in graph["mjx_parkour.distill.depth_student"]
+    assert "mjx_parkour.distill.depth_student" in graph["mjx_parkour.evaluate.student_eval"]
+    wrong = sorted(
+        f"{src} imports {dst}"
+        for src, dsts in graph.items()
+        for dst in dsts
+        if against_group_order(src, dst)
+    )
+    order = " <- ".join(GROUPS)
+    assert not wrong, f"imports against the groups' order ({order}):\n" + "\n".join(wrong)
+
+
+def test_group_order_rules():
+    assert against_group_order("mjx_parkour.train.loop", "mjx_parkour.evaluate.course")
+    assert against_group_order("mjx_parkour.config.cli", "mjx_parkour.checkpoint")
+    assert not against_group_order("mjx_parkour.evaluate.evaluate", "mjx_parkour.train.train_step")
+    assert not against_group_order("mjx_parkour.distill.distill", "mjx_parkour.saved_policy")
+    assert not against_group_order("mjx_parkour.render", "mjx_parkour.evaluate.evaluate")
+
+
+def test_the_training_step_reaches_no_host_side():
+    graph = import_graph(ROOT)
+    reached = reachable(graph, TRAIN_STEP)
+    assert {"mjx_parkour.train.rollout", "agents.ppo", "envs.wrappers"} <= reached
+    assert not reached & HOST_SIDE, f"{TRAIN_STEP} reaches {sorted(reached & HOST_SIDE)}"
+    # The metrics sinks: only through stats, for the rows' key names; the step writes no rows.
+    assert "mjx_parkour.train.metrics" not in graph[TRAIN_STEP]
 
 
 def test_walker_sees_every_kind_of_import(tmp_path: Path):
