@@ -51,7 +51,6 @@ import functools
 import json
 import logging
 import math
-import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -64,9 +63,11 @@ import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp messa
 from agents import networks as networks_lib
 from agents import ppo
 from envs import tiles
-from mjx_parkour import cli, depth_student, saved_policy, student_eval, train
-from mjx_parkour.config import TrainConfig
-from mjx_parkour.course import (
+from mjx_parkour import saved_policy
+from mjx_parkour.config import TrainConfig, cli
+from mjx_parkour.distill import depth_student
+from mjx_parkour.evaluate import student_eval
+from mjx_parkour.evaluate.course import (
     BENCHMARKS,
     Benchmark,
     Course,
@@ -78,7 +79,8 @@ from mjx_parkour.course import (
     limit_steps,
     run_course,
 )
-from mjx_parkour.eval_report import format_table, json_safe, summarize, summarize_seeds
+from mjx_parkour.evaluate.report import format_table, json_safe, summarize, summarize_seeds
+from mjx_parkour.train import train_step
 
 log = logging.getLogger("mjx_parkour.evaluate")
 
@@ -134,7 +136,7 @@ def make_evaluator(
 ) -> Evaluator:
     """Builds (once per process for the same arguments) the course and its compiled rollout."""
     built = build_course(config.env, course, num_robots, float(time_limit_s))
-    networks = train.make_networks(config)
+    networks = train_step.make_networks(config)
     scoring = Scoring(
         goal_radius_m=course.goal_radius_m,
         ctrl_dt=built.env.cfg.ctrl_dt,
@@ -320,12 +322,12 @@ def log_to_run_dir(run_dir: str | Path, name: str = "evaluate.log") -> None:
     is writable; otherwise those lines are dropped."""
     if Path(run_dir).is_dir():
         with contextlib.suppress(OSError):
-            train.attach_log_file(Path(run_dir) / name)
+            cli.attach_log_file(Path(run_dir) / name)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI entry point; returns the exit code (2 for bad arguments or checkpoints)."""
-    train.setup_cli_logging()
+    cli.setup_cli_logging()
     argv = cli.argv_or_sys(argv)
     return cli.run(EvaluateArgs, functools.partial(_evaluate_cli, argv=argv), argv, __doc__)
 
@@ -358,7 +360,3 @@ def _evaluate_cli(args: EvaluateArgs, argv: Sequence[str]) -> int:
         with open(args.out, "a") as f:
             f.write("".join(line + "\n" for line in lines))
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
