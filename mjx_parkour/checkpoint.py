@@ -347,6 +347,7 @@ def restore(
     step: int | None = None,
     partial: bool = False,
     legacy: Mapping[str, str] | None = None,
+    ignore: tuple[str, ...] = (),
 ) -> tuple[int, dict[str, PyTree]]:
     """Restores items of a checkpoint into the structure, dtypes and shardings of ``targets``.
 
@@ -365,6 +366,8 @@ def restore(
         legacy: for a step saved before items (one ``LEGACY_ITEM``), each item's key prefix in
             that state (e.g. ``{"policy": "agent.params.", "training": ""}``); the leaves of the
             items not asked for are read but not returned. None: such a step raises.
+        ignore: key prefixes (in the stored item) of saved leaves that a target may lack, e.g.
+            state that newer versions no longer save; they are read but not returned.
     Returns:
         ``(step, {item: state})``.
     Raises:
@@ -380,7 +383,9 @@ def restore(
         problem = verify(run_dir, candidate)
         if problem is None:
             try:
-                return candidate, _restore_step(run_dir, targets, candidate, partial, legacy)
+                return candidate, _restore_step(
+                    run_dir, targets, candidate, partial, legacy, ignore
+                )
             except CorruptCheckpointError as e:
                 problem = str(e)
         _skip(run_dir, candidate, problem, step, problems)
@@ -505,7 +510,12 @@ class _Target(NamedTuple):
 
 
 def _restore_step(
-    run_dir: Path, targets: Items, step: int, partial: bool, legacy: Mapping[str, str] | None
+    run_dir: Path,
+    targets: Items,
+    step: int,
+    partial: bool,
+    legacy: Mapping[str, str] | None,
+    ignore: tuple[str, ...] = (),
 ) -> dict[str, PyTree]:
     step_dir = run_dir / CHECKPOINT_DIR / str(step)
     where = f"checkpoint step {step} in {str(run_dir)!r}"
@@ -534,7 +544,7 @@ def _restore_step(
             except Exception as e:
                 raise CorruptCheckpointError(f"{step_dir}: {_first_line(e)}") from e
             what = where if stored_item == LEGACY_ITEM else f"item {stored_item!r} of {where}"
-            leaf_tree.check_matches(stored, abstract, what, partial=partial)
+            leaf_tree.check_matches(stored, abstract, what, partial=partial, ignore=ignore)
             # Orbax restores whole trees: the leaves not asked for are read onto the host.
             rest = {n: np.empty(m.shape, m.dtype) for n, m in stored.items() if n not in abstract}
             args[stored_item] = ocp.args.StandardRestore({**abstract, **rest})

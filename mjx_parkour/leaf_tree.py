@@ -90,8 +90,15 @@ def from_stored(value: Any, leaf: Any) -> Any:
 
 
 def check_matches(
-    stored: Mapping[str, Any], abstract: Mapping[str, Any], what: str, partial: bool = False
+    stored: Mapping[str, Any],
+    abstract: Mapping[str, Any],
+    what: str,
+    partial: bool = False,
+    ignore: tuple[str, ...] = (),
 ) -> None:
+    """Raises ValueError naming the leaves that differ; stored leaves under an ``ignore``
+    prefix may be absent from the target (so may all others, with ``partial``)."""
+    stored = {k: v for k, v in stored.items() if k in abstract or not k.startswith(ignore)}
     problems = []
     for name, want in abstract.items():
         have = stored.get(name)

@@ -134,6 +134,19 @@ def test_chunks_train_switch_dr_and_resume_exactly(trainer, tmp_path):
     assert chunk._cache_size() == 1
     for k, v in _metrics(m2_resumed).items():
         np.testing.assert_array_equal(v, m2[k], err_msg=k)
+    # A step saved with the env's metrics in it (as before they were left out), one of them no
+    # longer logged, restores the same state.
+    items = train.checkpoint_items(saved)
+    metrics = {**saved.env_state.metrics, "env/retired_metric": np.zeros(cfg.env.num_envs)}
+    items[checkpoint.TRAINING_ITEM] = items[checkpoint.TRAINING_ITEM].replace(
+        env_state=saved.env_state.replace(metrics=metrics)
+    )
+    checkpoint.save(tmp_path / "older", 2, items, {"name": cfg.name})
+    _, older = train.restore_carry(tmp_path / "older", fresh(seed=123))
+    _, newer = train.restore_carry(tmp_path, fresh(seed=123))
+    assert "env/retired_metric" not in older.env_state.metrics
+    same = jax.tree.map(np.array_equal, jax.device_get(older), jax.device_get(newer))
+    assert all(jax.tree.leaves(same))
 
 
 def test_divergence_is_flagged_inside_the_compiled_step(trainer):

@@ -22,7 +22,7 @@ from agents import student as student_lib
 from envs import depth, env_config, observation, parkour_env
 from mjx_parkour import checkpoint
 from mjx_parkour.config import TrainConfig, configlib
-from mjx_parkour.train import train_step
+from mjx_parkour.train import train, train_step
 
 TEACHER_CONFIG = "teacher_config.json"  # the teacher's TrainConfig, beside config.json
 TEACHER_ITEM = "teacher"  # the checkpoint item of the teacher a run keeps
@@ -117,7 +117,11 @@ LEGACY_PREFIXES = {
 def checkpoint_items(carry: Carry) -> dict[str, checkpoint.PyTree]:
     """The carry as checkpoint items: the policy (the student's params), the teacher it keeps,
     and the training state (the rest: the student's optimizer state, env and depth states)."""
-    training = carry.replace(student=carry.student.replace(params=None), teacher=None)
+    training = carry.replace(
+        student=carry.student.replace(params=None),
+        teacher=None,
+        env_state=train.without_env_metrics(carry.env_state),
+    )
     return {
         checkpoint.POLICY_ITEM: carry.student.params,
         TEACHER_ITEM: carry.teacher,
@@ -129,11 +133,16 @@ def restore_carry(run_dir: str | Path, target: Carry, step: int | None = None) -
     """``(step, carry)`` of checkpoint ``step`` (None: the newest complete one), restored into
     ``target``'s structure; a step saved before items loads too."""
     step, items = checkpoint.restore(
-        run_dir, checkpoint_items(target), step, legacy=LEGACY_PREFIXES
+        run_dir,
+        checkpoint_items(target),
+        step,
+        legacy=LEGACY_PREFIXES,
+        ignore=(train.ENV_METRICS_PREFIX,),
     )
     training = items[checkpoint.TRAINING_ITEM]
     student = training.student.replace(params=items[checkpoint.POLICY_ITEM])
-    return step, training.replace(student=student, teacher=items[TEACHER_ITEM])
+    env_state = train.with_env_metrics(training.env_state, target.env_state)
+    return step, training.replace(student=student, teacher=items[TEACHER_ITEM], env_state=env_state)
 
 
 def make_student(teacher_cfg: TrainConfig, cfg: DistillConfig) -> student_lib.Student:

@@ -77,24 +77,47 @@ _AGENT_BYTES = 32 * 1024 * 1024
 LEGACY_PREFIXES = {checkpoint.POLICY_ITEM: "agent.params.", checkpoint.TRAINING_ITEM: ""}
 
 
+# The env's per-step metrics are for logging only (no step reads them): checkpoints leave them
+# out, so that a run saved before a metric existed resumes, and a restore takes the target's.
+ENV_METRICS_PREFIX = "env_state.metrics."
+
+
+def without_env_metrics(env_state: parkour_env.EnvState) -> parkour_env.EnvState:
+    return env_state.replace(metrics={})
+
+
+def with_env_metrics(
+    env_state: parkour_env.EnvState, target: parkour_env.EnvState
+) -> parkour_env.EnvState:
+    """``env_state`` with zero metrics shaped as ``target``'s (concrete or abstract)."""
+    return env_state.replace(
+        metrics=jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), target.metrics)
+    )
+
+
 def checkpoint_items(carry: Carry) -> dict[str, checkpoint.PyTree]:
     """The carry as checkpoint items: the policy (the agent's params, what acting reads) and
-    the training state (the rest of the carry, without the params)."""
-    return {
-        checkpoint.POLICY_ITEM: carry.agent.params,
-        checkpoint.TRAINING_ITEM: carry.replace(agent=carry.agent.replace(params=None)),
-    }
+    the training state (the rest of the carry, without the params and the env's metrics)."""
+    training = carry.replace(
+        agent=carry.agent.replace(params=None), env_state=without_env_metrics(carry.env_state)
+    )
+    return {checkpoint.POLICY_ITEM: carry.agent.params, checkpoint.TRAINING_ITEM: training}
 
 
 def restore_carry(run_dir: str | Path, target: Carry, step: int | None = None) -> tuple[int, Carry]:
     """``(step, carry)`` of checkpoint ``step`` (None: the newest complete one), restored into
     ``target``'s structure (``checkpoint.restore``); a step saved before items loads too."""
     step, items = checkpoint.restore(
-        run_dir, checkpoint_items(target), step, legacy=LEGACY_PREFIXES
+        run_dir,
+        checkpoint_items(target),
+        step,
+        legacy=LEGACY_PREFIXES,
+        ignore=(ENV_METRICS_PREFIX,),
     )
     training = items[checkpoint.TRAINING_ITEM]
     params = items[checkpoint.POLICY_ITEM]
-    return step, training.replace(agent=training.agent.replace(params=params))
+    env_state = with_env_metrics(training.env_state, target.env_state)
+    return step, training.replace(agent=training.agent.replace(params=params), env_state=env_state)
 
 
 def _mesh(cfg: TrainConfig) -> jax.sharding.Mesh | None:
