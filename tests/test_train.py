@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from envs import parkour_env
-from mjx_parkour import checkpoint, config
+from mjx_parkour import checkpoint, config, leaf_tree
 from mjx_parkour.config import configlib
 from mjx_parkour.train import loop, metrics, stats, train, train_step
 from tests import tiny_run
@@ -145,8 +145,10 @@ def test_chunks_train_switch_dr_and_resume_exactly(trainer, tmp_path):
     _, older = train.restore_carry(tmp_path / "older", fresh(seed=123))
     _, newer = train.restore_carry(tmp_path, fresh(seed=123))
     assert "env/retired_metric" not in older.env_state.metrics
-    same = jax.tree.map(np.array_equal, jax.device_get(older), jax.device_get(newer))
-    assert all(jax.tree.leaves(same))
+    older, newer = (leaf_tree.to_storable(c) for c in (older, newer))
+    assert older.keys() == newer.keys()
+    for k, v in older.items():
+        np.testing.assert_array_equal(np.asarray(v), np.asarray(newer[k]), err_msg=k)
 
 
 def test_divergence_is_flagged_inside_the_compiled_step(trainer):
