@@ -4,7 +4,9 @@ MJX gives every geom-heightfield pair 4 contact slots, every step, whether touch
 This script rolls the env out (random actions, or a checkpoint's deterministic policy) and
 counts, after each control step, per pair class (foot, trunk, thigh, calf): how often the pair
 touches, how many of its 4 slots are then active (dist < 0), and how many of those are
-distinct points (> 1 mm apart). Counts are physics, not speed: any device gives the same.
+distinct points (> 1 mm apart), and the env's diagnostics (the shares of steps with each body
+group on the terrain, crawling, a clipped reward). --solver-iterations compares solver budgets
+under one policy. Counts are physics, not speed: any device gives the same.
 
   python benchmarks/contact_profile.py --envs 64 --steps 250 [--checkpoint RUN_DIR] \
       --out benchmarks/results/contact_profile.jsonl
@@ -85,6 +87,8 @@ def profile(env, num_envs: int, steps: int, policy=None, seed: int = 0) -> dict:
         c = mjx_internal.contacts(state.data)
         stats = pair_stats(c.dist, c.pos, idx)
         stats["terminated"] = state.terminated
+        stats["diagnostics"] = {k: state.metrics[k] for k in parkour_env.DIAGNOSTICS}
+        stats["collision"] = state.metrics["reward/collision"]
         return state, stats
 
     @jax.jit
@@ -120,6 +124,9 @@ def profile(env, num_envs: int, steps: int, policy=None, seed: int = 0) -> dict:
         str(n): float((total > n).mean()) for n in (4, 6, 8, 12, 16, 20, 24, 32)
     }
     row["terminations_per_env_step"] = float(out["terminated"].mean())
+    # The env's own diagnostics (shares of steps, base height) and collision term per step.
+    row["diagnostics"] = {k: round(float(v.mean()), 5) for k, v in out["diagnostics"].items()}
+    row["collision_reward_per_step"] = round(float(out["collision"].mean()), 5)
     return row
 
 
@@ -130,6 +137,10 @@ def main() -> None:
     p.add_argument("--rows", type=int, default=4)
     p.add_argument("--cols", type=int, default=10)
     p.add_argument("--checkpoint", default=None, help="run dir: act with its deterministic policy")
+    p.add_argument(
+        "--solver-iterations", type=int, default=None, help="override robot.solver_iterations"
+    )
+    p.add_argument("--ls-iterations", type=int, default=None, help="override robot.ls_iterations")
     p.add_argument("--out", default=None)
     args = p.parse_args()
     cfg = env_config.EnvConfig(num_envs=args.envs)
@@ -138,9 +149,17 @@ def main() -> None:
         tcfg, step = saved_policy.load_config(args.checkpoint)
         cfg = dataclasses.replace(tcfg.env, num_envs=args.envs)
     # Every slot is kept (no robot.max_contacts): the profile reads pairs from fixed slots.
+    solver = {
+        k: v
+        for k, v in (
+            ("solver_iterations", args.solver_iterations),
+            ("ls_iterations", args.ls_iterations),
+        )
+        if v is not None
+    }
     cfg = dataclasses.replace(
         cfg,
-        robot=dataclasses.replace(cfg.robot, max_contacts=0),
+        robot=dataclasses.replace(cfg.robot, max_contacts=0, **solver),
         terrain=dataclasses.replace(cfg.terrain, num_rows=args.rows, num_cols=args.cols),
     )
     env = parkour_env.ParkourEnv(cfg)
@@ -157,6 +176,8 @@ def main() -> None:
             steps=args.steps,
             grid=[args.rows, args.cols],
             terrain_collider=cfg.robot.terrain_collider,
+            solver_iterations=cfg.robot.solver_iterations,
+            ls_iterations=cfg.robot.ls_iterations,
             **row,
         ),
         args.out,
