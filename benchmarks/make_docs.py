@@ -117,7 +117,26 @@ _CONTACT_COLS = [
         "foot slots when touching",
         lambda r: result_rows.fmt(r["foot"]["active_slots_when_touching"], 2),
     ),
-    ("trunk sphere touching", lambda r: result_rows.pct(r["trunk"]["touching_fraction"])),
+    (
+        "solver iterations",
+        lambda r: (
+            "{}/{}".format(r["solver_iterations"], r["ls_iterations"])
+            if "solver_iterations" in r
+            else ""
+        ),
+    ),
+    ("trunk touching", lambda r: result_rows.pct(r["trunk"]["touching_fraction"])),
+    (
+        "thigh, calf touching",
+        lambda r: ", ".join(
+            result_rows.pct(r[k]["touching_fraction"], 2) if k in r else "–"
+            for k in ("thigh", "calf")
+        ),
+    ),
+    (
+        "collision term per step",
+        lambda r: result_rows.fmt(r.get("collision_reward_per_step"), 4),
+    ),
     result_rows.col("active slots per step", "active_contacts_per_env_step", 2),
     result_rows.col("most at once", "active_contacts_max"),
     (
