@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from envs.parkour_env import EnvState, ParkourEnv
@@ -90,6 +91,11 @@ def step(env: ParkourEnv, state: EnvState, action: jax.Array) -> tuple[EnvState,
     return jax.vmap(lambda s, a: _step_one(env, s, a))(state, action)
 
 
+def columns(num_envs: int, num_cols: int) -> np.ndarray:
+    """[num_envs] int32: env i's terrain column, i * num_cols // num_envs (fixed for a run)."""
+    return ((np.arange(num_envs) * num_cols) // num_envs).astype(np.int32)
+
+
 def reset(
     env: ParkourEnv, key: jax.Array, num_envs: int, randomize_episode_step: bool = True
 ) -> EnvState:
@@ -99,13 +105,62 @@ def reset(
     episode lengths count the steps actually taken.
     """
     key_levels, key_steps, key_envs = jax.random.split(key, 3)
-    cols = (jnp.arange(num_envs) * env.num_cols) // num_envs
+    cols = jnp.asarray(columns(num_envs, env.num_cols))
     levels = jax.random.randint(key_levels, (num_envs,), 0, env.cfg.init_level_cap + 1)
+    return _start(env, key_steps, key_envs, levels, cols, randomize_episode_step)
+
+
+def reset_at(
+    env: ParkourEnv,
+    key: jax.Array,
+    levels: jax.Array,
+    cols: jax.Array,
+    randomize_episode_step: bool = True,
+) -> EnvState:
+    """Resets one env per entry of ``levels`` and ``cols`` ([num_envs] int32 each) at that tile,
+    episode counters as :func:`reset` starts them (a run continued from a portable state)."""
+    key_steps, key_envs = jax.random.split(key)
+    return _start(env, key_steps, key_envs, levels, cols, randomize_episode_step)
+
+
+def _start(env, key_steps, key_envs, levels, cols, randomize_episode_step: bool) -> EnvState:
+    num_envs = levels.shape[0]
     state = jax.vmap(env.reset_to)(jax.random.split(key_envs, num_envs), levels, cols)
     if randomize_episode_step:
         steps = jax.random.randint(key_steps, (num_envs,), 0, env.cfg.max_episode_steps)
         state = state.replace(step_count=steps.astype(jnp.int32))
     return state
+
+
+def resample_levels(
+    levels: np.ndarray, cols: np.ndarray, num_envs: int, num_cols: int, init_level_cap: int
+) -> np.ndarray:
+    """Levels for ``num_envs`` envs in :func:`columns`' columns, from the (level, column) of each
+    env of a run with another number of envs: the same envs in the same columns keep their levels.
+
+    Otherwise each column's new envs take the quantiles of that column's saved levels, a
+    stratified draw from its distribution: each level's share of the column stays within one env
+    of the saved share. A column no saved env was in gets levels spread evenly over
+    [0, init_level_cap], as a fresh run draws them.
+
+    Args:
+        levels, cols: [n] int, the saved envs' curriculum rows and terrain columns.
+    Returns:
+        [num_envs] int32.
+    """
+    levels, cols = np.asarray(levels), np.asarray(cols)
+    new_cols = columns(num_envs, num_cols)
+    if levels.shape == new_cols.shape and np.array_equal(cols, new_cols):
+        return levels.astype(np.int32)
+    out = np.empty(num_envs, np.int32)
+    for c in range(num_cols):
+        envs = np.flatnonzero(new_cols == c)
+        saved = np.sort(levels[cols == c])
+        if saved.size:
+            out[envs] = saved[((np.arange(envs.size) + 0.5) * saved.size / envs.size).astype(int)]
+        else:
+            out[envs] = (np.arange(envs.size) * (init_level_cap + 1)) // max(envs.size, 1)
+    return out
 
 
 def set_domain_randomization(

@@ -43,6 +43,9 @@ class TrainConfig:
             dr_start_iteration, the report's reading) or "original" (Extreme Parkour's code:
             physics DR and pushes from iteration 0, the action delay from dr_start_iteration).
         runs_dir: parent of the run directory when run_dir is not given.
+        continued_from: the portable training state a run went on from (continue_from=): its
+            directory, the run it was exported from and the iteration; empty for a run that
+            started at iteration 0 here. Written by the trainer, not a setting.
     """
 
     name: str = "run"
@@ -59,6 +62,7 @@ class TrainConfig:
     dr_start_iteration: int = 8000
     dr_schedule: str = "report"
     runs_dir: str = "runs"
+    continued_from: str = ""
 
     @property
     def batch_size(self) -> int:
@@ -125,6 +129,10 @@ class RunArgs:
         stamp = time.strftime("%Y%m%d-%H%M%S")
         return self.resume or self.run_dir or Path(runs_dir) / f"{name}-{stamp}"
 
+    def base(self) -> tuple[str, Path] | None:
+        """(key, directory) whose config.json is the base config without config=; None: none."""
+        return None if self.resume is None else ("resume", self.resume)
+
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class TrainArgs(RunArgs):
@@ -132,20 +140,34 @@ class TrainArgs(RunArgs):
 
     Attributes:
         resume_step: the checkpoint step to resume from; none: the newest complete one.
+        continue_from: a portable training state (mjx_parkour.export training=true) to go on
+            from in a new run directory, on any machine and number of envs; not bitwise.
     """
 
     resume_step: int | None = None
+    continue_from: Path | None = None
 
     def validate(self) -> None:
         super().validate()
         if self.resume_step is not None and self.resume is None:
             raise configlib.ConfigError("resume_step=N needs resume=RUN_DIR")
+        if self.continue_from is not None and self.resume is not None:
+            raise configlib.ConfigError(
+                "give resume=RUN_DIR (the same run, bitwise) or continue_from=STATE_DIR (a new "
+                "run from a portable state), not both"
+            )
+
+    def base(self) -> tuple[str, Path] | None:
+        if self.continue_from is not None:
+            return "continue_from", self.continue_from
+        return super().base()
 
 
 def load(argv: Sequence[str]) -> tuple[TrainConfig, TrainArgs]:
-    """Parses `config=NAME_OR_PATH key=value ... [resume=RUN_DIR [resume_step=N]] [run_dir=DIR]`.
+    """Parses `config=NAME_OR_PATH key=value ... [resume=RUN_DIR [resume_step=N]] [run_dir=DIR]`
+    (or `continue_from=STATE_DIR` instead of resume=).
 
-    With resume=RUN_DIR and no config=, the run's saved config.json is the base.
+    With resume=RUN_DIR (or continue_from=) and no config=, its saved config.json is the base.
     Returns:
         (validated TrainConfig, the run's arguments).
     """
@@ -167,16 +189,18 @@ def load_run(
     """
     own, overrides = configlib.split_items(args_cls, argv)
     args = configlib.from_items(args_cls, own)
-    if args.resume is not None:
-        if not args.resume.is_dir():
-            raise configlib.ConfigError(f"resume directory {str(args.resume)!r} does not exist")
-        if not (args.resume / "config.json").is_file():
+    base = args.base()
+    if base is not None:
+        key, directory = base
+        if not directory.is_dir():
+            raise configlib.ConfigError(f"{key} directory {str(directory)!r} does not exist")
+        if not (directory / "config.json").is_file():
             raise configlib.ConfigError(
-                f"resume directory {str(args.resume)!r} is not a run of {program} "
+                f"{key} directory {str(directory)!r} is not a run of {program} "
                 "(it has no config.json)"
             )
-    if args.config is None and args.resume is not None:
-        cfg = configlib.load_json(config_cls, args.resume / "config.json")
+    if args.config is None and base is not None:
+        cfg = configlib.load_json(config_cls, base[1] / "config.json")
         cfg = configlib.apply_overrides(cfg, overrides)
     elif args.config is None:
         raise configlib.ConfigError(

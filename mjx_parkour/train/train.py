@@ -17,7 +17,13 @@ devices the seed axis is split over as many as divide it, the env axis over the 
   python -m mjx_parkour.train config=moe_dense num_seeds=4      # seeds 1-4, one program
   python -m mjx_parkour.train resume=runs/moe_dense-20261213-120000 num_iterations=8000
   python -m mjx_parkour.train resume=RUN resume_step=500    # from an earlier checkpoint
+  python -m mjx_parkour.train continue_from=STATE env.num_envs=4096   # a portable state, elsewhere
   python -m mjx_parkour.train --help      # every key, the config's with its default
+
+``continue_from=DIR`` goes on from a portable training state (``mjx_parkour.export
+training=true``: the agent, key, iteration and each env's level and column) on any machine and
+number of envs, in a new run directory; not bitwise, as new env states are drawn at the saved
+levels (``mjx_parkour.train.portable``). ``resume=`` stays the exact continuation of a full run.
 
 Every iteration checks, inside the compiled step, that its losses, params and optimizer states
 are finite; a run that diverges stops there, and its latest checkpoint stays the last finite one.
@@ -45,7 +51,7 @@ from envs import parkour_env
 from mjx_parkour import checkpoint
 from mjx_parkour.config import TrainArgs, TrainConfig, cli, configlib, load
 from mjx_parkour.config.cli import attach_log_file, setup_cli_logging
-from mjx_parkour.train import metrics
+from mjx_parkour.train import metrics, portable
 from mjx_parkour.train.loop import TrainingDiverged, run_loop
 from mjx_parkour.train.train_step import (
     Carry,
@@ -366,11 +372,19 @@ def main(argv: list[str] | None = None) -> int:
         return cli.fail(e)
     run_dir, resume = args.directory(cfg.runs_dir, cfg.name), args.resume is not None
     try:
+        if resume and portable.is_state(run_dir):
+            raise ValueError(
+                f"{run_dir} is a portable training state, not a run: go on from it in a new run "
+                f"directory with continue_from={run_dir}"
+            )
         check_run_dir(run_dir, 0)
         attach_log_file(run_dir / LOG_FILE)
         log.info(
             "run directory: %s (%d devices: %s)", run_dir, jax.device_count(), jax.devices()[0]
         )
+        if args.continue_from is not None:  # a new run at the state's iteration, then resumed
+            cfg = portable.start_run(cfg, args.continue_from, run_dir, items=checkpoint_items)
+            resume = True
         train(cfg, run_dir, resume=resume, resume_step=args.resume_step)
     except TrainingDiverged as e:
         print(f"error: {e}", file=sys.stderr)
