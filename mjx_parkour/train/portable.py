@@ -162,6 +162,7 @@ def write(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     step = int(state.iteration)
+    state = state.replace(agent=state.agent.replace(params=None))
     flat = {k: np.asarray(v) for k, v in leaf_tree.to_storable(state).items()}
     path = out_dir / STATE_FILE
     _atomic(path, lambda f: np.savez(f, **flat))
@@ -294,7 +295,7 @@ def check_continuation(cfg: TrainConfig, state_dir: str | Path, info: dict[str, 
                 f"{key} cannot change when continuing a training state ({before} -> {after}): "
                 f"{why}; start a new run for it"
             )
-    network = [f"{k} {changes[k][0]} -> {changes[k][1]}" for k in changes if k[:8] == "network."]
+    network = [f"{k} {a} -> {b}" for k, (a, b) in changes.items() if k.startswith("network.")]
     if network:
         raise ValueError(
             f"the network cannot change when continuing a training state ({', '.join(network)}): "
