@@ -203,6 +203,18 @@ def test_a_two_seed_state_exports_whole_or_one_seed(tmp_path):
     assert [r["iteration"] for r in rows] == [2, 4] and all("seed" not in r for r in rows)
 
 
+def test_a_sink_opened_before_a_resume_keeps_writing(tmp_path):
+    """A notebook builds its sinks before train(resume=True), which drops no row of a run that
+    continue_from= has just written: the file stays, and the rows after it land in it."""
+    path = tmp_path / "metrics.jsonl"
+    sink = metrics.JsonlSink(path)
+    sink.write(64, {"iteration": 2})
+    assert metrics.truncate_jsonl(path, 2) == []
+    sink.write(128, {"iteration": 4})
+    sink.close()
+    assert [r["iteration"] for r in metrics.read_jsonl(path)] == [2, 4]
+
+
 # Compiles the tiny env's reset and the trainer's chunk for two numbers of envs.
 
 

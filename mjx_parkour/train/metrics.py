@@ -110,7 +110,8 @@ def truncate_jsonl(path: str | os.PathLike, keep_through: int) -> list[dict[str,
 
     A resumed run calls it with its checkpoint's iteration, so no iteration is logged twice; rows
     without an iteration are kept. A truncated last line is dropped too; the file is replaced
-    atomically. Nothing happens if ``path`` does not exist.
+    atomically. Nothing happens if ``path`` does not exist or has nothing to drop (a sink opened
+    on it before, as a notebook's, keeps writing to it).
 
     Returns:
         The rows dropped.
@@ -125,6 +126,10 @@ def truncate_jsonl(path: str | os.PathLike, keep_through: int) -> list[dict[str,
         rows = read_jsonl(path)
     kept = [r for r in rows if r.get(ITERATION_KEY, -1) <= keep_through]
     dropped = [r for r in rows if r.get(ITERATION_KEY, -1) > keep_through]
+    text = path.read_text()
+    lines = sum(1 for line in text.splitlines() if line.strip())
+    if not dropped and len(kept) == lines and (not text or text.endswith("\n")):
+        return dropped  # every line whole and kept: the file, and any handle on it, stays
     tmp = path.with_suffix(".jsonl.tmp")
     tmp.write_text("".join(json.dumps(r) + "\n" for r in kept))
     os.replace(tmp, path)
