@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from flax import struct
 
 from agents import ppo
 from envs import parkour_env, wrappers
@@ -31,6 +32,15 @@ def _tiny(**overrides) -> TrainConfig:
     return dataclasses.replace(load(TINY)[0], **overrides)
 
 
+@struct.dataclass
+class _EnvStandIn:
+    """The leaves of an env state that a portable state reads (and the metrics checkpoints drop)."""
+
+    level: jax.Array
+    col: jax.Array
+    metrics: dict = struct.field(default_factory=dict)
+
+
 def _fake_run(run_dir: Path, cfg: TrainConfig, step: int = STEP) -> train_step.Carry:
     """A run directory at ``step`` as train leaves it, but for the env state: levels and columns
     only. Rows every 2 iterations up to ``step + 2`` (a row after the step too)."""
@@ -46,7 +56,7 @@ def _fake_run(run_dir: Path, cfg: TrainConfig, step: int = STEP) -> train_step.C
     col = np.tile(wrappers.columns(n, cfg.env.terrain.num_cols), (seeds, 1))
     carry = train_step.Carry(
         agent=agent,
-        env_state={"level": first(level), "col": first(col)},
+        env_state=_EnvStandIn(level=first(level), col=first(col)),
         key=first(keys),
         iteration=jnp.int32(step),
     )
@@ -94,7 +104,7 @@ def test_the_export_holds_the_agent_key_iteration_and_tiles(fake_run, state_dir)
     assert info["env_steps"] == STEP * cfg.batch_size
     assert info["source"]["run_dir"] == str(run.resolve())
     hist = np.zeros((5, 2), int)
-    np.add.at(hist, (carry.env_state["col"], carry.env_state["level"]), 1)
+    np.add.at(hist, (carry.env_state.col, carry.env_state.level), 1)
     assert info["levels_per_column"] == hist.tolist()
     with np.load(state_dir / portable.STATE_FILE) as z:
         assert not [n for n in z.files if n.startswith("agent.params.")]  # the policy holds them
@@ -102,7 +112,7 @@ def test_the_export_holds_the_agent_key_iteration_and_tiles(fake_run, state_dir)
     state = portable.read(state_dir, cfg)
     _assert_same(state.agent, carry.agent)
     _assert_same(state.key, carry.key)
-    np.testing.assert_array_equal(state.level, carry.env_state["level"])
+    np.testing.assert_array_equal(state.level, carry.env_state.level)
     assert [r["iteration"] for r in metrics.read_jsonl(state_dir / "metrics.jsonl")] == [2, 4]
     # Evaluate and render read it as they read a policy export.
     saved_cfg, step, params = saved_policy.load(state_dir)
@@ -294,7 +304,7 @@ def test_a_two_seed_state_starts_each_seeds_envs_at_its_own_levels(tmp_path):
     _assert_same(started.agent, carry.agent)
     for s in range(2):
         want = wrappers.resample_levels(
-            carry.env_state["level"][s], carry.env_state["col"][s], 16, 5, cfg.env.init_level_cap
+            carry.env_state.level[s], carry.env_state.col[s], 16, 5, cfg.env.init_level_cap
         )
         np.testing.assert_array_equal(started.env_state.level[s], want)
     assert not np.array_equal(started.env_state.level[0], started.env_state.level[1])
