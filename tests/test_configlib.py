@@ -2,6 +2,7 @@
 
 import dataclasses
 import enum
+import os
 import re
 import textwrap
 from pathlib import Path
@@ -94,7 +95,7 @@ def test_unknown_key_lists_valid_keys_at_that_level():
         configlib.apply_overrides(_Train(), ["ppo.lerning_rate=1e-4"])
     msg = str(e.value)
     assert "unknown key 'ppo.lerning_rate'" in msg
-    assert "did you mean 'learning_rate'" in msg
+    assert "did you mean 'ppo.learning_rate'" in msg  # the key as it is written, dotted
     assert "valid keys under 'ppo': clip_eps, learning_rate, max_grad_norm" in msg
     with pytest.raises(ValueError, match="valid keys at the top level: .*network, ppo, seed"):
         configlib.apply_overrides(_Train(), ["sed=1"])
@@ -263,6 +264,13 @@ def test_json_round_trip(tmp_path: Path):
     path = tmp_path / "run" / "config.json"
     configlib.save_json(cfg, path)
     assert configlib.load_json(_Train, path) == cfg
+    umask = os.umask(0o022)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask  # as open() makes the run's other files
+    assert [p.name for p in path.parent.iterdir()] == ["config.json"]  # no temporary file left
+    (tmp_path / "file").write_text("")
+    with pytest.raises(OSError, match="^could not write '.*/file/config.json': File exists$"):
+        configlib.save_json(cfg, tmp_path / "file" / "config.json")
     d = configlib.to_dict(cfg)
     assert d["network"]["hidden"] == [7] and d["ppo"]["max_grad_norm"] is None
     assert "steps_per_seed" not in d

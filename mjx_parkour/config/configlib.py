@@ -14,6 +14,7 @@ This module knows nothing about the concrete ``TrainConfig``; the package's ``__
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import difflib
 import enum
@@ -23,7 +24,7 @@ import json
 import math
 import os
 import sys
-import tempfile
+import time
 import traceback
 import typing
 from collections.abc import Collection, Mapping, Sequence
@@ -226,18 +227,27 @@ def from_dict(cls: type, d: Mapping[str, Any]) -> Any:
 
 
 def save_json(cfg: Any, path: str | os.PathLike) -> None:
-    """Writes a dataclass (or a JSON-compatible mapping) to ``path`` atomically, indented."""
+    """Writes a dataclass (or a JSON-compatible mapping) to ``path`` atomically, indented.
+
+    Raises:
+        OSError: it could not be written (one line naming ``path``); an older file stays whole.
+    """
     data = to_dict(cfg)
     text = json.dumps(data, indent=2) + "\n"
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}-{time.monotonic_ns()}.tmp")
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        # Mode 0o666 less the umask, as open() gives the run's other files (mkstemp gives 0600).
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
         with os.fdopen(fd, "w") as f:
             f.write(text)
         os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+    except BaseException as e:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        if isinstance(e, OSError):
+            raise OSError(f"could not write {str(path)!r}: {e.strerror or e}") from e
         raise
 
 
@@ -290,7 +300,7 @@ def _unknown_key(name: str, prefix: str, valid: Collection[str]) -> ConfigError:
     full = f"{prefix}.{name}" if prefix else name
     where = f"under {prefix!r}" if prefix else "at the top level"
     close = difflib.get_close_matches(name, list(valid), n=1)
-    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    hint = f" (did you mean {f'{prefix}.{close[0]}' if prefix else close[0]!r}?)" if close else ""
     return ConfigError(
         f"unknown key {full!r}{hint}; valid keys {where}: {', '.join(sorted(valid))}"
     )
