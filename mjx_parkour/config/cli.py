@@ -15,16 +15,18 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import logging
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, NoReturn, TypeVar
 
 from mjx_parkour.config import configlib
 from mjx_parkour.config.parse import type_name
 
 HELP_FLAGS = ("-h", "--help")
 BAD_INPUT = 2  # the exit status of every entry point for bad arguments, paths or checkpoints
+INTERRUPTED = 130  # the exit status of a run stopped by Ctrl-C
 
 T = TypeVar("T")
 
@@ -99,6 +101,36 @@ def run(
         return body(parse(cls, argv, positional=positional))
     except (configlib.ConfigError, *errors) as e:
         return fail(e)
+
+
+# The KeyboardInterrupts of this process, kept referenced until it ends: see exit_process.
+_INTERRUPTS: list[BaseException] = []
+
+
+def interrupted(error: BaseException, message: str) -> int:
+    """Prints ``message`` on stderr and returns ``INTERRUPTED``, keeping ``error`` (and the frames
+    of its traceback) referenced until the process ends (:func:`exit_process` says why)."""
+    _INTERRUPTS.append(error)
+    print(message, file=sys.stderr)
+    return INTERRUPTED
+
+
+def exit_process(status: int) -> NoReturn:
+    """Ends the process with ``status``: after Ctrl-C (``INTERRUPTED``) without the interpreter's
+    teardown, once the log files and the terminal are flushed.
+
+    jaxlib's compile polls for signals, so Ctrl-C raises KeyboardInterrupt out of it while XLA
+    goes on compiling on its own thread, from inputs that the raising frames hold. Freeing those
+    frames, or tearing the interpreter down, under that thread crashes (SIGSEGV); so the
+    interrupt stays referenced (:func:`interrupted`) and the process ends here. The run has
+    closed its own files (metrics, checkpoints) by then.
+    """
+    if status != INTERRUPTED:
+        sys.exit(status)
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
 
 
 def fail(error: Exception | str) -> int:

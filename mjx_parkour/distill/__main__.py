@@ -1,8 +1,7 @@
 """``python -m mjx_parkour.distill``: see ``mjx_parkour.distill.distill`` (``--help``)."""
 
-import sys
-
+from mjx_parkour.config import cli
 from mjx_parkour.distill import distill
 
 if __name__ == "__main__":
-    sys.exit(distill.main())
+    cli.exit_process(distill.main())

@@ -250,8 +250,7 @@ def main(argv: list[str] | None = None) -> int:
         return 3
     except (ValueError, OSError) as e:
         return cli.fail(e)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
         where = "" if run_dir is None else f"; continue with resume={run_dir}"
-        print(f"interrupted{where}", file=sys.stderr)
-        return 130
+        return cli.interrupted(e, f"interrupted{where}")
     return 0

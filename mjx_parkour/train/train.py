@@ -381,7 +381,6 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(e, checkpoint.CheckpointWriteError):
             print(_stopped_message(run_dir, "stopped"), file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(_stopped_message(run_dir, "interrupted"), file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        return cli.interrupted(e, _stopped_message(run_dir, "interrupted"))
     return 0
