@@ -1,29 +1,36 @@
-"""Inputs the trainer refuses before it builds the env (the slow part of a start): each with one
-clear line and exit status 2, and nothing on disk changed. No env is built or compiled here."""
+"""Inputs the trainer refuses before it builds its carry (the compiles, the slow part of a start):
+each with one clear line and exit status 2, and nothing on disk changed. Nothing is compiled here:
+the free-space check builds the env (no compile) for the shapes of the run's checkpoints."""
 
 import os
 import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 from envs import parkour_env
 from mjx_parkour import checkpoint, config
-from mjx_parkour.train import train
+from mjx_parkour.train import train, train_step
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = ["config=smoke", "env.num_envs=8", "unroll_length=8", "iterations_per_chunk=2"]
 TINY += ["num_iterations=4", "checkpoint_every=2"]
 
 
-@pytest.fixture(autouse=True)
-def no_env(monkeypatch):
-    def built(*args, **kwargs):
-        raise AssertionError("the env was built before the input was checked")
+class CarryBuilt(Exception):
+    """The trainer got past its checks: it began to build (compile) the carry."""
 
-    monkeypatch.setattr(parkour_env, "ParkourEnv", built)
+
+@pytest.fixture(autouse=True)
+def no_carry(monkeypatch):
+    def built(*args, **kwargs):
+        raise CarryBuilt
+
+    monkeypatch.setattr(train, "init_carry", built)
 
 
 def _run_with_checkpoint(run_dir: Path, step: int, **overrides) -> config.TrainConfig:
@@ -60,14 +67,50 @@ def test_a_read_only_run_dir_is_one_line(tmp_path, capsys):
     assert code == 2 and "is not writable: Permission denied" in err
 
 
-def test_a_full_disk_is_found_before_the_env_is_built(tmp_path, capsys, monkeypatch):
+def _free(monkeypatch, mib: float) -> None:
     real = train.shutil.disk_usage
     monkeypatch.setattr(
-        train.shutil, "disk_usage", lambda path: real(path)._replace(free=5 * 2**20)
+        train.shutil, "disk_usage", lambda path: real(path)._replace(free=int(mib * 2**20))
     )
-    code, err = _main([*TINY, f"run_dir={tmp_path / 'run'}"], capsys)
+
+
+def test_the_free_space_check_wants_two_of_this_runs_checkpoints(tmp_path, capsys, monkeypatch):
+    """config=smoke's checkpoints are about 2.5 MiB (not a fixed 32 MiB agent's): 20 MiB free is
+    room for two; 4 MiB is not, and the run directory it made is removed."""
+    _free(monkeypatch, 20)
+    with pytest.raises(CarryBuilt):
+        train.main(["config=smoke", f"run_dir={tmp_path / 'fits'}"])
+    _free(monkeypatch, 4)
+    code, err = _main(["config=smoke", f"run_dir={tmp_path / 'runs' / 'full'}"], capsys)
     assert code == 2 and "not enough free space for run directory" in err
-    assert "5 MiB free" in err
+    assert "4 MiB free, its checkpoints need about 5 MiB (two of them)" in err
+    assert [p.name for p in tmp_path.iterdir()] == ["fits", "runs"]
+    assert not any((tmp_path / "runs").iterdir())  # the refused run left nothing
+
+
+def _noise(shape: jax.ShapeDtypeStruct, rng: np.random.Generator):
+    """Random values of that shape (a trained state's do not compress away as zeros would)."""
+    if jax.dtypes.issubdtype(shape.dtype, jax.dtypes.prng_key):
+        return jax.random.wrap_key_data(rng.integers(0, 2**32, (*shape.shape, 2), np.uint32))
+    if jnp.issubdtype(shape.dtype, jnp.floating):
+        return rng.standard_normal(shape.shape).astype(shape.dtype)
+    return rng.integers(0, 2, shape.shape).astype(shape.dtype)
+
+
+def test_the_checkpoint_size_estimate_is_a_saved_checkpoints(tmp_path):
+    """train_step.carry_bytes (jax.eval_shape, nothing compiled) against the bytes on disk of a
+    checkpoint of that carry, for one seed and for two."""
+    rng = np.random.default_rng(0)
+    for seeds in (1, 2):
+        cfg, _ = config.load([*TINY, f"num_seeds={seeds}"])
+        env, networks = parkour_env.ParkourEnv(cfg.env), train_step.make_networks(cfg)
+        estimate = train_step.carry_bytes(env, networks, cfg)
+        shapes = jax.eval_shape(lambda: train_step.init_carry(env, networks, cfg))  # noqa: B023
+        run_dir = tmp_path / f"seeds{seeds}"
+        carry = jax.tree.map(lambda x: _noise(x, rng), shapes)
+        checkpoint.save(run_dir, 2, train.checkpoint_items(carry), cfg)
+        on_disk = checkpoint.directory_bytes(run_dir / checkpoint.CHECKPOINT_DIR / "2")
+        assert 0.8 * on_disk < estimate < 1.25 * on_disk, (seeds, estimate, on_disk)
 
 
 def test_resume_at_or_past_num_iterations_says_so(tmp_path, capsys):

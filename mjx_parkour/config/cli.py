@@ -262,8 +262,8 @@ def setup_cli_logging() -> None:
     sys.unraisablehook = _log_unraisable
 
 
-def attach_log_file(path: Path) -> None:
-    """Sends every log record at INFO and above to ``path`` too (appending).
+def attach_log_file(path: Path) -> logging.Handler:
+    """Sends every log record at INFO and above to ``path`` too (appending); returns its handler.
 
     Raises:
         OSError: the file cannot be opened (one line, naming it).
@@ -275,3 +275,4 @@ def attach_log_file(path: Path) -> None:
         raise OSError(f"cannot write {str(path)!r}: {e.strerror or e}") from e
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
     logging.getLogger().addHandler(handler)
+    return handler

@@ -49,6 +49,7 @@ from mjx_parkour.train import metrics
 from mjx_parkour.train.loop import TrainingDiverged, run_loop
 from mjx_parkour.train.train_step import (
     Carry,
+    carry_bytes,
     carry_sharding,
     init_carry,
     make_networks,
@@ -68,9 +69,6 @@ FIXED_ON_RESUME = {
     "env.terrain.num_rows": "the saved env state indexes the terrain grid's tiles",
     "env.terrain.num_cols": "the saved env state indexes the terrain grid's tiles",
 }
-# A checkpoint is about 28 KB an env plus the agent; the free-space check wants two of them.
-_BYTES_PER_ENV = 32 * 1024
-_AGENT_BYTES = 32 * 1024 * 1024
 
 
 # Where a checkpoint saved before items (one state: the whole Carry) keeps each item's leaves.
@@ -139,7 +137,7 @@ def config_changes(cfg: TrainConfig, run_dir: Path, step: int) -> dict[str, tupl
 
 def check_run_dir(run_dir: Path, need_bytes: int) -> None:
     """Raises OSError (one line) unless ``run_dir`` can be created, written and has room for
-    ``need_bytes``; called before the env is built."""
+    ``need_bytes``."""
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
         probe = run_dir / f".write_check-{os.getpid()}"
@@ -170,7 +168,7 @@ def prepare_run(
     Raises:
         ValueError: a fresh run into a run directory that holds one, a resume at or past
             num_iterations, a setting a resume cannot change, no complete checkpoint, an
-            unreadable metrics.jsonl line. OSError: the run directory is not writable or full.
+            unreadable metrics.jsonl line. OSError: the run directory is not writable.
     """
     step = None
     if not resume:
@@ -198,12 +196,7 @@ def prepare_run(
                 metrics.read_jsonl(run_dir / METRICS_FILE)
             except ValueError as e:
                 raise ValueError(f"{e}; fix or delete that line, then run again") from None
-    size = (
-        checkpoint.directory_bytes(run_dir / checkpoint.CHECKPOINT_DIR / str(step))
-        if step is not None
-        else cfg.num_seeds * (cfg.env.num_envs * _BYTES_PER_ENV + _AGENT_BYTES)
-    )
-    check_run_dir(run_dir, 2 * size)
+    check_run_dir(run_dir, 0)
     return step
 
 
@@ -301,7 +294,8 @@ def train(
         sinks: where metrics rows go; default: console, run_dir/metrics.jsonl, TensorBoard.
         resume_step: with resume, continue from this checkpoint; later ones are set aside.
     Raises:
-        ValueError, OSError: see :func:`prepare_run`; nothing on disk has changed then.
+        ValueError, OSError: see :func:`prepare_run`, or too little free space for two
+            checkpoints of the run; nothing on disk has changed then.
         TrainingDiverged: an iteration was not finite; the latest checkpoint is the last finite.
         KeyboardInterrupt: after saving the last finished chunk if it had its metrics row.
     """
@@ -312,6 +306,12 @@ def train(
         raise ValueError(f"env.num_envs ({cfg.env.num_envs}) must divide over {mesh.size} devices")
     env = parkour_env.ParkourEnv(cfg.env)
     networks = make_networks(cfg)
+    size = (  # orbax writes the next checkpoint before it removes the last: room for two
+        checkpoint.directory_bytes(run_dir / checkpoint.CHECKPOINT_DIR / str(step))
+        if step is not None
+        else carry_bytes(env, networks, cfg)
+    )
+    check_run_dir(run_dir, 2 * size)
     carry = init_carry(env, networks, cfg)
     if step is not None:
         carry = _restore(cfg, run_dir, carry, step, resume_step)
@@ -354,6 +354,17 @@ def _stopped_message(run_dir: Path, what: str) -> str:
     return f"{what}; continue with resume={run_dir} (from iteration {complete[-1]})"
 
 
+def _remove_unused(run_dir: Path, log_file: logging.Handler | None) -> None:
+    """Removes a run directory this command created if it holds nothing but its log (a refused
+    run's), with the log file's handler."""
+    if not run_dir.is_dir() or {p.name for p in run_dir.iterdir()} - {LOG_FILE}:
+        return
+    if log_file is not None:
+        logging.getLogger().removeHandler(log_file)
+        log_file.close()
+    shutil.rmtree(run_dir, ignore_errors=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     setup_cli_logging()
     argv = cli.argv_or_sys(argv)
@@ -365,9 +376,10 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         return cli.fail(e)
     run_dir, resume = args.directory(cfg.runs_dir, cfg.name), args.resume is not None
+    created, log_file = not run_dir.exists(), None
     try:
         check_run_dir(run_dir, 0)
-        attach_log_file(run_dir / LOG_FILE)
+        log_file = attach_log_file(run_dir / LOG_FILE)
         log.info(
             "run directory: %s (%d devices: %s)", run_dir, jax.device_count(), jax.devices()[0]
         )
@@ -380,6 +392,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         if isinstance(e, checkpoint.CheckpointWriteError):
             print(_stopped_message(run_dir, "stopped"), file=sys.stderr)
+        elif created:
+            _remove_unused(run_dir, log_file)
         return 2
     except KeyboardInterrupt as e:
         return cli.interrupted(e, _stopped_message(run_dir, "interrupted"))
