@@ -6,6 +6,7 @@ leaves are not stored (the restore target supplies them).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -19,6 +20,15 @@ PyTree = Any
 def is_key(x: Any) -> bool:
     dtype = getattr(x, "dtype", None)
     return dtype is not None and jax.dtypes.issubdtype(dtype, jax.dtypes.prng_key)
+
+
+def nbytes(tree: PyTree) -> int:
+    """Bytes of the arrays (or ``jax.ShapeDtypeStruct``s) of ``tree`` as a checkpoint stores
+    them: typed PRNG keys as their key data."""
+    leaves = [
+        jax.eval_shape(jax.random.key_data, x) if is_key(x) else x for x in jax.tree.leaves(tree)
+    ]
+    return sum(math.prod(x.shape) * np.dtype(x.dtype).itemsize for x in leaves)
 
 
 def leaf_names(leaves: list[tuple[Any, Any]]) -> list[str]:

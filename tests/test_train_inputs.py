@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from envs import parkour_env
-from mjx_parkour import checkpoint, config
+from mjx_parkour import checkpoint, config, leaf_tree
 from mjx_parkour.train import train, train_step
 
 REPO = Path(__file__).resolve().parents[1]
@@ -27,8 +27,12 @@ class CarryBuilt(Exception):
 
 @pytest.fixture(autouse=True)
 def no_carry(monkeypatch):
-    def built(*args, **kwargs):
-        raise CarryBuilt
+    real = train.init_carry
+
+    def built(env, networks, cfg):
+        if not isinstance(jnp.zeros(()), jax.core.Tracer):  # eval_shape's trace is the size
+            raise CarryBuilt
+        return real(env, networks, cfg)
 
     monkeypatch.setattr(train, "init_carry", built)
 
@@ -98,14 +102,14 @@ def _noise(shape: jax.ShapeDtypeStruct, rng: np.random.Generator):
 
 
 def test_the_checkpoint_size_estimate_is_a_saved_checkpoints(tmp_path):
-    """train_step.carry_bytes (jax.eval_shape, nothing compiled) against the bytes on disk of a
-    checkpoint of that carry, for one seed and for two."""
+    """The preflight's size, the carry's bytes from jax.eval_shape (nothing compiled), against
+    the bytes on disk of a checkpoint of that carry, for one seed and for two."""
     rng = np.random.default_rng(0)
     for seeds in (1, 2):
         cfg, _ = config.load([*TINY, f"num_seeds={seeds}"])
         env, networks = parkour_env.ParkourEnv(cfg.env), train_step.make_networks(cfg)
-        estimate = train_step.carry_bytes(env, networks, cfg)
         shapes = jax.eval_shape(lambda: train_step.init_carry(env, networks, cfg))  # noqa: B023
+        estimate = leaf_tree.nbytes(shapes)
         run_dir = tmp_path / f"seeds{seeds}"
         carry = jax.tree.map(lambda x: _noise(x, rng), shapes)
         checkpoint.save(run_dir, 2, train.checkpoint_items(carry), cfg)

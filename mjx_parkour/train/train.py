@@ -42,14 +42,13 @@ import jax.numpy as jnp
 
 import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp message off stdout)
 from envs import parkour_env
-from mjx_parkour import checkpoint
+from mjx_parkour import checkpoint, leaf_tree
 from mjx_parkour.config import TrainArgs, TrainConfig, cli, configlib, load
 from mjx_parkour.config.cli import attach_log_file, setup_cli_logging
 from mjx_parkour.train import metrics
 from mjx_parkour.train.loop import TrainingDiverged, run_loop
 from mjx_parkour.train.train_step import (
     Carry,
-    carry_bytes,
     carry_sharding,
     init_carry,
     make_networks,
@@ -306,10 +305,12 @@ def train(
         raise ValueError(f"env.num_envs ({cfg.env.num_envs}) must divide over {mesh.size} devices")
     env = parkour_env.ParkourEnv(cfg.env)
     networks = make_networks(cfg)
-    size = (  # orbax writes the next checkpoint before it removes the last: room for two
+    # Orbax writes a checkpoint before it removes the last one: room for two. A new run's size
+    # is its carry's, shapes only (eval_shape traces, it compiles nothing).
+    size = (
         checkpoint.directory_bytes(run_dir / checkpoint.CHECKPOINT_DIR / str(step))
         if step is not None
-        else carry_bytes(env, networks, cfg)
+        else leaf_tree.nbytes(jax.eval_shape(lambda: init_carry(env, networks, cfg)))
     )
     check_run_dir(run_dir, 2 * size)
     carry = init_carry(env, networks, cfg)

@@ -90,21 +90,6 @@ def init_carry(
     return jax.vmap(init, out_axes=SEED_AXES)(keys)
 
 
-def carry_bytes(
-    env: parkour_env.ParkourEnv, networks: networks_lib.Networks, cfg: TrainConfig
-) -> int:
-    """Bytes of the arrays of ``init_carry``'s carry, about its checkpoint's size on disk; from
-    ``jax.eval_shape``, so nothing is compiled or run."""
-    shapes = jax.eval_shape(lambda: init_carry(env, networks, cfg))
-    leaves = [
-        jax.eval_shape(jax.random.key_data, x)
-        if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
-        else x
-        for x in jax.tree.leaves(shapes)
-    ]
-    return sum(math.prod(x.shape) * x.dtype.itemsize for x in leaves)
-
-
 def all_finite(tree) -> jax.Array:
     """[] bool: every floating-point leaf of ``tree`` is free of NaN and inf."""
     leaves = [
