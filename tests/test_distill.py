@@ -137,7 +137,7 @@ def test_the_host_loop_is_the_trainers_divergence_and_ctrl_c(tmp_path, monkeypat
         distill.distill(cfg, run)
     assert checkpoint.complete_steps(run) == [4]  # the last finite state
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
-    assert [r["iteration"] for r in rows] == [2, 4, 6, 8]  # the diverged chunk's row too
+    assert [r["iteration"] for r in rows] == [2, 4, 6]  # none of the diverged chunk
     assert rows[0]["episode/reward"] == 1.0 and rows[0]["env/nan_resets"] == 0.0
     # A Ctrl-C stops after the running chunk, saved off the schedule; nothing else runs.
     carry = _stand_in_loop(monkeypatch, interrupt_at=2)

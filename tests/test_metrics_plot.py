@@ -197,7 +197,9 @@ logging.getLogger("mjx_parkour.train").info("our progress line")
 
 def test_cli_logging_sends_orbax_and_asyncio_noise_to_the_log_file(tmp_path: Path):
     """Orbax logs through absl, hundreds of warnings on a failed save; asyncio's abandoned
-    coroutines print "Exception ignored in" blocks at exit: all of it goes to the run's log."""
+    coroutines print "Exception ignored in" blocks at exit; tensorboardX warns of each NaN
+    scalar, and its writer thread dies with a traceback on a full disk: all of it goes to the
+    run's log."""
     code = f"""
 import asyncio, logging
 from absl import logging as absl_logging
@@ -208,7 +210,12 @@ cli.setup_cli_logging()
 cli.attach_log_file(Path({str(tmp_path / "train.log")!r}))
 absl_logging.warning("orbax-style warning")
 logging.getLogger("asyncio").error("asyncio-style error")
+logging.getLogger("tensorboardX.x2num").warning("NaN or Inf found in input tensor.")
 logging.getLogger("mjx_parkour.train").info("our progress line")
+import threading  # tensorboardX writes events on a thread, which dies on a full disk
+thread = threading.Thread(target=lambda: 1 / 0, name="event-writer")
+thread.start()
+thread.join()
 class Suspend:
     def __await__(self):
         yield
@@ -229,6 +236,8 @@ del coroutine  # closed while suspended: its error is "Exception ignored in: <co
     logged = (tmp_path / "train.log").read_text()
     for text in ("orbax-style warning", "asyncio-style error", "our progress line", "closed"):
         assert text in logged
+    assert "NaN or Inf found" in logged and "event-writer" in logged
+    assert "ZeroDivisionError" in logged
 
 
 def test_seed_rows_make_one_console_line_and_a_tensorboard_run_per_seed(tmp_path: Path):

@@ -235,7 +235,14 @@ def test_divergence_stops_the_run_and_keeps_the_last_finite_checkpoint(
     assert "error: training diverged at iteration 3: loss/value_loss is nan" in err
     assert f"continue from it with resume={run_dir}" in err
     assert checkpoint.complete_steps(run_dir) == [2]
-    assert _iterations(run_dir) == [2, 4]  # the diverged chunk's row says what happened
+    # No row without its checkpoint for plots and resumes to trip on: the log keeps it.
+    assert _iterations(run_dir) == [2]
+    (diverged,) = [
+        line for line in (run_dir / "train.log").read_text().splitlines() if "NaN" in line
+    ]
+    assert "the diverged chunk's rows, left out of the metrics:" in diverged
+    assert '"iteration": 4' in diverged and '"loss/value_loss": NaN' in diverged
+    assert "NaN" not in err and "the diverged chunk's rows" not in err
 
 
 def test_a_full_disk_during_a_save_is_one_line_and_keeps_the_earlier_checkpoint(

@@ -17,6 +17,7 @@ import inspect
 import logging
 import os
 import sys
+import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn, TypeVar
@@ -224,8 +225,18 @@ def field_docs(cls: type) -> dict[str, str]:
     return docs
 
 
-# Loggers whose records go to the run's log file only (orbax logs hundreds of lines a save).
-_NOISY_LOGGERS = ("absl", "orbax", "asyncio", "etils", "tensorstore", "py.unraisable")
+# Loggers whose records go to the run's log file only (orbax logs hundreds of lines a save,
+# tensorboardX a warning per non-finite scalar); py.*: what Python would print, see below.
+_NOISY_LOGGERS = (
+    "absl",
+    "orbax",
+    "asyncio",
+    "etils",
+    "tensorstore",
+    "tensorboardX",
+    "py.unraisable",
+    "py.thread",
+)
 
 
 class _TerminalFilter(logging.Filter):
@@ -250,16 +261,28 @@ def _log_unraisable(unraisable) -> None:
     )
 
 
+def _log_thread_exception(args: threading.ExceptHookArgs) -> None:
+    # A library's worker thread that dies (tensorboardX's event writer on a full disk) would
+    # print its traceback on the terminal; the error that matters reaches the run's own code.
+    if args.exc_type is SystemExit:
+        return
+    name = args.thread.name if args.thread is not None else "a thread"
+    logging.getLogger("py.thread").warning(
+        "exception in thread %s", name, exc_info=(args.exc_type, args.exc_value, args.exc_traceback)
+    )
+
+
 def setup_cli_logging() -> None:
     """Our own progress lines on the terminal, and other libraries' warnings except orbax's,
-    absl's and asyncio's, which (with everyone's INFO) go only to a log file if one is
-    attached (:func:`attach_log_file`).
+    absl's, asyncio's and tensorboardX's, which (with everyone's INFO, and the tracebacks of
+    threads that die) go only to a log file if one is attached (:func:`attach_log_file`).
     force: importing orbax installs a root handler, which would make basicConfig a no-op."""
     terminal = logging.StreamHandler(sys.stderr)
     terminal.setFormatter(logging.Formatter("%(message)s"))
     terminal.addFilter(_TerminalFilter())
     logging.basicConfig(level=logging.INFO, handlers=[terminal], force=True)
     sys.unraisablehook = _log_unraisable
+    threading.excepthook = _log_thread_exception
 
 
 def attach_log_file(path: Path) -> logging.Handler:

@@ -2,7 +2,8 @@
 
 ``run_loop`` calls a jitted chunk (``mjx_parkour.train.train_step``'s, or distillation's) until
 ``num_iterations``, writes each chunk's row (one per seed) and then its checkpoint, stops a run at
-its first non-finite iteration (``TrainingDiverged``, with which iteration and what) and turns
+its first non-finite iteration (``TrainingDiverged``, with which iteration and what; that chunk
+writes no row, its numbers go to the log) and turns
 Ctrl-C into a stop after the running chunk. It serves ``mjx_parkour.train`` and
 ``mjx_parkour.distill`` alike: the carry, its checkpoint items and the config are theirs.
 """
@@ -10,6 +11,7 @@ Ctrl-C into a stop after the running chunk. It serves ``mjx_parkour.train`` and
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import signal
 import sys
@@ -163,7 +165,8 @@ def run_loop(
     A chunk ends on a multiple of ``iterations_per_chunk`` (the first one is shorter after a
     resume from another multiple), so the checkpoint schedule is kept and the run ends exactly at
     ``num_iterations``. Each chunk's metrics row (one per seed) is written before its
-    checkpoint; a chunk with a non-finite iteration (``FINITE_KEY``) stops the run there.
+    checkpoint; a chunk with a non-finite iteration (``FINITE_KEY``) stops the run there, with
+    no row.
 
     Args:
         cfg: the run's config (saved with each checkpoint).
@@ -175,7 +178,8 @@ def run_loop(
             ``depth_student.checkpoint_items``).
         seeds: an N-seed run's seeds (its Stats [length, num_seeds]); None for one seed.
     Raises:
-        TrainingDiverged: nothing of the diverged chunk was saved; its row was written.
+        TrainingDiverged: nothing of the diverged chunk was saved, nor its row written to
+            ``sinks`` (the log has it, at INFO).
         KeyboardInterrupt: after saving the last finished chunk if it had its metrics row.
     """
     config_dict = configlib.to_dict(cfg)
@@ -199,11 +203,18 @@ def run_loop(
                         summary[metrics.ITERATION_KEY] = iteration
                         summary["perf/env_steps_per_s"] = length * cfg.batch_size / seconds
                         summary["perf/chunk_s"] = seconds
-                        sinks.write(env_steps, summary)
-                    logged = iteration
                     problem = divergence(chunk_stats, first, seeds)
                     if problem is not None:
+                        # No row without its checkpoint in the sinks; the log keeps the numbers.
+                        log.info(
+                            "the diverged chunk's rows, left out of the metrics: %s",
+                            json.dumps(rows, default=float),
+                            extra={"file_only": True},
+                        )
                         raise TrainingDiverged(_diverged_message(problem, ckpt, saved))
+                    for summary in rows:
+                        sinks.write(env_steps, summary)
+                    logged = iteration
                     if iteration % cfg.checkpoint_every == 0 or iteration >= cfg.num_iterations:
                         ckpt.save(iteration, items(carry), config_dict)
                         saved = iteration
