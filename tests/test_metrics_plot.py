@@ -1,7 +1,9 @@
 """mjx_parkour.train.metrics sinks, the mjx_parkour.plot CLI and the CLIs' terminal logging."""
 
+import errno
 import io
 import json
+import logging
 import struct
 import subprocess
 import sys
@@ -11,6 +13,7 @@ import numpy as np
 import pytest
 
 from mjx_parkour import plot
+from mjx_parkour.config import cli
 from mjx_parkour.train import metrics
 
 REPO = Path(__file__).resolve().parents[1]
@@ -113,6 +116,38 @@ def test_tensorboard_events_are_keyed_by_iteration_and_purged_on_resume(tmp_path
     assert len(list((tmp_path / "tb").glob("events.out.tfevents.*"))) == 2
     shown = [s for tag, s in _tensorboard_scalars(tmp_path / "tb") if tag == "episode/reward"]
     assert shown == [1, 2, 3, 4, 5]
+
+
+class _FullDisk:
+    """A TensorBoard writer on a full disk."""
+
+    def add_scalar(self, *args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    flush = close = add_scalar
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="no /dev/full")
+def test_sinks_on_a_full_disk_name_their_file(tmp_path: Path):
+    jsonl = metrics.JsonlSink(tmp_path / "metrics.jsonl")
+    jsonl.write(1, {"iteration": 1})
+    jsonl._file.close()
+    jsonl._file = open("/dev/full", "a")  # noqa: SIM115  (the OS's own ENOSPC)
+    with pytest.raises(metrics.MetricsWriteError) as e:
+        jsonl.write(2, {"iteration": 2})
+    assert str(e.value) == (
+        f"could not write the metrics row of iteration 2 to {str(tmp_path / 'metrics.jsonl')!r}: "
+        "No space left on device"
+    )
+    jsonl.close()  # nothing left to flush
+    assert [r["iteration"] for r in metrics.read_jsonl(tmp_path / "metrics.jsonl")] == [1]
+    tb = metrics.TensorBoardSink(tmp_path / "tb")
+    tb._writers[None].close()
+    tb._writers[None] = _FullDisk()
+    with pytest.raises(metrics.MetricsWriteError, match=r"could not write the events of iter"):
+        tb.write(3, {"iteration": 3, "episode/reward": 1.0})
+    with pytest.raises(metrics.MetricsWriteError, match=r"events to '.*/tb' \(TensorBoard\): No"):
+        tb.close()
 
 
 def test_console_and_multi_sink(tmp_path: Path):
@@ -238,6 +273,22 @@ del coroutine  # closed while suspended: its error is "Exception ignored in: <co
         assert text in logged
     assert "NaN or Inf found" in logged and "event-writer" in logged
     assert "ZeroDivisionError" in logged
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="no /dev/full")
+def test_a_log_file_on_a_full_disk_says_so_once(capsys):
+    handler = cli.attach_log_file(Path("/dev/full"))  # every write: the OS's ENOSPC
+    try:
+        for n in range(3):
+            logging.getLogger("mjx_parkour.train").warning("line %d", n)
+    finally:
+        logging.getLogger().removeHandler(handler)
+        handler.close()
+    err = capsys.readouterr().err
+    assert err == (
+        "warning: cannot write the log file '/dev/full': No space left on device; its lines "
+        "are lost while it cannot\n"
+    )
 
 
 def test_seed_rows_make_one_console_line_and_a_tensorboard_run_per_seed(tmp_path: Path):

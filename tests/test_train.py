@@ -272,6 +272,35 @@ def test_a_full_disk_during_a_save_is_one_line_and_keeps_the_earlier_checkpoint(
     assert "Traceback" in (run_dir / "train.log").read_text()  # the details, for a bug report
 
 
+def test_a_full_disk_for_a_metrics_row_names_the_file_and_how_to_continue(
+    tmp_path, stand_in, capsys, monkeypatch
+):
+    """The OS's own ENOSPC (iteration 4's row goes to /dev/full) after checkpoint 2: one line
+    naming metrics.jsonl, then how to continue; rows and checkpoints saved before it stay."""
+    if not Path("/dev/full").exists():
+        pytest.skip("no /dev/full")
+    real_write = metrics.JsonlSink.write
+
+    def write(self, step, row):
+        if row.get("iteration") == 4:
+            self._file.close()
+            self._file = open("/dev/full", "a")  # noqa: SIM115
+        real_write(self, step, row)
+
+    monkeypatch.setattr(metrics.JsonlSink, "write", write)
+    run_dir = tmp_path / "run"
+    assert train.main([*tiny_run.ARGV, f"run_dir={run_dir}"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    path = run_dir / "metrics.jsonl"
+    assert err[-2] == (
+        f"error: could not write the metrics row of iteration 4 to {str(path)!r}: "
+        "No space left on device"
+    )
+    assert err[-1] == f"stopped; continue with resume={run_dir} (from iteration 2)"
+    assert not any("Traceback" in line or "Logging error" in line for line in err), err
+    assert checkpoint.complete_steps(run_dir) == [2] and _iterations(run_dir) == [2]
+
+
 def test_an_interrupt_before_any_checkpoint_does_not_offer_resume(
     trainer, tmp_path, stand_in, capsys
 ):

@@ -285,6 +285,41 @@ def setup_cli_logging() -> None:
     threading.excepthook = _log_thread_exception
 
 
+class _LogFile(logging.FileHandler):
+    """A log file that, when it cannot be written (a full disk), says so on the terminal once
+    instead of printing a traceback for every record; it keeps trying."""
+
+    _warned = False
+
+    def flush(self) -> None:
+        try:
+            super().flush()
+        except OSError as e:
+            self._warn(e)
+
+    def close(self) -> None:
+        try:
+            super().close()  # the file's own close flushes once more
+        except OSError as e:
+            self._warn(e)
+
+    def handleError(self, record: logging.LogRecord) -> None:  # noqa: N802 - logging's name
+        error = sys.exc_info()[1]
+        if isinstance(error, OSError):
+            self._warn(error)
+        else:
+            super().handleError(record)
+
+    def _warn(self, error: OSError) -> None:
+        if not self._warned:
+            self._warned = True
+            print(
+                f"warning: cannot write the log file {self.baseFilename!r}: "
+                f"{error.strerror or error}; its lines are lost while it cannot",
+                file=sys.stderr,
+            )
+
+
 def attach_log_file(path: Path) -> logging.Handler:
     """Sends every log record at INFO and above to ``path`` too (appending); returns its handler.
 
@@ -293,7 +328,7 @@ def attach_log_file(path: Path) -> logging.Handler:
     """
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        handler = logging.FileHandler(path)
+        handler = _LogFile(path)
     except OSError as e:
         raise OSError(f"cannot write {str(path)!r}: {e.strerror or e}") from e
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))

@@ -11,6 +11,7 @@ the TensorBoard events after it, whatever the batch size was. The rows of an N-s
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -48,11 +49,16 @@ class MetricsSink(Protocol):
         ...
 
 
+class MetricsWriteError(OSError):
+    """A sink could not write its file (a full disk, say); the message names the file."""
+
+
 class JsonlSink:
     """Appends one JSON object per write: ``{"step", "wall_time", **metrics}``.
 
     Appends rather than truncates, so a resumed run continues its file (after
-    :func:`truncate_jsonl`). Each line is flushed when written. Non-finite floats are written as
+    :func:`truncate_jsonl`). Each line is flushed and synced to disk when written, so that a
+    checkpoint saved after its row never outlives it. Non-finite floats are written as
     ``NaN``/``Infinity`` (Python's json reads them).
     """
 
@@ -68,8 +74,18 @@ class JsonlSink:
             raise ValueError(f"JsonlSink for {str(self.path)!r} is closed")
         record: dict[str, Any] = {"step": int(step), "wall_time": time.time()}
         record.update({str(k): _scalar(v) for k, v in metrics.items()})
-        self._file.write(json.dumps(record) + "\n")
-        self._file.flush()
+        try:
+            self._file.write(json.dumps(record) + "\n")
+            self._file.flush()
+            os.fsync(self._file.fileno())
+        except OSError as e:
+            with contextlib.suppress(OSError):
+                self._file.close()  # closes the file even when its flush fails
+            self._file = None
+            row = f"the metrics row of iteration {record.get(ITERATION_KEY, '?')}"
+            raise MetricsWriteError(
+                f"could not write {row} to {str(self.path)!r}: {e.strerror or e}"
+            ) from e
 
     def close(self) -> None:
         """Closes the file."""
@@ -167,15 +183,26 @@ class TensorBoardSink:
         if seed not in self._writers:
             self._writers[seed] = self._writer_in(self.logdir / f"seed_{seed}")
         writer = self._writers[seed]
-        for key, value in metrics.items():
-            if key != SEED_KEY:
-                writer.add_scalar(str(key), float(_scalar(value)), global_step=global_step)
-        writer.flush()
+        try:
+            for key, value in metrics.items():
+                if key != SEED_KEY:
+                    writer.add_scalar(str(key), float(_scalar(value)), global_step=global_step)
+            writer.flush()
+        except OSError as e:
+            raise self._error(f"the events of iteration {global_step}", e) from e
 
     def close(self) -> None:
         """Flushes and closes the event files."""
-        for writer in self._writers.values():
-            writer.close()
+        try:
+            for writer in self._writers.values():
+                writer.close()
+        except OSError as e:
+            raise self._error("the last events", e) from e
+
+    def _error(self, what: str, e: OSError) -> MetricsWriteError:
+        return MetricsWriteError(
+            f"could not write {what} to {str(self.logdir)!r} (TensorBoard): {e.strerror or e}"
+        )
 
 
 class ConsoleSink:

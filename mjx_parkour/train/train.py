@@ -339,12 +339,27 @@ def train(
     ckpt = checkpoint.Checkpointer(run_dir, keep=cfg.keep_checkpoints)
     try:
         seeds = cfg.seeds if cfg.num_seeds > 1 else None
-        return run_loop(
+        carry = run_loop(
             cfg, carry, chunk_for, sinks, ckpt, env_steps, items=checkpoint_items, seeds=seeds
         )
-    finally:
-        ckpt.close()
-        sinks.close()
+    except BaseException:
+        _close_after_error(ckpt, sinks)
+        raise
+    ckpt.close()
+    sinks.close()
+    return carry
+
+
+def _close_after_error(*closables) -> None:
+    """Closes each after the run stopped on an error; their own errors (a full disk again) go to
+    the log file only, so that the first error is the one reported."""
+    for closable in closables:
+        try:
+            closable.close()
+        except Exception:  # noqa: BLE001 - the error in flight is the one to report
+            log.info(
+                "closing after the error failed too:", exc_info=True, extra={"file_only": True}
+            )
 
 
 def _stopped_message(run_dir: Path, what: str) -> str:
@@ -391,7 +406,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as e:
         log.info("the error in full:", exc_info=True, extra={"file_only": True})
         print(f"error: {e}", file=sys.stderr)
-        if isinstance(e, checkpoint.CheckpointWriteError):
+        if isinstance(e, checkpoint.CheckpointWriteError | metrics.MetricsWriteError):
             print(_stopped_message(run_dir, "stopped"), file=sys.stderr)
         elif created:
             _remove_unused(run_dir, log_file)
