@@ -211,6 +211,31 @@ def test_a_damaged_latest_checkpoint_is_named_and_set_aside(trainer, tmp_path, s
     assert (aside / "4" / checkpoint.TRAINING_ITEM).is_dir() and _iterations(aside) == [4]
 
 
+def test_resume_reports_a_kept_checkpoint_whose_row_was_cut_off(
+    trainer, tmp_path, stand_in, caplog
+):
+    """Rows 2 and a cut-off 4 (a crash mid-write), checkpoints 2 and 4: the resume from 4 says
+    that 4 has no row (a gap in the curves nothing can fill) and keeps the cut text in the log."""
+    cfg, _, fresh = trainer
+    cfg = dataclasses.replace(cfg, num_iterations=6)
+    for step in (2, 4):
+        _save_run(tmp_path, fresh(), cfg, step)
+    _write_rows(tmp_path, (2,), cfg.batch_size)
+    cut = '{"step": 256, "wall_time": 1.5, "loss/value_loss": 0.2'
+    with (tmp_path / "metrics.jsonl").open("a") as f:
+        f.write(cut)
+    with caplog.at_level("INFO"):
+        train.train(cfg, tmp_path, resume=True)
+    warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert warned == [
+        f"{tmp_path / 'metrics.jsonl'} has no row for iteration 4, which the resume keeps as a "
+        "checkpoint: the curves have a gap there (its last line was cut off mid-write; the "
+        "line is in train.log)"
+    ]
+    assert any(cut in r.getMessage() for r in caplog.records if r.levelname == "INFO")
+    assert _iterations(tmp_path) == [2, 6]
+
+
 def test_resume_step_continues_from_an_earlier_checkpoint(trainer, tmp_path, stand_in):
     cfg, _, fresh = trainer
     for step in (2, 4):

@@ -121,6 +121,19 @@ def read_jsonl(path: str | os.PathLike) -> list[dict[str, Any]]:
     return records
 
 
+def cut_last_line(path: str | os.PathLike) -> str | None:
+    """The last line of a :class:`JsonlSink` file if it was cut off mid-write (it is not JSON),
+    else None; :func:`read_jsonl` skips it, :func:`truncate_jsonl` drops it."""
+    lines = Path(path).read_text().splitlines()
+    if not lines or not lines[-1].strip():
+        return None
+    try:
+        json.loads(lines[-1])
+    except json.JSONDecodeError:
+        return lines[-1]
+    return None
+
+
 def truncate_jsonl(path: str | os.PathLike, keep_through: int) -> list[dict[str, Any]]:
     """Drops the rows of a :class:`JsonlSink` file whose iteration is after ``keep_through``.
 

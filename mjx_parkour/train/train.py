@@ -28,6 +28,7 @@ Exit status: 0 done, 2 bad input or an unusable run directory or checkpoint, 3 d
 
 from __future__ import annotations
 
+import collections
 import functools
 import json
 import logging
@@ -277,6 +278,34 @@ def resume_records(run_dir: Path, start: int, batch_size: int) -> int:
     return int(rows[-1]["step"]) if rows and "step" in rows[-1] else start * batch_size
 
 
+def report_missing_rows(run_dir: Path, start: int, num_seeds: int) -> list[int]:
+    """Warns of the checkpoints a resume from ``start`` keeps that have no metrics row (a gap
+    in the curves: a row comes from its chunk's stats, which no checkpoint holds); the text of
+    a cut-off last line, the usual cause, goes to the log file. Returns those iterations."""
+    path = run_dir / METRICS_FILE
+    if not path.exists():
+        return []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the cut-off line: reported here
+        rows = metrics.read_jsonl(path)
+    cut = metrics.cut_last_line(path)
+    if cut is not None:
+        log.info("the cut-off last line of %s: %s", path, cut, extra={"file_only": True})
+    counts = collections.Counter(r.get(metrics.ITERATION_KEY) for r in rows)
+    missing = [s for s in checkpoint.all_steps(run_dir) if s <= start and counts[s] < num_seeds]
+    if missing:
+        log.warning(
+            "%s has no row for iteration %s, which the resume keeps as a checkpoint: the curves "
+            "have a gap there%s",
+            path,
+            ", ".join(map(str, missing)),
+            ""
+            if cut is None
+            else f" (its last line was cut off mid-write; the line is in {LOG_FILE})",
+        )
+    return missing
+
+
 def train(
     cfg: TrainConfig,
     run_dir: str | Path,
@@ -318,6 +347,8 @@ def train(
         carry = _restore(cfg, run_dir, carry, step, resume_step)
         log.info("resumed %s at iteration %d", run_dir, int(carry.iteration))
     start = int(carry.iteration)
+    if resume:
+        report_missing_rows(run_dir, start, cfg.num_seeds)
     env_steps = resume_records(run_dir, start, cfg.batch_size) if resume else 0
     sharding = None if mesh is None else carry_sharding(carry, mesh, cfg.num_seeds)
     # Commit every leaf to its device(s): a restored carry is committed and a fresh one is not,
