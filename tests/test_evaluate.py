@@ -206,6 +206,37 @@ def test_time_limits_that_would_overflow_or_give_no_step_are_refused(capsys):
         assert f"time_limit_s must be a finite number, got {value}" in capsys.readouterr().err
 
 
+def test_an_unwritable_out_is_refused_before_anything_is_evaluated(tmp_path, capsys, monkeypatch):
+    """out= was opened only after the whole evaluation (compile and run), with a bare errno."""
+
+    def evaluated(*args, **kwargs):
+        raise AssertionError("evaluated before out= was checked")
+
+    monkeypatch.setattr(evaluate, "run_benchmark", evaluated)
+    monkeypatch.setattr(evaluate.student_eval, "run_benchmark", evaluated)
+    (tmp_path / "file").write_text("kept")
+    (tmp_path / "dir").mkdir()
+    run = f"checkpoint={tmp_path / 'run'}"
+    for out, why in [
+        (tmp_path / "file" / "rows.jsonl", f"{str(tmp_path / 'file')!r} is not a directory"),
+        (tmp_path / "file" / "a" / "rows.jsonl", f"{str(tmp_path / 'file')!r} is not a directory"),
+        (tmp_path / "dir", "Is a directory"),
+    ]:
+        assert evaluate.main([run, f"out={out}"]) == 2
+        err = capsys.readouterr().err
+        assert err == f"error: cannot write out={str(out)!r}: {why}; give a writable file\n", err
+
+    def refused(*args, **kwargs):
+        raise ValueError("no such run")
+
+    # A writable out= is left as it was when the evaluation fails: no empty file, no directory.
+    monkeypatch.setattr(evaluate, "run_benchmark", refused)
+    assert evaluate.main([run, f"out={tmp_path / 'new' / 'rows.jsonl'}"]) == 2
+    assert capsys.readouterr().err == "error: no such run\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dir", "file"]
+    assert (tmp_path / "file").read_text() == "kept" and not any((tmp_path / "dir").iterdir())
+
+
 @dataclasses.dataclass
 class _Fixture:
     cfg: object

@@ -51,6 +51,7 @@ import functools
 import json
 import logging
 import math
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -332,7 +333,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     return cli.run(EvaluateArgs, functools.partial(_evaluate_cli, argv=argv), argv, __doc__)
 
 
+def check_out(path: Path) -> None:
+    """Raises OSError (one line) unless rows can be appended to ``path``; changes nothing.
+
+    The directories it needs are made only when the rows are written; the nearest one that
+    exists must take a new file.
+    """
+    try:
+        if path.exists():
+            with path.open("a"):
+                pass
+        else:
+            parent = next(p for p in path.parents if p.exists())
+            if not parent.is_dir():
+                raise NotADirectoryError(f"{str(parent)!r} is not a directory")
+            with tempfile.TemporaryFile(dir=parent):
+                pass
+    except OSError as e:
+        raise OSError(
+            f"cannot write out={str(path)!r}: {e.strerror or e}; give a writable file"
+        ) from e
+
+
 def _evaluate_cli(args: EvaluateArgs, argv: Sequence[str]) -> int:
+    if args.out is not None:  # before anything is compiled
+        check_out(args.out)
     log_to_run_dir(args.checkpoint)
     if depth_student.is_student_run(args.checkpoint):  # a depth student of mjx_parkour.distill
         rows = student_eval.run_benchmark(
@@ -356,7 +381,13 @@ def _evaluate_cli(args: EvaluateArgs, argv: Sequence[str]) -> int:
     lines = [json.dumps({**row, "date": date, "command": command}) for row in rows]
     print("\n".join(lines))
     if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        with open(args.out, "a") as f:
-            f.write("".join(line + "\n" for line in lines))
+        try:
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            with open(args.out, "a") as f:
+                f.write("".join(line + "\n" for line in lines))
+        except OSError as e:
+            raise OSError(
+                f"could not append the rows to out={str(args.out)!r}: {e.strerror or e}; "
+                "they are printed above"
+            ) from e
     return 0
