@@ -11,6 +11,7 @@ the TensorBoard events after it, whatever the batch size was. The rows of an N-s
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import json
 import math
@@ -119,6 +120,19 @@ def read_jsonl(path: str | os.PathLike) -> list[dict[str, Any]]:
             )
         records.append(record)
     return records
+
+
+def missing_rows(
+    path: str | os.PathLike, iterations: Sequence[int], num_seeds: int = 1
+) -> list[int]:
+    """The ``iterations`` with fewer than ``num_seeds`` rows (one per seed) in a
+    :class:`JsonlSink` file; a cut-off last line counts as no row."""
+    path = Path(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the cut-off last line: see cut_last_line
+        rows = read_jsonl(path) if path.exists() else []
+    counts = collections.Counter(r.get(ITERATION_KEY) for r in rows)
+    return [i for i in iterations if counts[i] < num_seeds]
 
 
 def cut_last_line(path: str | os.PathLike) -> str | None:

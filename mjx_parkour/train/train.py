@@ -21,14 +21,14 @@ devices the seed axis is split over as many as divide it, the env axis over the 
 
 Every iteration checks, inside the compiled step, that its losses, params and optimizer states
 are finite; a run that diverges stops there, and its latest checkpoint stays the last finite one.
-Other libraries' log lines (orbax, asyncio) go to RUN/train.log, not the terminal.
-Exit status: 0 done, 2 bad input or an unusable run directory or checkpoint, 3 diverged,
-130 interrupted (Ctrl-C: the first stops after the running chunk and saves it).
+Other libraries' log lines (orbax, asyncio, tensorboardX) go to RUN/train.log, not the terminal.
+Exit status: 0 done, 2 bad input, an unusable run directory or checkpoint, or a file that could
+not be written (named, with how to continue), 3 diverged, 130 interrupted (Ctrl-C: the first
+stops after the running chunk and saves it).
 """
 
 from __future__ import annotations
 
-import collections
 import functools
 import json
 import logging
@@ -283,25 +283,20 @@ def report_missing_rows(run_dir: Path, start: int, num_seeds: int) -> list[int]:
     in the curves: a row comes from its chunk's stats, which no checkpoint holds); the text of
     a cut-off last line, the usual cause, goes to the log file. Returns those iterations."""
     path = run_dir / METRICS_FILE
-    if not path.exists():
-        return []
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the cut-off line: reported here
-        rows = metrics.read_jsonl(path)
-    cut = metrics.cut_last_line(path)
+    cut = metrics.cut_last_line(path) if path.exists() else None
     if cut is not None:
         log.info("the cut-off last line of %s: %s", path, cut, extra={"file_only": True})
-    counts = collections.Counter(r.get(metrics.ITERATION_KEY) for r in rows)
-    missing = [s for s in checkpoint.all_steps(run_dir) if s <= start and counts[s] < num_seeds]
+    kept = [s for s in checkpoint.all_steps(run_dir) if s <= start]
+    missing = metrics.missing_rows(path, kept, num_seeds)
     if missing:
+        why = f" (its last line was cut off mid-write; the line is in {LOG_FILE})" if cut else ""
+        listed = ", ".join(map(str, missing))
         log.warning(
             "%s has no row for iteration %s, which the resume keeps as a checkpoint: the curves "
             "have a gap there%s",
             path,
-            ", ".join(map(str, missing)),
-            ""
-            if cut is None
-            else f" (its last line was cut off mid-write; the line is in {LOG_FILE})",
+            listed,
+            why,
         )
     return missing
 
