@@ -1,7 +1,9 @@
 """mjx_parkour.train.metrics sinks, the mjx_parkour.plot CLI and the CLIs' terminal logging."""
 
+import errno
 import io
 import json
+import logging
 import struct
 import subprocess
 import sys
@@ -11,6 +13,7 @@ import numpy as np
 import pytest
 
 from mjx_parkour import plot
+from mjx_parkour.config import cli
 from mjx_parkour.train import metrics
 
 REPO = Path(__file__).resolve().parents[1]
@@ -115,6 +118,38 @@ def test_tensorboard_events_are_keyed_by_iteration_and_purged_on_resume(tmp_path
     assert shown == [1, 2, 3, 4, 5]
 
 
+class _FullDisk:
+    """A TensorBoard writer on a full disk."""
+
+    def add_scalar(self, *args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    flush = close = add_scalar
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="no /dev/full")
+def test_sinks_on_a_full_disk_name_their_file(tmp_path: Path):
+    jsonl = metrics.JsonlSink(tmp_path / "metrics.jsonl")
+    jsonl.write(1, {"iteration": 1})
+    jsonl._file.close()
+    jsonl._file = open("/dev/full", "a")  # noqa: SIM115  (the OS's own ENOSPC)
+    with pytest.raises(metrics.MetricsWriteError) as e:
+        jsonl.write(2, {"iteration": 2})
+    assert str(e.value) == (
+        f"could not write the metrics row of iteration 2 to {str(tmp_path / 'metrics.jsonl')!r}: "
+        "No space left on device"
+    )
+    jsonl.close()  # nothing left to flush
+    assert [r["iteration"] for r in metrics.read_jsonl(tmp_path / "metrics.jsonl")] == [1]
+    tb = metrics.TensorBoardSink(tmp_path / "tb")
+    tb._writers[None].close()
+    tb._writers[None] = _FullDisk()
+    with pytest.raises(metrics.MetricsWriteError, match=r"could not write the events of iter"):
+        tb.write(3, {"iteration": 3, "episode/reward": 1.0})
+    with pytest.raises(metrics.MetricsWriteError, match=r"events to '.*/tb' \(TensorBoard\): No"):
+        tb.close()
+
+
 def test_console_and_multi_sink(tmp_path: Path):
     stream = io.StringIO()
     console = metrics.ConsoleSink(total_env_steps=10_000, stream=stream)
@@ -197,7 +232,9 @@ logging.getLogger("mjx_parkour.train").info("our progress line")
 
 def test_cli_logging_sends_orbax_and_asyncio_noise_to_the_log_file(tmp_path: Path):
     """Orbax logs through absl, hundreds of warnings on a failed save; asyncio's abandoned
-    coroutines print "Exception ignored in" blocks at exit: all of it goes to the run's log."""
+    coroutines print "Exception ignored in" blocks at exit; tensorboardX warns of each NaN
+    scalar, and its writer thread dies with a traceback on a full disk: all of it goes to the
+    run's log."""
     code = f"""
 import asyncio, logging
 from absl import logging as absl_logging
@@ -208,7 +245,12 @@ cli.setup_cli_logging()
 cli.attach_log_file(Path({str(tmp_path / "train.log")!r}))
 absl_logging.warning("orbax-style warning")
 logging.getLogger("asyncio").error("asyncio-style error")
+logging.getLogger("tensorboardX.x2num").warning("NaN or Inf found in input tensor.")
 logging.getLogger("mjx_parkour.train").info("our progress line")
+import threading  # tensorboardX writes events on a thread, which dies on a full disk
+thread = threading.Thread(target=lambda: 1 / 0, name="event-writer")
+thread.start()
+thread.join()
 class Suspend:
     def __await__(self):
         yield
@@ -229,6 +271,24 @@ del coroutine  # closed while suspended: its error is "Exception ignored in: <co
     logged = (tmp_path / "train.log").read_text()
     for text in ("orbax-style warning", "asyncio-style error", "our progress line", "closed"):
         assert text in logged
+    assert "NaN or Inf found" in logged and "event-writer" in logged
+    assert "ZeroDivisionError" in logged
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="no /dev/full")
+def test_a_log_file_on_a_full_disk_says_so_once(capsys):
+    handler = cli.attach_log_file(Path("/dev/full"))  # every write: the OS's ENOSPC
+    try:
+        for n in range(3):
+            logging.getLogger("mjx_parkour.train").warning("line %d", n)
+    finally:
+        logging.getLogger().removeHandler(handler)
+        handler.close()
+    err = capsys.readouterr().err
+    assert err == (
+        "warning: cannot write the log file '/dev/full': No space left on device; its lines "
+        "are lost while it cannot\n"
+    )
 
 
 def test_seed_rows_make_one_console_line_and_a_tensorboard_run_per_seed(tmp_path: Path):

@@ -226,6 +226,31 @@ def test_a_damaged_latest_checkpoint_is_named_and_set_aside(trainer, tmp_path, s
     assert (aside / "4" / checkpoint.TRAINING_ITEM).is_dir() and _iterations(aside) == [4]
 
 
+def test_resume_reports_a_kept_checkpoint_whose_row_was_cut_off(
+    trainer, tmp_path, stand_in, caplog
+):
+    """Rows 2 and a cut-off 4 (a crash mid-write), checkpoints 2 and 4: the resume from 4 says
+    that 4 has no row (a gap in the curves nothing can fill) and keeps the cut text in the log."""
+    cfg, _, fresh = trainer
+    cfg = dataclasses.replace(cfg, num_iterations=6)
+    for step in (2, 4):
+        _save_run(tmp_path, fresh(), cfg, step)
+    _write_rows(tmp_path, (2,), cfg.batch_size)
+    cut = '{"step": 256, "wall_time": 1.5, "loss/value_loss": 0.2'
+    with (tmp_path / "metrics.jsonl").open("a") as f:
+        f.write(cut)
+    with caplog.at_level("INFO"):
+        train.train(cfg, tmp_path, resume=True)
+    warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert warned == [
+        f"{tmp_path / 'metrics.jsonl'} has no row for iteration 4, which the resume keeps as a "
+        "checkpoint: the curves have a gap there (its last line was cut off mid-write; the "
+        "line is in train.log)"
+    ]
+    assert any(cut in r.getMessage() for r in caplog.records if r.levelname == "INFO")
+    assert _iterations(tmp_path) == [2, 6]
+
+
 def test_resume_step_continues_from_an_earlier_checkpoint(trainer, tmp_path, stand_in):
     cfg, _, fresh = trainer
     for step in (2, 4):
@@ -250,7 +275,14 @@ def test_divergence_stops_the_run_and_keeps_the_last_finite_checkpoint(
     assert "error: training diverged at iteration 3: loss/value_loss is nan" in err
     assert f"continue from it with resume={run_dir}" in err
     assert checkpoint.complete_steps(run_dir) == [2]
-    assert _iterations(run_dir) == [2, 4]  # the diverged chunk's row says what happened
+    # No row without its checkpoint for plots and resumes to trip on: the log keeps it.
+    assert _iterations(run_dir) == [2]
+    (diverged,) = [
+        line for line in (run_dir / "train.log").read_text().splitlines() if "NaN" in line
+    ]
+    assert "the diverged chunk's rows, left out of the metrics:" in diverged
+    assert '"iteration": 4' in diverged and '"loss/value_loss": NaN' in diverged
+    assert "NaN" not in err and "the diverged chunk's rows" not in err
 
 
 def test_a_full_disk_during_a_save_is_one_line_and_keeps_the_earlier_checkpoint(
@@ -278,6 +310,35 @@ def test_a_full_disk_during_a_save_is_one_line_and_keeps_the_earlier_checkpoint(
     assert not any("Traceback" in line or "orbax" in line for line in err)
     assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == ["2"]
     assert "Traceback" in (run_dir / "train.log").read_text()  # the details, for a bug report
+
+
+def test_a_full_disk_for_a_metrics_row_names_the_file_and_how_to_continue(
+    tmp_path, stand_in, capsys, monkeypatch
+):
+    """The OS's own ENOSPC (iteration 4's row goes to /dev/full) after checkpoint 2: one line
+    naming metrics.jsonl, then how to continue; rows and checkpoints saved before it stay."""
+    if not Path("/dev/full").exists():
+        pytest.skip("no /dev/full")
+    real_write = metrics.JsonlSink.write
+
+    def write(self, step, row):
+        if row.get("iteration") == 4:
+            self._file.close()
+            self._file = open("/dev/full", "a")  # noqa: SIM115
+        real_write(self, step, row)
+
+    monkeypatch.setattr(metrics.JsonlSink, "write", write)
+    run_dir = tmp_path / "run"
+    assert train.main([*tiny_run.ARGV, f"run_dir={run_dir}"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    path = run_dir / "metrics.jsonl"
+    assert err[-2] == (
+        f"error: could not write the metrics row of iteration 4 to {str(path)!r}: "
+        "No space left on device"
+    )
+    assert err[-1] == f"stopped; continue with resume={run_dir} (from iteration 2)"
+    assert not any("Traceback" in line or "Logging error" in line for line in err), err
+    assert checkpoint.complete_steps(run_dir) == [2] and _iterations(run_dir) == [2]
 
 
 def test_an_interrupt_before_any_checkpoint_does_not_offer_resume(

@@ -15,16 +15,19 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import logging
+import os
 import sys
+import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, NoReturn, TypeVar
 
 from mjx_parkour.config import configlib
 from mjx_parkour.config.parse import type_name
 
 HELP_FLAGS = ("-h", "--help")
 BAD_INPUT = 2  # the exit status of every entry point for bad arguments, paths or checkpoints
+INTERRUPTED = 130  # the exit status of a run stopped by Ctrl-C
 
 T = TypeVar("T")
 
@@ -99,6 +102,36 @@ def run(
         return body(parse(cls, argv, positional=positional))
     except (configlib.ConfigError, *errors) as e:
         return fail(e)
+
+
+# The KeyboardInterrupts of this process, kept referenced until it ends: see exit_process.
+_INTERRUPTS: list[BaseException] = []
+
+
+def interrupted(error: BaseException, message: str) -> int:
+    """Prints ``message`` on stderr and returns ``INTERRUPTED``, keeping ``error`` (and the frames
+    of its traceback) referenced until the process ends (:func:`exit_process` says why)."""
+    _INTERRUPTS.append(error)
+    print(message, file=sys.stderr)
+    return INTERRUPTED
+
+
+def exit_process(status: int) -> NoReturn:
+    """Ends the process with ``status``: after Ctrl-C (``INTERRUPTED``) without the interpreter's
+    teardown, once the log files and the terminal are flushed.
+
+    jaxlib's compile polls for signals, so Ctrl-C raises KeyboardInterrupt out of it while XLA
+    goes on compiling on its own thread, from inputs that the raising frames hold. Freeing those
+    frames, or tearing the interpreter down, under that thread crashes (SIGSEGV); so the
+    interrupt stays referenced (:func:`interrupted`) and the process ends here. The run has
+    closed its own files (metrics, checkpoints) by then.
+    """
+    if status != INTERRUPTED:
+        sys.exit(status)
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
 
 
 def fail(error: Exception | str) -> int:
@@ -192,8 +225,18 @@ def field_docs(cls: type) -> dict[str, str]:
     return docs
 
 
-# Loggers whose records go to the run's log file only (orbax logs hundreds of lines a save).
-_NOISY_LOGGERS = ("absl", "orbax", "asyncio", "etils", "tensorstore", "py.unraisable")
+# Loggers whose records go to the run's log file only (orbax logs hundreds of lines a save,
+# tensorboardX a warning per non-finite scalar); py.*: what Python would print, see below.
+_NOISY_LOGGERS = (
+    "absl",
+    "orbax",
+    "asyncio",
+    "etils",
+    "tensorstore",
+    "tensorboardX",
+    "py.unraisable",
+    "py.thread",
+)
 
 
 class _TerminalFilter(logging.Filter):
@@ -218,28 +261,76 @@ def _log_unraisable(unraisable) -> None:
     )
 
 
+def _log_thread_exception(args: threading.ExceptHookArgs) -> None:
+    # A library's worker thread that dies (tensorboardX's event writer on a full disk) would
+    # print its traceback on the terminal; the error that matters reaches the run's own code.
+    if args.exc_type is SystemExit:
+        return
+    name = args.thread.name if args.thread is not None else "a thread"
+    logging.getLogger("py.thread").warning(
+        "exception in thread %s", name, exc_info=(args.exc_type, args.exc_value, args.exc_traceback)
+    )
+
+
 def setup_cli_logging() -> None:
     """Our own progress lines on the terminal, and other libraries' warnings except orbax's,
-    absl's and asyncio's, which (with everyone's INFO) go only to a log file if one is
-    attached (:func:`attach_log_file`).
+    absl's, asyncio's and tensorboardX's, which (with everyone's INFO, and the tracebacks of
+    threads that die) go only to a log file if one is attached (:func:`attach_log_file`).
     force: importing orbax installs a root handler, which would make basicConfig a no-op."""
     terminal = logging.StreamHandler(sys.stderr)
     terminal.setFormatter(logging.Formatter("%(message)s"))
     terminal.addFilter(_TerminalFilter())
     logging.basicConfig(level=logging.INFO, handlers=[terminal], force=True)
     sys.unraisablehook = _log_unraisable
+    threading.excepthook = _log_thread_exception
 
 
-def attach_log_file(path: Path) -> None:
-    """Sends every log record at INFO and above to ``path`` too (appending).
+class _LogFile(logging.FileHandler):
+    """A log file that, when it cannot be written (a full disk), says so on the terminal once
+    instead of printing a traceback for every record; it keeps trying."""
+
+    _warned = False
+
+    def flush(self) -> None:
+        try:
+            super().flush()
+        except OSError as e:
+            self._warn(e)
+
+    def close(self) -> None:
+        try:
+            super().close()  # the file's own close flushes once more
+        except OSError as e:
+            self._warn(e)
+
+    def handleError(self, record: logging.LogRecord) -> None:  # noqa: N802 - logging's name
+        error = sys.exc_info()[1]
+        if isinstance(error, OSError):
+            self._warn(error)
+        else:
+            super().handleError(record)
+
+    def _warn(self, error: OSError) -> None:
+        if not self._warned:
+            self._warned = True
+            print(
+                f"warning: cannot write the log file {self.baseFilename!r}: "
+                f"{error.strerror or error}; its lines are lost while it cannot",
+                file=sys.stderr,
+            )
+
+
+def attach_log_file(path: Path) -> logging.Handler:
+    """Sends every log record at INFO and above to ``path`` too (appending); returns its handler.
 
     Raises:
         OSError: the file cannot be opened (one line, naming it).
     """
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        handler = logging.FileHandler(path)
+        handler = _LogFile(path)
     except OSError as e:
         raise OSError(f"cannot write {str(path)!r}: {e.strerror or e}") from e
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
     logging.getLogger().addHandler(handler)
+    return handler

@@ -11,6 +11,8 @@ the TensorBoard events after it, whatever the batch size was. The rows of an N-s
 
 from __future__ import annotations
 
+import collections
+import contextlib
 import json
 import math
 import os
@@ -48,11 +50,16 @@ class MetricsSink(Protocol):
         ...
 
 
+class MetricsWriteError(OSError):
+    """A sink could not write its file (a full disk, say); the message names the file."""
+
+
 class JsonlSink:
     """Appends one JSON object per write: ``{"step", "wall_time", **metrics}``.
 
     Appends rather than truncates, so a resumed run continues its file (after
-    :func:`truncate_jsonl`). Each line is flushed when written. Non-finite floats are written as
+    :func:`truncate_jsonl`). Each line is flushed and synced to disk when written, so that a
+    checkpoint saved after its row never outlives it. Non-finite floats are written as
     ``NaN``/``Infinity`` (Python's json reads them).
     """
 
@@ -68,8 +75,18 @@ class JsonlSink:
             raise ValueError(f"JsonlSink for {str(self.path)!r} is closed")
         record: dict[str, Any] = {"step": int(step), "wall_time": time.time()}
         record.update({str(k): _scalar(v) for k, v in metrics.items()})
-        self._file.write(json.dumps(record) + "\n")
-        self._file.flush()
+        try:
+            self._file.write(json.dumps(record) + "\n")
+            self._file.flush()
+            os.fsync(self._file.fileno())
+        except OSError as e:
+            with contextlib.suppress(OSError):
+                self._file.close()  # closes the file even when its flush fails
+            self._file = None
+            row = f"the metrics row of iteration {record.get(ITERATION_KEY, '?')}"
+            raise MetricsWriteError(
+                f"could not write {row} to {str(self.path)!r}: {e.strerror or e}"
+            ) from e
 
     def close(self) -> None:
         """Closes the file."""
@@ -103,6 +120,32 @@ def read_jsonl(path: str | os.PathLike) -> list[dict[str, Any]]:
             )
         records.append(record)
     return records
+
+
+def missing_rows(
+    path: str | os.PathLike, iterations: Sequence[int], num_seeds: int = 1
+) -> list[int]:
+    """The ``iterations`` with fewer than ``num_seeds`` rows (one per seed) in a
+    :class:`JsonlSink` file; a cut-off last line counts as no row."""
+    path = Path(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the cut-off last line: see cut_last_line
+        rows = read_jsonl(path) if path.exists() else []
+    counts = collections.Counter(r.get(ITERATION_KEY) for r in rows)
+    return [i for i in iterations if counts[i] < num_seeds]
+
+
+def cut_last_line(path: str | os.PathLike) -> str | None:
+    """The last line of a :class:`JsonlSink` file if it was cut off mid-write (it is not JSON),
+    else None; :func:`read_jsonl` skips it, :func:`truncate_jsonl` drops it."""
+    lines = Path(path).read_text().splitlines()
+    if not lines or not lines[-1].strip():
+        return None
+    try:
+        json.loads(lines[-1])
+    except json.JSONDecodeError:
+        return lines[-1]
+    return None
 
 
 def truncate_jsonl(path: str | os.PathLike, keep_through: int) -> list[dict[str, Any]]:
@@ -172,15 +215,26 @@ class TensorBoardSink:
         if seed not in self._writers:
             self._writers[seed] = self._writer_in(self.logdir / f"seed_{seed}")
         writer = self._writers[seed]
-        for key, value in metrics.items():
-            if key != SEED_KEY:
-                writer.add_scalar(str(key), float(_scalar(value)), global_step=global_step)
-        writer.flush()
+        try:
+            for key, value in metrics.items():
+                if key != SEED_KEY:
+                    writer.add_scalar(str(key), float(_scalar(value)), global_step=global_step)
+            writer.flush()
+        except OSError as e:
+            raise self._error(f"the events of iteration {global_step}", e) from e
 
     def close(self) -> None:
         """Flushes and closes the event files."""
-        for writer in self._writers.values():
-            writer.close()
+        try:
+            for writer in self._writers.values():
+                writer.close()
+        except OSError as e:
+            raise self._error("the last events", e) from e
+
+    def _error(self, what: str, e: OSError) -> MetricsWriteError:
+        return MetricsWriteError(
+            f"could not write {what} to {str(self.logdir)!r} (TensorBoard): {e.strerror or e}"
+        )
 
 
 class ConsoleSink:

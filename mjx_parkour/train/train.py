@@ -27,9 +27,10 @@ levels (``mjx_parkour.train.portable``). ``resume=`` stays the exact continuatio
 
 Every iteration checks, inside the compiled step, that its losses, params and optimizer states
 are finite; a run that diverges stops there, and its latest checkpoint stays the last finite one.
-Other libraries' log lines (orbax, asyncio) go to RUN/train.log, not the terminal.
-Exit status: 0 done, 2 bad input or an unusable run directory or checkpoint, 3 diverged,
-130 interrupted (Ctrl-C: the first stops after the running chunk and saves it).
+Other libraries' log lines (orbax, asyncio, tensorboardX) go to RUN/train.log, not the terminal.
+Exit status: 0 done, 2 bad input, an unusable run directory or checkpoint, or a file that could
+not be written (named, with how to continue), 3 diverged, 130 interrupted (Ctrl-C: the first
+stops after the running chunk and saves it).
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ import jax.numpy as jnp
 
 import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp message off stdout)
 from envs import parkour_env
-from mjx_parkour import checkpoint
+from mjx_parkour import checkpoint, leaf_tree
 from mjx_parkour.config import TrainArgs, TrainConfig, cli, configlib, load
 from mjx_parkour.config.cli import attach_log_file, setup_cli_logging
 from mjx_parkour.train import metrics, portable
@@ -74,9 +75,6 @@ FIXED_ON_RESUME = {
     "env.terrain.num_rows": "the saved env state indexes the terrain grid's tiles",
     "env.terrain.num_cols": "the saved env state indexes the terrain grid's tiles",
 }
-# A checkpoint is about 28 KB an env plus the agent; the free-space check wants two of them.
-_BYTES_PER_ENV = 32 * 1024
-_AGENT_BYTES = 32 * 1024 * 1024
 
 
 # Where a checkpoint saved before items (one state: the whole Carry) keeps each item's leaves.
@@ -168,7 +166,7 @@ def config_changes(cfg: TrainConfig, run_dir: Path, step: int) -> dict[str, tupl
 
 def check_run_dir(run_dir: Path, need_bytes: int) -> None:
     """Raises OSError (one line) unless ``run_dir`` can be created, written and has room for
-    ``need_bytes``; called before the env is built."""
+    ``need_bytes``."""
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
         probe = run_dir / f".write_check-{os.getpid()}"
@@ -199,7 +197,7 @@ def prepare_run(
     Raises:
         ValueError: a fresh run into a run directory that holds one, a resume at or past
             num_iterations, a setting a resume cannot change, no complete checkpoint, an
-            unreadable metrics.jsonl line. OSError: the run directory is not writable or full.
+            unreadable metrics.jsonl line. OSError: the run directory is not writable.
     """
     step = None
     if not resume:
@@ -227,12 +225,7 @@ def prepare_run(
                 metrics.read_jsonl(run_dir / METRICS_FILE)
             except ValueError as e:
                 raise ValueError(f"{e}; fix or delete that line, then run again") from None
-    size = (
-        checkpoint.directory_bytes(run_dir / checkpoint.CHECKPOINT_DIR / str(step))
-        if step is not None
-        else cfg.num_seeds * (cfg.env.num_envs * _BYTES_PER_ENV + _AGENT_BYTES)
-    )
-    check_run_dir(run_dir, 2 * size)
+    check_run_dir(run_dir, 0)
     return step
 
 
@@ -314,6 +307,29 @@ def resume_records(run_dir: Path, start: int, batch_size: int) -> int:
     return int(rows[-1]["step"]) if rows and "step" in rows[-1] else start * batch_size
 
 
+def report_missing_rows(run_dir: Path, start: int, num_seeds: int) -> list[int]:
+    """Warns of the checkpoints a resume from ``start`` keeps that have no metrics row (a gap
+    in the curves: a row comes from its chunk's stats, which no checkpoint holds); the text of
+    a cut-off last line, the usual cause, goes to the log file. Returns those iterations."""
+    path = run_dir / METRICS_FILE
+    cut = metrics.cut_last_line(path) if path.exists() else None
+    if cut is not None:
+        log.info("the cut-off last line of %s: %s", path, cut, extra={"file_only": True})
+    kept = [s for s in checkpoint.all_steps(run_dir) if s <= start]
+    missing = metrics.missing_rows(path, kept, num_seeds)
+    if missing:
+        why = f" (its last line was cut off mid-write; the line is in {LOG_FILE})" if cut else ""
+        listed = ", ".join(map(str, missing))
+        log.warning(
+            "%s has no row for iteration %s, which the resume keeps as a checkpoint: the curves "
+            "have a gap there%s",
+            path,
+            listed,
+            why,
+        )
+    return missing
+
+
 def train(
     cfg: TrainConfig,
     run_dir: str | Path,
@@ -330,7 +346,8 @@ def train(
         sinks: where metrics rows go; default: console, run_dir/metrics.jsonl, TensorBoard.
         resume_step: with resume, continue from this checkpoint; later ones are set aside.
     Raises:
-        ValueError, OSError: see :func:`prepare_run`; nothing on disk has changed then.
+        ValueError, OSError: see :func:`prepare_run`, or too little free space for two
+            checkpoints of the run; nothing on disk has changed then.
         TrainingDiverged: an iteration was not finite; the latest checkpoint is the last finite.
         KeyboardInterrupt: after saving the last finished chunk if it had its metrics row.
     """
@@ -341,11 +358,21 @@ def train(
         raise ValueError(f"env.num_envs ({cfg.env.num_envs}) must divide over {mesh.size} devices")
     env = parkour_env.ParkourEnv(cfg.env)
     networks = make_networks(cfg)
+    # Orbax writes a checkpoint before it removes the last one: room for two. A new run's size
+    # is its carry's, shapes only (eval_shape traces, it compiles nothing).
+    size = (
+        checkpoint.directory_bytes(run_dir / checkpoint.CHECKPOINT_DIR / str(step))
+        if step is not None
+        else leaf_tree.nbytes(jax.eval_shape(lambda: init_carry(env, networks, cfg)))
+    )
+    check_run_dir(run_dir, 2 * size)
     carry = init_carry(env, networks, cfg)
     if step is not None:
         carry = _restore(cfg, run_dir, carry, step, resume_step)
         log.info("resumed %s at iteration %d", run_dir, int(carry.iteration))
     start = int(carry.iteration)
+    if resume:
+        report_missing_rows(run_dir, start, cfg.num_seeds)
     env_steps = resume_records(run_dir, start, cfg.batch_size) if resume else 0
     sharding = None if mesh is None else carry_sharding(carry, mesh, cfg.num_seeds)
     # Commit every leaf to its device(s): a restored carry is committed and a fresh one is not,
@@ -367,12 +394,27 @@ def train(
     ckpt = checkpoint.Checkpointer(run_dir, keep=cfg.keep_checkpoints)
     try:
         seeds = cfg.seeds if cfg.num_seeds > 1 else None
-        return run_loop(
+        carry = run_loop(
             cfg, carry, chunk_for, sinks, ckpt, env_steps, items=checkpoint_items, seeds=seeds
         )
-    finally:
-        ckpt.close()
-        sinks.close()
+    except BaseException:
+        _close_after_error(ckpt, sinks)
+        raise
+    ckpt.close()
+    sinks.close()
+    return carry
+
+
+def _close_after_error(*closables) -> None:
+    """Closes each after the run stopped on an error; their own errors (a full disk again) go to
+    the log file only, so that the first error is the one reported."""
+    for closable in closables:
+        try:
+            closable.close()
+        except Exception:  # noqa: BLE001 - the error in flight is the one to report
+            log.info(
+                "closing after the error failed too:", exc_info=True, extra={"file_only": True}
+            )
 
 
 def _stopped_message(run_dir: Path, what: str) -> str:
@@ -381,6 +423,17 @@ def _stopped_message(run_dir: Path, what: str) -> str:
     if not complete:
         return f"{what} before any checkpoint was saved in {run_dir}; nothing to continue"
     return f"{what}; continue with resume={run_dir} (from iteration {complete[-1]})"
+
+
+def _remove_unused(run_dir: Path, log_file: logging.Handler | None) -> None:
+    """Removes a run directory this command created if it holds nothing but its log (a refused
+    run's), with the log file's handler."""
+    if not run_dir.is_dir() or {p.name for p in run_dir.iterdir()} - {LOG_FILE}:
+        return
+    if log_file is not None:
+        logging.getLogger().removeHandler(log_file)
+        log_file.close()
+    shutil.rmtree(run_dir, ignore_errors=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -394,6 +447,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         return cli.fail(e)
     run_dir, resume = args.directory(cfg.runs_dir, cfg.name), args.resume is not None
+    created, log_file = not run_dir.exists(), None
     try:
         if resume and portable.is_state(run_dir):
             raise ValueError(
@@ -401,7 +455,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"directory with continue_from={run_dir}"
             )
         check_run_dir(run_dir, 0)
-        attach_log_file(run_dir / LOG_FILE)
+        log_file = attach_log_file(run_dir / LOG_FILE)
         log.info(
             "run directory: %s (%d devices: %s)", run_dir, jax.device_count(), jax.devices()[0]
         )
@@ -415,10 +469,11 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as e:
         log.info("the error in full:", exc_info=True, extra={"file_only": True})
         print(f"error: {e}", file=sys.stderr)
-        if isinstance(e, checkpoint.CheckpointWriteError):
+        if isinstance(e, checkpoint.CheckpointWriteError | metrics.MetricsWriteError):
             print(_stopped_message(run_dir, "stopped"), file=sys.stderr)
+        elif created:
+            _remove_unused(run_dir, log_file)
         return 2
-    except KeyboardInterrupt:
-        print(_stopped_message(run_dir, "interrupted"), file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        return cli.interrupted(e, _stopped_message(run_dir, "interrupted"))
     return 0
