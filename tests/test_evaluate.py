@@ -408,7 +408,7 @@ def _save_two_seed_run(
     run_dir: Path, step: int = 3, wild: float = 1.0, legacy: bool = False
 ) -> tuple[object, dict]:
     """A two-seed training checkpoint (agents of seeds 1 and 2, no env state), like train's;
-    ``wild`` scales seed 2's actor weights (30: its robots fall within a second); ``legacy``
+    ``wild`` scales seed 2's actor weights (30: its robots flail); ``legacy``
     saves it as earlier versions did, the whole carry as one state item."""
     cfg = dataclasses.replace(smoke.get_config(), num_seeds=2)
     networks = train_step.make_networks(cfg)
@@ -528,6 +528,7 @@ def test_a_two_seed_run_evaluates_each_seed_with_one_compiled_rollout(smoke_eval
         want = report.summarize(alone, smoke_eval.evaluator.course)
         for name in ("successes", "falls_per_robot", "mean_progress_m"):
             assert entry[name] == pytest.approx(want[name], rel=1e-6), name
+    progress = [s["mean_progress_m"] for s in row["per_seed"]]
+    assert abs(progress[0] - progress[1]) > 0.01  # two policies, not one evaluated twice
     falls = [s["falls_per_robot"] for s in row["per_seed"]]
-    assert falls[0] == 0 and falls[1] > 0  # two policies, not one evaluated twice
     assert row["falls_per_robot"] == pytest.approx(sum(falls) / 2)  # pooled

@@ -86,17 +86,19 @@ LEGACY_PREFIXES = {checkpoint.POLICY_ITEM: "agent.params.", checkpoint.TRAINING_
 ENV_METRICS_PREFIX = "env_state.metrics."
 
 
-def without_env_metrics(env_state: parkour_env.EnvState) -> parkour_env.EnvState:
-    return env_state.replace(metrics={})
+def without_env_metrics(env_state: parkour_env.EnvState | None) -> parkour_env.EnvState | None:
+    """``env_state`` without its metrics (None, a carry's stand-in without envs, stays None)."""
+    return None if env_state is None else env_state.replace(metrics={})
 
 
 def with_env_metrics(
-    env_state: parkour_env.EnvState, target: parkour_env.EnvState
-) -> parkour_env.EnvState:
+    env_state: parkour_env.EnvState | None, target: parkour_env.EnvState | None
+) -> parkour_env.EnvState | None:
     """``env_state`` with zero metrics shaped as ``target``'s (concrete or abstract)."""
-    return env_state.replace(
-        metrics=jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), target.metrics)
-    )
+    if env_state is None:
+        return None
+    zeros = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), target.metrics)
+    return env_state.replace(metrics=zeros)
 
 
 def checkpoint_items(carry: Carry) -> dict[str, checkpoint.PyTree]:
