@@ -213,6 +213,17 @@ def to_dict(cfg: Any) -> Any:
     raise ConfigError(f"cannot convert {type(cfg).__name__} value {cfg!r} to JSON")
 
 
+def dotted(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """A nested config dict (``to_dict``'s) as ``{dotted key: value}``."""
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, Mapping):
+            out.update(dotted(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
 def from_dict(cls: type, d: Mapping[str, Any]) -> Any:
     """Rebuilds a dataclass of type ``cls`` from :func:`to_dict` output.
 

@@ -284,7 +284,7 @@ def check_continuation(cfg: TrainConfig, state_dir: str | Path, info: dict[str, 
             ``cfg.num_iterations``.
     """
     saved = configlib.load_json(TrainConfig, Path(state_dir) / checkpoint.CONFIG_FILE)
-    old, new = _flat(configlib.to_dict(saved)), _flat(configlib.to_dict(cfg))
+    old, new = configlib.dotted(configlib.to_dict(saved)), configlib.dotted(configlib.to_dict(cfg))
     changes = {
         k: (old.get(k), v) for k, v in new.items() if old.get(k) != v and k != "continued_from"
     }
@@ -308,16 +308,6 @@ def check_continuation(cfg: TrainConfig, state_dir: str | Path, info: dict[str, 
             f"to train; pass num_iterations=N with N > {step} to go on"
         )
     return changes
-
-
-def _flat(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flat(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
 
 
 def start_carry(

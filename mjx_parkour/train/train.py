@@ -137,16 +137,6 @@ def _mesh(cfg: TrainConfig) -> jax.sharding.Mesh | None:
     return jax.make_mesh(shape, ("seeds", "envs"), axis_types=(jax.sharding.AxisType.Auto,) * 2)
 
 
-def _flat(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flat(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
 def config_changes(cfg: TrainConfig, run_dir: Path, step: int) -> dict[str, tuple]:
     """``{dotted key: (saved value, new value)}`` for the settings that differ from checkpoint
     ``step``'s (its stored config, else config.json); {} if neither can be read."""
@@ -158,11 +148,11 @@ def config_changes(cfg: TrainConfig, run_dir: Path, step: int) -> dict[str, tupl
         except (FileNotFoundError, ValueError):
             return {}
     try:
-        saved_flat = _flat(configlib.to_dict(configlib.from_dict(TrainConfig, saved)))
+        saved_flat = configlib.dotted(configlib.to_dict(configlib.from_dict(TrainConfig, saved)))
     except configlib.ConfigError as e:
         log.warning("cannot compare the settings with the run's saved config: %s", e)
         return {}
-    new_flat = _flat(configlib.to_dict(cfg))
+    new_flat = configlib.dotted(configlib.to_dict(cfg))
     return {k: (saved_flat.get(k), v) for k, v in new_flat.items() if saved_flat.get(k) != v}
 
 
