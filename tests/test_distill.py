@@ -20,6 +20,7 @@ from mjx_parkour import checkpoint, config, saved_policy
 from mjx_parkour.config import configlib
 from mjx_parkour.distill import depth_student, distill
 from mjx_parkour.train import loop, stats, train_step
+from tests import stand_in_env
 from tests.conftest import NUM_ENVS, tiny_env_config
 
 LAYOUT = network_config.ObsLayout(
@@ -94,7 +95,7 @@ def _stand_in_loop(monkeypatch, diverge_at: int | None = None, interrupt_at: int
     carry = depth_student.Carry(
         student=st.StudentState(params={"w": jnp.ones(2)}, opt_state={"mu": jnp.zeros(2)}),
         teacher={"actor": {"w": jnp.full(2, 3.0)}},
-        env_state={"obs": jnp.zeros((2, 3))},
+        env_state=stand_in_env.EnvState(obs=jnp.zeros((2, 3))),
         depth={"hidden": jnp.zeros((2, 4))},
         key=jax.random.key(0),
         iteration=jnp.zeros((), jnp.int32),

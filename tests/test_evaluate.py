@@ -19,7 +19,7 @@ from configs import smoke
 from envs import terrain, tiles, wrappers
 from mjx_parkour import checkpoint, export, saved_policy
 from mjx_parkour.evaluate import course as course_lib
-from mjx_parkour.evaluate import evaluate, report
+from mjx_parkour.evaluate import evaluate, report, student_eval
 from mjx_parkour.train import metrics, train, train_step
 
 NUM_ROBOTS = 2
@@ -213,7 +213,7 @@ def test_an_unwritable_out_is_refused_before_anything_is_evaluated(tmp_path, cap
         raise AssertionError("evaluated before out= was checked")
 
     monkeypatch.setattr(evaluate, "run_benchmark", evaluated)
-    monkeypatch.setattr(evaluate.student_eval, "run_benchmark", evaluated)
+    monkeypatch.setattr(student_eval, "run_benchmark", evaluated)
     (tmp_path / "file").write_text("kept")
     (tmp_path / "dir").mkdir()
     run = f"checkpoint={tmp_path / 'run'}"

@@ -27,7 +27,7 @@ class CarryBuilt(Exception):
 
 @pytest.fixture(autouse=True)
 def no_carry(monkeypatch):
-    real = train.init_carry
+    real = train_step.init_carry
 
     def built(env, networks, cfg):
         if not isinstance(jnp.zeros(()), jax.core.Tracer):  # eval_shape's trace is the size

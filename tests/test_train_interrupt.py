@@ -65,9 +65,8 @@ runpy.run_module("mjx_parkour.train", run_name="__main__")
     ],
 )
 def test_ctrl_c_while_compiling_exits_130_with_one_line_and_no_crash(tmp_path, where, count, tries):
-    env = dict(os.environ, PYTHONFAULTHANDLER="1")
-    if where == "start":  # the start's compiles must really run, not come from the cache
-        env["JAX_ENABLE_COMPILATION_CACHE"] = "false"
+    # The compiles must really run, not come from the cache that earlier tests filled.
+    env = dict(os.environ, PYTHONFAULTHANDLER="1", JAX_ENABLE_COMPILATION_CACHE="false")
     for i in range(tries):
         run_dir = tmp_path / f"run{i}"
         argv = [*tiny_run.ARGV, f"run_dir={run_dir}"]

@@ -20,7 +20,7 @@ from envs import parkour_env
 from mjx_parkour import checkpoint, config, leaf_tree
 from mjx_parkour.config import configlib
 from mjx_parkour.train import loop, metrics, stats, train, train_step
-from tests import tiny_run
+from tests import stand_in_env, tiny_run
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = tiny_run.ARGV
@@ -110,7 +110,7 @@ def _stand_in_carry(cfg: config.TrainConfig) -> train_step.Carry:
     )
     return train_step.Carry(
         agent=agent,
-        env_state={"obs": jnp.zeros((n, cfg.env.num_envs, 2))},
+        env_state=stand_in_env.EnvState(obs=jnp.zeros((n, cfg.env.num_envs, 2))),
         key=jax.vmap(jax.random.key)(jnp.asarray(cfg.seeds)),
         iteration=jnp.zeros((), jnp.int32),
     )
@@ -163,7 +163,7 @@ def test_rows_console_and_tensorboard_are_per_seed(tmp_path, stand_in, capsys):
         assert list((run / "tb" / f"seed_{seed}").glob("events.out.tfevents.*")), seed
     target = jax.eval_shape(lambda: _stand_in_carry(config.load([*TINY, "num_seeds=3"])[0]))
     _, carry = train.restore_carry(run, target)
-    assert carry.agent.params["w"].shape == (3, 3) and carry.env_state["obs"].shape == (3, 8, 2)
+    assert carry.agent.params["w"].shape == (3, 3) and carry.env_state.obs.shape == (3, 8, 2)
     assert int(carry.iteration) == 4
 
 
@@ -191,7 +191,7 @@ def test_a_run_saved_before_checkpoints_had_items_resumes(tmp_path, stand_in):
     resumes: the carry comes back whole and the new steps are saved as policy and training."""
     cfg = config.load([*TINY, "num_seeds=2"])[0]
     old = _stand_in_carry(cfg).replace(iteration=jnp.int32(2))
-    old = old.replace(env_state={"obs": jnp.arange(2 * 8 * 2.0).reshape(2, 8, 2)})
+    old = old.replace(env_state=stand_in_env.EnvState(obs=jnp.arange(2 * 8 * 2.0).reshape(2, 8, 2)))
     run = tmp_path / "run"
     checkpoint.save(run, 2, {checkpoint.LEGACY_ITEM: old}, configlib.to_dict(cfg))
     assert train.main([f"resume={run}"]) == 0
