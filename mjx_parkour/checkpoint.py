@@ -321,6 +321,16 @@ def complete_steps(run_dir: str | os.PathLike) -> list[int]:
     return [s for s in all_steps(run_dir) if verify(run_dir, s) is None]
 
 
+def stopped_message(run_dir: str | os.PathLike, what: str) -> str:
+    """``what`` happened to the run in ``run_dir``, and what is left to continue: resume= only
+    if a complete checkpoint exists."""
+    run_dir = Path(run_dir)
+    complete = complete_steps(run_dir) if run_dir.is_dir() else []
+    if not complete:
+        return f"{what} before any checkpoint was saved in {run_dir}; nothing to continue"
+    return f"{what}; continue with resume={run_dir} (from iteration {complete[-1]})"
+
+
 def select_step(run_dir: str | os.PathLike, step: int | None = None) -> int:
     """The step to read: ``step`` if it is complete, else (None) the newest complete step.
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import signal
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -19,7 +20,7 @@ from envs import depth, env_config
 from mjx_parkour import checkpoint, config, saved_policy
 from mjx_parkour.config import configlib
 from mjx_parkour.distill import depth_student, distill
-from mjx_parkour.train import loop, stats, train_step
+from mjx_parkour.train import loop, metrics, stats, train_step
 from tests import stand_in_env
 from tests.conftest import NUM_ENVS, tiny_env_config
 
@@ -152,6 +153,36 @@ def test_the_host_loop_is_the_trainers_divergence_and_ctrl_c(tmp_path, monkeypat
     np.testing.assert_array_equal(restored.student.params["w"], carry.student.params["w"])
     np.testing.assert_array_equal(restored.teacher["actor"]["w"], carry.teacher["actor"]["w"])
     assert int(restored.iteration) == 2
+
+
+def test_a_write_error_or_ctrl_c_says_how_to_continue(tmp_path, monkeypatch, capsys):
+    """As train's: a full disk for a metrics row names the file, then how to continue from the
+    newest complete checkpoint; so does a Ctrl-C, after saving the running chunk."""
+    if not Path("/dev/full").exists():
+        pytest.skip("no /dev/full")
+    real_write = metrics.JsonlSink.write
+
+    def write(self, step, row):
+        if row.get("iteration") == 6:
+            self._file.close()
+            self._file = open("/dev/full", "a")  # noqa: SIM115
+        real_write(self, step, row)
+
+    argv = ["config=distill_depth", f"teacher={tmp_path}", "num_iterations=8"]
+    argv += ["iterations_per_chunk=2", "checkpoint_every=4"]
+    _stand_in_loop(monkeypatch)
+    monkeypatch.setattr(metrics.JsonlSink, "write", write)
+    run = tmp_path / "run"
+    assert distill.main([*argv, f"run_dir={run}"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err[-2].startswith("error: could not write the metrics row of iteration 6 to ")
+    assert err[-1] == f"stopped; continue with resume={run} (from iteration 4)"
+    monkeypatch.setattr(metrics.JsonlSink, "write", real_write)
+    _stand_in_loop(monkeypatch, interrupt_at=2)
+    stopped = tmp_path / "stopped"
+    assert distill.main([*argv, f"run_dir={stopped}"]) == 130
+    err = capsys.readouterr().err.splitlines()
+    assert err[-1] == f"interrupted; continue with resume={stopped} (from iteration 2)"
 
 
 def test_a_resume_past_a_damaged_checkpoint_sets_the_later_one_aside(tmp_path, monkeypatch):

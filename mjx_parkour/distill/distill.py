@@ -249,8 +249,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 3
     except (ValueError, OSError) as e:
-        return cli.fail(e)
+        code = cli.fail(e)
+        if isinstance(e, checkpoint.CheckpointWriteError | metrics.MetricsWriteError):
+            print(checkpoint.stopped_message(run_dir, "stopped"), file=sys.stderr)
+        return code
     except KeyboardInterrupt as e:
-        where = "" if run_dir is None else f"; continue with resume={run_dir}"
-        return cli.interrupted(e, f"interrupted{where}")
+        if run_dir is None:
+            return cli.interrupted(e, "interrupted")
+        return cli.interrupted(e, checkpoint.stopped_message(run_dir, "interrupted"))
     return 0

@@ -409,14 +409,6 @@ def _close_after_error(*closables) -> None:
             )
 
 
-def _stopped_message(run_dir: Path, what: str) -> str:
-    """What is left to continue: offers resume= only if a complete checkpoint exists."""
-    complete = checkpoint.complete_steps(run_dir) if run_dir.is_dir() else []
-    if not complete:
-        return f"{what} before any checkpoint was saved in {run_dir}; nothing to continue"
-    return f"{what}; continue with resume={run_dir} (from iteration {complete[-1]})"
-
-
 def _remove_unused(run_dir: Path, log_file: logging.Handler | None) -> None:
     """Removes a run directory this command created if it holds nothing but its log (a refused
     run's), with the log file's handler."""
@@ -462,10 +454,10 @@ def main(argv: list[str] | None = None) -> int:
         log.info("the error in full:", exc_info=True, extra={"file_only": True})
         print(f"error: {e}", file=sys.stderr)
         if isinstance(e, checkpoint.CheckpointWriteError | metrics.MetricsWriteError):
-            print(_stopped_message(run_dir, "stopped"), file=sys.stderr)
+            print(checkpoint.stopped_message(run_dir, "stopped"), file=sys.stderr)
         elif created:
             _remove_unused(run_dir, log_file)
         return 2
     except KeyboardInterrupt as e:
-        return cli.interrupted(e, _stopped_message(run_dir, "interrupted"))
+        return cli.interrupted(e, checkpoint.stopped_message(run_dir, "interrupted"))
     return 0
