@@ -350,6 +350,29 @@ def test_an_interrupt_before_any_checkpoint_does_not_offer_resume(
     assert "interrupted before any checkpoint was saved" in err and "resume=" not in err
 
 
+def test_a_ctrl_c_swallowed_while_the_run_is_set_up_still_stops_it(
+    trainer, tmp_path, stand_in, monkeypatch, capsys
+):
+    """A library that catches the KeyboardInterrupt of a Ctrl-C pressed as a compile ends (as
+    jax's compile path can) does not make the run go on: it stops before its first chunk."""
+    real = train_step.init_carry
+
+    def init_carry(*args):
+        try:
+            signal.raise_signal(signal.SIGINT)
+        except KeyboardInterrupt:
+            pass
+        return real(*args)
+
+    monkeypatch.setattr(train, "init_carry", init_carry)
+    run_dir = tmp_path / "run"
+    assert train.main([*tiny_run.ARGV, f"run_dir={run_dir}"]) == 130
+    assert stand_in.lengths == []  # no chunk ran
+    err = capsys.readouterr().err.splitlines()
+    assert err[-1] == f"interrupted before any checkpoint was saved in {run_dir}; nothing to continue"
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
 def test_a_second_ctrl_c_waits_for_the_row_and_its_checkpoint(trainer, tmp_path, stand_in):
     """Both Ctrl-C arrive while the first chunk's row is being written: the row and the
     checkpoint of iteration 2 are both kept, and nothing else runs."""

@@ -34,9 +34,9 @@ def compile_and_load(*args, **kwargs):
     done = threading.Event()
     def interrupt():
         if not done.wait(1.0) and state["armed"] and not state["sent"]:
-            state["sent"] = True
             for _ in range(count):
                 os.kill(os.getpid(), signal.SIGINT)
+                state["sent"] = True
                 time.sleep(0.3)
     threading.Thread(target=interrupt, daemon=True).start()
     try:

@@ -244,7 +244,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg, args = load(argv)
         run_dir = args.directory(cfg.runs_dir, cfg.name)
         log.info("run directory: %s (%s)", run_dir, jax.devices()[0])
-        distill(cfg, run_dir, resume=args.resume is not None)
+        with loop.ctrl_c_remembered():
+            distill(cfg, run_dir, resume=args.resume is not None)
     except loop.TrainingDiverged as e:
         print(f"error: {e}", file=sys.stderr)
         return 3

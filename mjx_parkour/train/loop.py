@@ -67,6 +67,31 @@ class _Interrupts:
             raise KeyboardInterrupt
 
 
+_CTRL_C_BEFORE_LOOP = threading.Event()
+
+
+def _remembered_ctrl_c(signum, frame) -> None:
+    _CTRL_C_BEFORE_LOOP.set()
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def ctrl_c_remembered():
+    """Until the loop: Ctrl-C raises KeyboardInterrupt, as by default, and is remembered, so that
+    ``run_loop`` stops before its first chunk if a library's code swallowed the exception (jax's
+    compile path, for one, can: jax issue 18246)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    _CTRL_C_BEFORE_LOOP.clear()
+    previous = signal.signal(signal.SIGINT, _remembered_ctrl_c)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        _CTRL_C_BEFORE_LOOP.clear()
+
+
 @contextlib.contextmanager
 def _sigint_handling():
     interrupts = _Interrupts()
@@ -182,6 +207,8 @@ def run_loop(
             ``sinks`` (the log has it, at INFO).
         KeyboardInterrupt: after saving the last finished chunk if it had its metrics row.
     """
+    if _CTRL_C_BEFORE_LOOP.is_set():
+        raise KeyboardInterrupt  # pressed while the run was set up, and swallowed on the way
     config_dict = configlib.to_dict(cfg)
     iteration = logged = saved = int(carry.iteration)
     with _sigint_handling() as interrupts:

@@ -53,7 +53,7 @@ from mjx_parkour import checkpoint, leaf_tree
 from mjx_parkour.config import TrainArgs, TrainConfig, cli, configlib, load
 from mjx_parkour.config.cli import attach_log_file, setup_cli_logging
 from mjx_parkour.train import metrics, portable
-from mjx_parkour.train.loop import TrainingDiverged, run_loop
+from mjx_parkour.train.loop import TrainingDiverged, ctrl_c_remembered, run_loop
 from mjx_parkour.train.train_step import (
     Carry,
     carry_sharding,
@@ -443,10 +443,11 @@ def main(argv: list[str] | None = None) -> int:
         log.info(
             "run directory: %s (%d devices: %s)", run_dir, jax.device_count(), jax.devices()[0]
         )
-        if args.continue_from is not None:  # a new run at the state's iteration, then resumed
-            cfg = portable.start_run(cfg, args.continue_from, run_dir, items=checkpoint_items)
-            resume = True
-        train(cfg, run_dir, resume=resume, resume_step=args.resume_step)
+        with ctrl_c_remembered():
+            if args.continue_from is not None:  # a new run at the state's iteration, resumed
+                cfg = portable.start_run(cfg, args.continue_from, run_dir, items=checkpoint_items)
+                resume = True
+            train(cfg, run_dir, resume=resume, resume_step=args.resume_step)
     except TrainingDiverged as e:
         print(f"error: {e}", file=sys.stderr)
         return 3
