@@ -38,7 +38,7 @@ VARIANTS = {
     "mjx_collider": {"terrain_collider": "mjx"},  # MJX's prism-by-prism tests
     "onehot": {"box_lookup": "onehot"},  # box edge points read the terrain by one-hot products
     "iter2": {"solver_iterations": 2, "ls_iterations": 6},
-    "iter4": {"solver_iterations": 4, "ls_iterations": 8},  # the audit's: no leg grazes from the spawn
+    "iter4": {"solver_iterations": 4, "ls_iterations": 8},  # the audit's: no leg graze at the spawn
     "all_slots": {"max_contacts": 0},  # every slot goes to the solver, not the deepest few
     "max24": {"max_contacts": 24},
     "max8": {"max_contacts": 8},

@@ -55,9 +55,8 @@ import time
 import weakref
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
-import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
@@ -489,36 +488,6 @@ def _none_complete(run_dir: Path, problems: list[str]) -> CorruptCheckpointError
     )
 
 
-class _Target(NamedTuple):
-    """A restore target, flattened: leaf names, the abstract stored leaves, how to rebuild it."""
-
-    names: list[str]
-    leaves: list[Any]
-    treedef: Any
-    abstract: dict[str, Any]  # the stored (non-empty) leaves by name
-
-    @classmethod
-    def of(cls, tree: PyTree) -> _Target:
-        with_paths, treedef = jax.tree_util.tree_flatten_with_path(tree)
-        names = leaf_tree.leaf_names(with_paths)
-        leaves = [leaf for _, leaf in with_paths]
-        abstract = {
-            name: leaf_tree.abstract(leaf)
-            for name, leaf in zip(names, leaves, strict=True)
-            if not leaf_tree.is_empty(leaf)
-        }
-        return cls(names, leaves, treedef, abstract)
-
-    def rebuild(self, stored: Mapping[str, Any], prefix: str) -> PyTree:
-        leaves = [
-            leaf_tree.from_stored(stored[prefix + name], leaf)
-            if name in self.abstract
-            else leaf_tree.empty_like(leaf)
-            for name, leaf in zip(self.names, self.leaves, strict=True)
-        ]
-        return jax.tree_util.tree_unflatten(self.treedef, leaves)
-
-
 def _restore_step(
     run_dir: Path,
     targets: Items,
@@ -538,7 +507,7 @@ def _restore_step(
         partial = partial or set(targets) != set(legacy)  # the others' leaves are not unexpected
     else:
         raise ValueError(_missing_items(where, [i for i in targets if i not in held], held))
-    flat = {item: _Target.of(tree) for item, tree in targets.items()}
+    flat = {item: leaf_tree.Target.of(tree) for item, tree in targets.items()}
     wanted: dict[str, dict[str, Any]] = {}  # stored item -> {stored name: abstract leaf}
     for item, (stored_item, prefix) in sources.items():
         wanted.setdefault(stored_item, {}).update(

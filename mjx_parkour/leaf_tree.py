@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -97,6 +97,35 @@ def from_stored(value: Any, leaf: Any) -> Any:
     if isinstance(leaf, np.generic):
         return np.asarray(value, dtype=leaf.dtype)[()]
     return value
+
+
+class Target(NamedTuple):
+    """A restore target, flattened: leaf names, the abstract stored leaves, how to rebuild it
+    from stored leaves (keyed ``prefix + name``)."""
+
+    names: list[str]
+    leaves: list[Any]
+    treedef: Any
+    abstract: dict[str, Any]  # the stored (non-empty) leaves by name
+
+    @classmethod
+    def of(cls, tree: PyTree) -> Target:
+        with_paths, treedef = jax.tree_util.tree_flatten_with_path(tree)
+        names = leaf_names(with_paths)
+        leaves = [leaf for _, leaf in with_paths]
+        stored = {
+            name: abstract(leaf)
+            for name, leaf in zip(names, leaves, strict=True)
+            if not is_empty(leaf)
+        }
+        return cls(names, leaves, treedef, stored)
+
+    def rebuild(self, stored: Mapping[str, Any], prefix: str = "") -> PyTree:
+        leaves = [
+            from_stored(stored[prefix + name], leaf) if name in self.abstract else empty_like(leaf)
+            for name, leaf in zip(self.names, self.leaves, strict=True)
+        ]
+        return jax.tree_util.tree_unflatten(self.treedef, leaves)
 
 
 def check_matches(

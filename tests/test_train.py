@@ -1,6 +1,7 @@
 """The scanned trainer on a tiny config: finite losses, compile-once, DR switch, exact resume,
 the divergence guard, resume and interrupt handling, and crash injection around saves."""
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -358,18 +359,16 @@ def test_a_ctrl_c_swallowed_while_the_run_is_set_up_still_stops_it(
     real = train_step.init_carry
 
     def init_carry(*args):
-        try:
+        with contextlib.suppress(KeyboardInterrupt):  # as the library does
             signal.raise_signal(signal.SIGINT)
-        except KeyboardInterrupt:
-            pass
         return real(*args)
 
     monkeypatch.setattr(train, "init_carry", init_carry)
     run_dir = tmp_path / "run"
     assert train.main([*tiny_run.ARGV, f"run_dir={run_dir}"]) == 130
     assert stand_in.lengths == []  # no chunk ran
-    err = capsys.readouterr().err.splitlines()
-    assert err[-1] == f"interrupted before any checkpoint was saved in {run_dir}; nothing to continue"
+    last = capsys.readouterr().err.splitlines()[-1]
+    assert last == f"interrupted before any checkpoint was saved in {run_dir}; nothing to continue"
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 

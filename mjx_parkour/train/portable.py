@@ -258,22 +258,9 @@ def read(
 
 
 def _rebuild(abstract_state: PortableState, stored: dict[str, np.ndarray], what: str):
-    with_paths, treedef = jax.tree_util.tree_flatten_with_path(abstract_state)
-    names = leaf_tree.leaf_names(with_paths)
-    leaves = [leaf for _, leaf in with_paths]
-    wanted = {
-        n: leaf_tree.abstract(leaf)
-        for n, leaf in zip(names, leaves, strict=True)
-        if not leaf_tree.is_empty(leaf)
-    }
-    leaf_tree.check_matches(stored, wanted, what)
-    rebuilt = [
-        leaf_tree.from_stored(jnp.asarray(stored[n]), leaf)
-        if n in wanted
-        else leaf_tree.empty_like(leaf)
-        for n, leaf in zip(names, leaves, strict=True)
-    ]
-    return jax.tree_util.tree_unflatten(treedef, rebuilt)
+    target = leaf_tree.Target.of(abstract_state)
+    leaf_tree.check_matches(stored, target.abstract, what)
+    return target.rebuild({name: jnp.asarray(value) for name, value in stored.items()})
 
 
 def check_continuation(cfg: TrainConfig, state_dir: str | Path, info: dict[str, Any]) -> dict:
