@@ -102,7 +102,12 @@ def read_jsonl(path: str | os.PathLike) -> list[dict[str, Any]]:
     anywhere else raises ``ValueError`` naming the line.
     """
     path = Path(path)
-    lines = path.read_text().splitlines()
+    return _parse_jsonl(path, path.read_text())[0]
+
+
+def _parse_jsonl(path: Path, text: str) -> tuple[list[dict[str, Any]], bool]:
+    """``(records, whether a truncated last line was skipped)`` of ``text``, read from ``path``."""
+    lines = text.splitlines()
     records = []
     for number, line in enumerate(lines, start=1):
         if not line.strip():
@@ -111,15 +116,15 @@ def read_jsonl(path: str | os.PathLike) -> list[dict[str, Any]]:
             record = json.loads(line)
         except json.JSONDecodeError as e:
             if number == len(lines):
-                warnings.warn(f"{path}: skipping truncated last line {number}", stacklevel=2)
-                break
+                warnings.warn(f"{path}: skipping truncated last line {number}", stacklevel=3)
+                return records, True
             raise ValueError(f"{path}:{number}: not a JSON object: {e}") from e
         if not isinstance(record, dict):
             raise ValueError(
                 f"{path}:{number}: expected a JSON object, got {type(record).__name__}"
             )
         records.append(record)
-    return records
+    return records, False
 
 
 def missing_rows(
@@ -164,14 +169,13 @@ def truncate_jsonl(path: str | os.PathLike, keep_through: int) -> list[dict[str,
     path = Path(path)
     if not path.exists():
         return []
+    text = path.read_text()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the truncated last line is dropped on purpose
-        rows = read_jsonl(path)
+        rows, truncated = _parse_jsonl(path, text)
     kept = [r for r in rows if r.get(ITERATION_KEY, -1) <= keep_through]
     dropped = [r for r in rows if r.get(ITERATION_KEY, -1) > keep_through]
-    text = path.read_text()
-    lines = sum(1 for line in text.splitlines() if line.strip())
-    if not dropped and len(kept) == lines and (not text or text.endswith("\n")):
+    if not dropped and not truncated and (not text or text.endswith("\n")):
         return dropped  # every line whole and kept: the file, and any handle on it, stays
     tmp = path.with_suffix(".jsonl.tmp")
     tmp.write_text("".join(json.dumps(r) + "\n" for r in kept))
