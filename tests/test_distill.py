@@ -6,7 +6,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import signal
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -23,6 +22,7 @@ from mjx_parkour.distill import depth_student, distill
 from mjx_parkour.train import loop, metrics, stats, train_step
 from tests import stand_in_env
 from tests.conftest import NUM_ENVS, tiny_env_config
+from tests.tiny_run import full_disk_from
 
 LAYOUT = network_config.ObsLayout(
     n_proprio=10, n_scan=8, n_priv_explicit=3, n_priv_latent=4, history_len=6
@@ -158,20 +158,11 @@ def test_the_host_loop_is_the_trainers_divergence_and_ctrl_c(tmp_path, monkeypat
 def test_a_write_error_or_ctrl_c_says_how_to_continue(tmp_path, monkeypatch, capsys):
     """As train's: a full disk for a metrics row names the file, then how to continue from the
     newest complete checkpoint; so does a Ctrl-C, after saving the running chunk."""
-    if not Path("/dev/full").exists():
-        pytest.skip("no /dev/full")
     real_write = metrics.JsonlSink.write
-
-    def write(self, step, row):
-        if row.get("iteration") == 6:
-            self._file.close()
-            self._file = open("/dev/full", "a")  # noqa: SIM115
-        real_write(self, step, row)
-
+    full_disk_from(monkeypatch, 6)
     argv = ["config=distill_depth", f"teacher={tmp_path}", "num_iterations=8"]
     argv += ["iterations_per_chunk=2", "checkpoint_every=4"]
     _stand_in_loop(monkeypatch)
-    monkeypatch.setattr(metrics.JsonlSink, "write", write)
     run = tmp_path / "run"
     assert distill.main([*argv, f"run_dir={run}"]) == 2
     err = capsys.readouterr().err.splitlines()

@@ -318,17 +318,7 @@ def test_a_full_disk_for_a_metrics_row_names_the_file_and_how_to_continue(
 ):
     """The OS's own ENOSPC (iteration 4's row goes to /dev/full) after checkpoint 2: one line
     naming metrics.jsonl, then how to continue; rows and checkpoints saved before it stay."""
-    if not Path("/dev/full").exists():
-        pytest.skip("no /dev/full")
-    real_write = metrics.JsonlSink.write
-
-    def write(self, step, row):
-        if row.get("iteration") == 4:
-            self._file.close()
-            self._file = open("/dev/full", "a")  # noqa: SIM115
-        real_write(self, step, row)
-
-    monkeypatch.setattr(metrics.JsonlSink, "write", write)
+    tiny_run.full_disk_from(monkeypatch, 4)
     run_dir = tmp_path / "run"
     assert train.main([*tiny_run.ARGV, f"run_dir={run_dir}"]) == 2
     err = capsys.readouterr().err.splitlines()
