@@ -13,6 +13,7 @@ from pathlib import Path
 
 import jax
 
+from envs import a1
 from mjx_parkour import config
 
 
@@ -76,6 +77,7 @@ def train_fields(name: str, cfg) -> dict:
         unroll=cfg.unroll_length,
         epochs=cfg.ppo.num_epochs,
         minibatches=cfg.ppo.num_minibatches,
+        robot=a1.collision_set(cfg.env.robot),
     )
 
 

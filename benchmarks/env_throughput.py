@@ -114,6 +114,7 @@ def parkour(num_envs: int, variant: str, unroll: int, rows: int, cols: int) -> d
         obs_size=obs_size,
         hfield=list(env.grid.heights_m.shape),
         num_contacts=env.num_contacts,
+        robot=a1.collision_set(robot),
     )
 
 

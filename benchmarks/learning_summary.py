@@ -68,6 +68,18 @@ def first_iterations_at_levels(iterations, level, levels=(1, 2, 3, 4, 5)) -> dic
     }
 
 
+def seconds_at_iterations(rows: list[dict], at: dict[str, int | None]) -> dict[str, int | None]:
+    """The chunks' summed seconds up to and including each iteration of ``at`` (None stays)."""
+    elapsed = dict(
+        zip(
+            (r[metrics.ITERATION_KEY] for r in rows),
+            np.cumsum([r[metrics.CHUNK_S_KEY] for r in rows]).tolist(),
+            strict=True,
+        )
+    )
+    return {k: None if it is None else round(elapsed[it]) for k, it in at.items()}
+
+
 def read_rows(run_dir: Path) -> list[dict]:
     return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
 
@@ -100,7 +112,11 @@ def summarize(
         grid=[cfg["env"]["terrain"]["num_rows"], cfg["env"]["terrain"]["num_cols"]],
         iterations=rows[-1][metrics.ITERATION_KEY],
         env_steps=rows[-1]["step"],
-        train_wall_s=round(rows[-1]["wall_time"] - rows[0]["wall_time"] + rows[0]["perf/chunk_s"]),
+        # The chunks' own times (a chunk once, whatever its seeds' rows): the wall clock would
+        # count the gap before a resume in a later process.
+        train_wall_s=round(
+            sum({r[metrics.ITERATION_KEY]: r[metrics.CHUNK_S_KEY] for r in rows}.values())
+        ),
         robot={k: cfg["env"]["robot"][k] for k in ("trunk_shape", "leg_collisions")},
     )
     if seeds:
@@ -126,9 +142,11 @@ def _curve_fields(rows: list[dict]) -> dict:
         # The curriculum's mean level saturates near 6 (fidelity_audit.md): how fast it rises
         # separates runs, not where it ends. It first falls from the start levels (0-5), so the
         # climb is counted from its lowest point.
-        first_iteration_at_level=first_iterations_at_levels(
-            [r[metrics.ITERATION_KEY] for r in rows], level
+        first_iteration_at_level=(
+            firsts := first_iterations_at_levels([r[metrics.ITERATION_KEY] for r in rows], level)
         ),
+        # Training seconds (the chunks' times, compiles included) until those iterations.
+        seconds_at_level=seconds_at_iterations(rows, firsts),
         episode_reward_last=round(rows[-1][metrics.REWARD_KEY], 3),
         curve={
             "iteration": [r[metrics.ITERATION_KEY] for r in rows],

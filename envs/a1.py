@@ -227,6 +227,11 @@ def _leg(leg: str, cfg: RobotConfig) -> str:
 FEET_AND_TRUNK = {"trunk_shape": "spheres", "leg_collisions": False}
 
 
+def collision_set(cfg: RobotConfig) -> dict[str, str | bool]:
+    """Which of the robot's bodies meet the terrain, as result rows record it."""
+    return {"trunk_shape": cfg.trunk_shape, "leg_collisions": cfg.leg_collisions}
+
+
 def trunk_geom_names(cfg: RobotConfig) -> tuple[str, ...]:
     return (TRUNK_GEOM,) if cfg.trunk_shape == "box" else tuple(n for n, _ in TRUNK_SPHERES)
 

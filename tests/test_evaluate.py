@@ -16,7 +16,7 @@ import pytest
 
 from agents import ppo
 from configs import smoke
-from envs import terrain, tiles, wrappers
+from envs import a1, terrain, tiles, wrappers
 from mjx_parkour import checkpoint, export, saved_policy
 from mjx_parkour.evaluate import course as course_lib
 from mjx_parkour.evaluate import evaluate, report, student_eval
@@ -333,6 +333,7 @@ def test_checkpoint_restore_cli_and_bad_checkpoints(smoke_eval, tmp_path, capsys
     row = json.loads(out.read_text().splitlines()[-1])
     assert row["benchmark"] == "rocky_field" and row["step"] == 0 and row["num_robots"] == 2
     assert row["field_seeds"] == [[0]] and 0.0 <= row["success_rate"] <= 1.0
+    assert row["robot"] == a1.collision_set(cfg.env.robot)  # which robot, for the tables
     assert row["command"] == " ".join(["python -m mjx_parkour.evaluate", *argv, f"out={out}"])
     assert re.fullmatch(r"\d{4}-\d{2}-\d{2}", row["date"])
     assert "rocky_field / report" in capsys.readouterr().out

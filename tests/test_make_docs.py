@@ -176,9 +176,17 @@ def test_a_learning_check_of_seeds_gets_its_band_and_each_seed(tmp_path: Path):
 
 
 def test_a_one_seed_learning_check_counts_levels_after_the_curriculums_fall(tmp_path: Path):
-    row = learning_summary.summarize(_run_dir(tmp_path, {None: [1.2, 0.1, 1.0, 2.0]}))
+    run = _run_dir(tmp_path, {None: [1.2, 0.1, 1.0, 2.0]})
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    for r in rows[2:]:  # resumed in a later process: 1000 s between the chunks
+        r["wall_time"] += 1000.0
+    _write(run / "metrics.jsonl", rows)
+    row = learning_summary.summarize(run)
     assert row["name"] == "learning_check" and row["terrain_level_min"] == 0.1
     assert row["first_iteration_at_level"] == {"1": 30, "2": 40, "3": None, "4": None, "5": None}
+    # training time is the chunks' 5 s each, not the wall clock with the pause
+    assert row["train_wall_s"] == 20
+    assert row["seconds_at_level"] == {"1": 15, "2": 20, "3": None, "4": None, "5": None}
 
 
 def test_a_learning_check_reports_the_diagnostics_near_the_matched_iteration(tmp_path: Path):

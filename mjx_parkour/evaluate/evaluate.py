@@ -63,7 +63,7 @@ import numpy as np
 import mjx_parkour.quiet_mjx  # noqa: F401  (before envs: keeps MJX's warp message off stdout)
 from agents import networks as networks_lib
 from agents import ppo
-from envs import tiles
+from envs import a1, tiles
 from mjx_parkour import saved_policy
 from mjx_parkour.config import TrainConfig, cli
 from mjx_parkour.distill import depth_student
@@ -292,6 +292,7 @@ def run_benchmark(run_dir: str | Path, bench: Benchmark | None = None) -> dict[s
         "step": step,
         "config": cfg.name,
         "actor": cfg.network.actor,
+        "robot": a1.collision_set(cfg.env.robot),
         **summary,
         "compile_s": t1 - t0,
         "run_s": t2 - t1,  # all robots (of every seed), the whole time limit, after compile

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from agents import student as student_lib
-from envs import depth, parkour_env
+from envs import a1, depth, parkour_env
 from mjx_parkour.config import TrainConfig
 from mjx_parkour.distill import depth_student
 from mjx_parkour.distill.depth_student import (
@@ -221,6 +221,7 @@ def run_benchmark(
             "teacher_step": cfg.teacher_step,
             "teacher_config": teacher_cfg.name,
             "actor": teacher_cfg.network.actor,
+            "robot": a1.collision_set(cfg.env.robot),
             "action_delay": True,
             "camera_pitch_deg": depth_student.EVAL_PITCH_DEG if policy == "student" else None,
             **_timed(evaluator, policy_params, bench.seed),

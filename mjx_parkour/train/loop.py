@@ -229,7 +229,7 @@ def run_loop(
                     for summary in rows:  # per seed: its env steps, and its steps/s
                         summary[metrics.ITERATION_KEY] = iteration
                         summary["perf/env_steps_per_s"] = length * cfg.batch_size / seconds
-                        summary["perf/chunk_s"] = seconds
+                        summary[metrics.CHUNK_S_KEY] = seconds
                     problem = divergence(chunk_stats, first, seeds)
                     if problem is not None:
                         # No row without its checkpoint in the sinks; the log keeps the numbers.

@@ -28,6 +28,7 @@ SEED_KEY = "seed"  # the PRNG seed of an N-seed run's row; absent from one-seed 
 TERRAIN_LEVEL_KEY = "env/terrain_level"
 REWARD_KEY = "episode/reward"
 EPISODE_LENGTH_KEY = "episode/length"
+CHUNK_S_KEY = "perf/chunk_s"  # a chunk's seconds, its compile included (the first of a process)
 
 # (label, metric key, format spec) for ConsoleSink; missing keys are left out of the line.
 DEFAULT_CONSOLE_COLUMNS: tuple[tuple[str, str, str], ...] = (
