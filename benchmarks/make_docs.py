@@ -38,6 +38,7 @@ def _simple(cols: list[Col]) -> Callable[[list[Row]], list[str]]:
 _ENV_COLS = [
     result_rows.col("env", "name"),
     ("variant", lambda r: r.get("variant", "")),
+    ("robot", result_rows.robot_label),
     result_rows.col("envs", "num_envs"),
     result_rows.col("contacts", "num_contacts"),
     result_rows.col("env steps/s", "env_steps_per_s"),
@@ -47,6 +48,7 @@ _ENV_COLS = [
 _TRAIN_COLS = [
     result_rows.col("run", "name"),
     ("config", lambda r: r.get("config") or ""),
+    ("robot", result_rows.robot_label),
     result_rows.col("envs", "num_envs"),
     result_rows.col("env steps/s", "env_steps_per_s"),
     result_rows.col("iteration s", "iteration_s", 3),
@@ -156,6 +158,7 @@ _SOLVER_COLS = [
 ]
 _EVAL_COLS = [
     result_rows.col("config", "config"),
+    ("robot", result_rows.robot_label),
     result_rows.col("iteration", "step"),
     ("course, protocol", lambda r: f"{r['benchmark']}, {r['protocol']}"),
     result_rows.col("robots", "num_robots"),
@@ -174,17 +177,9 @@ def _recovered(r: Row) -> str:
     return "–" if not points else "{} ({})".format(*max(points))
 
 
-def _robot(r: Row) -> str:
-    robot = r.get("robot")
-    if not robot:
-        return ""
-    box = robot.get("trunk_shape") == "box" and robot.get("leg_collisions")
-    return "original's collision set" if box else "feet and trunk"
-
-
 _LEARNING_COLS = [
     result_rows.col("config", "config"),
-    ("robot", _robot),
+    ("robot", result_rows.robot_label),
     result_rows.col("envs", "num_envs"),
     ("grid", lambda r: " x ".join(map(str, r["grid"]))),
     result_rows.col("iterations", "iterations"),
@@ -197,8 +192,7 @@ _LEARNING_COLS = [
         ),
     ),
     ("highest after the lowest (iteration)", _recovered),
-    ("first at 3", lambda r: result_rows.first_iteration_at(r, 3.0)),
-    ("first at 5", lambda r: result_rows.first_iteration_at(r, 5.0)),
+    *((f"first at {k}", lambda r, k=k: result_rows.first_iteration_at(r, k)) for k in (1, 3, 5)),
     result_rows.col("episode reward at end", "episode_reward_last", 3),
 ]
 
@@ -315,7 +309,7 @@ def _share(key: str) -> Col:
 
 _DIAGNOSTIC_COLS = [
     result_rows.col("config", "config"),
-    ("robot", _robot),
+    ("robot", result_rows.robot_label),
     ("iteration (chunks)", lambda r: "{iteration} ({chunks})".format(**r["diagnostics_at"])),
     ("level", lambda r: result_rows.fmt(r["diagnostics_at"].get("terrain_level"), 2)),
     *(

@@ -33,6 +33,36 @@ def is_gpu(r: Row) -> bool:
     return bool(re.search(r"\bgpu\b|NVIDIA", r.get("device") or ""))
 
 
+ORIGINAL_ROBOT = {"trunk_shape": "box", "leg_collisions": True}  # envs.a1's default
+FEET_AND_TRUNK = {"trunk_shape": "spheres", "leg_collisions": False}
+# Rows written before the original's collision set became the default do not say which robot
+# they are of: the feet-and-trunk robot, then the only one.
+ROBOT_IN_ROWS_SINCE = "2026-12-18"
+
+
+def robot_of(r: Row) -> dict[str, Any] | None:
+    """The row's robot (``robot``: trunk_shape, leg_collisions); None for a peer's row, or
+    where nothing says."""
+    if r.get("robot"):
+        return r["robot"]
+    ours = "config" in r or str(r.get("name", "")).startswith("a1_parkour")
+    return FEET_AND_TRUNK if ours and r.get("date", "9999") < ROBOT_IN_ROWS_SINCE else None
+
+
+def is_original_robot(r: Row) -> bool:
+    return robot_of(r) == ORIGINAL_ROBOT
+
+
+def robot_label(r: Row) -> str:
+    robot = robot_of(r)
+    if robot is None:
+        return ""
+    if robot in (ORIGINAL_ROBOT, FEET_AND_TRUNK):
+        return "original's collision set" if robot == ORIGINAL_ROBOT else "feet and trunk"
+    legs = "leg boxes" if robot["leg_collisions"] else "no legs"
+    return f"trunk {robot['trunk_shape']}, {legs}"
+
+
 def fmt(v: Any, digits: int = 0, unit: str = "") -> str:
     """A number with thousands separators and ``digits`` decimals, "–" for a missing value."""
     if v is None:
@@ -118,9 +148,12 @@ def level_curve(r: Row) -> list[tuple[float, int]]:
     return points[low:]
 
 
-def first_iteration_at(r: Row, level: float) -> str:
-    """The first logged iteration after the curve's lowest point at or above a terrain level."""
-    return next((str(it) for lv, it in level_curve(r) if lv >= level), "not reached")
+def first_iteration_at(r: Row, level: int) -> str:
+    """The first logged iteration after the curve's lowest point at or above a terrain level,
+    with the training minutes until then where the row has them (``seconds_at_level``)."""
+    it = next((str(it) for lv, it in level_curve(r) if lv >= level), "not reached")
+    seconds = (r.get("seconds_at_level") or {}).get(str(level))
+    return it if seconds is None else f"{it} ({seconds / 60:.1f} min)"
 
 
 Col = tuple[str, Callable[[Row], Any]]  # (header, cell of a row)

@@ -53,6 +53,7 @@ class Run:
 
     label: str
     records: list[dict[str, Any]]
+    dir_name: str = ""  # tells apart runs of one config in the legend
 
 
 def load_run(run_dir: str | Path) -> Run:
@@ -71,7 +72,7 @@ def load_run(run_dir: str | Path) -> Run:
     path = run_dir / METRICS_FILE
     if not path.is_file():
         raise FileNotFoundError(f"no {METRICS_FILE} in run directory {str(run_dir)!r}")
-    return Run(label=_label(run_dir), records=metrics.read_jsonl(path))
+    return Run(label=_label(run_dir), records=metrics.read_jsonl(path), dir_name=run_dir.name)
 
 
 def series(run: Run, key: str, seed: int | None = None) -> tuple[list[float], list[float]]:
@@ -137,7 +138,7 @@ def plot_runs(
     if by_label:
         groups = {run.label: [r for r in runs if r.label == run.label] for run in runs}
     else:
-        labels = _unique_labels([run.label for run in runs])
+        labels = _unique_labels(runs)
         groups = {label: [run] for run, label in zip(runs, labels, strict=True)}
     data = {key: [curve(label, group, key) for label, group in groups.items()] for key in keys}
     has_iteration = any(X_KEY in record for run in runs for record in run.records)
@@ -242,7 +243,15 @@ def _label(run_dir: Path) -> str:
     return run_dir.resolve().name
 
 
-def _unique_labels(labels: list[str]) -> list[str]:
+def _unique_labels(runs: Sequence[Run]) -> list[str]:
+    """Each run's label; runs sharing one add their directory's name, then a number."""
+    labels = [run.label for run in runs]
+    labels = [
+        f"{run.label} ({run.dir_name})"
+        if labels.count(run.label) > 1 and run.dir_name not in ("", run.label)
+        else run.label
+        for run in runs
+    ]
     counts = {label: labels.count(label) for label in labels}
     seen: dict[str, int] = {}
     out = []

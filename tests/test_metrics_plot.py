@@ -171,6 +171,9 @@ def test_plot_cli_writes_png_for_two_runs(tmp_path: Path):
     _fake_run(tmp_path / "run_b", name=None, scale=0.5)
     assert plot.load_run(tmp_path / "run_a").label == "moe_dense"
     assert plot.load_run(tmp_path / "run_b").label == "run_b"
+    # Runs of one config are told apart by their directories in the legend, then numbered.
+    twins = [plot.Run("mlp", [], "mlp"), plot.Run("mlp", [], "mlp_feet"), plot.Run("mlp", [], "")]
+    assert plot._unique_labels(twins) == ["mlp (1)", "mlp (mlp_feet)", "mlp (2)"]
     out = tmp_path / "figs" / "curves.png"
     assert plot.main([str(tmp_path / "run_a"), str(tmp_path / "run_b"), f"out={out}"]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
