@@ -355,11 +355,13 @@ def test_a_ctrl_c_swallowed_while_the_run_is_set_up_still_stops_it(
 
     monkeypatch.setattr(train, "init_carry", init_carry)
     run_dir = tmp_path / "run"
+    # SIG_IGN where the process started in the background of a shell, else Python's handler
+    before = signal.getsignal(signal.SIGINT)
     assert train.main([*tiny_run.ARGV, f"run_dir={run_dir}"]) == 130
     assert stand_in.lengths == []  # no chunk ran
     last = capsys.readouterr().err.splitlines()[-1]
     assert last == f"interrupted before any checkpoint was saved in {run_dir}; nothing to continue"
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is before
 
 
 def test_a_second_ctrl_c_waits_for_the_row_and_its_checkpoint(trainer, tmp_path, stand_in):
