@@ -165,6 +165,12 @@ def test_console_and_multi_sink(tmp_path: Path):
     assert "reward 5.00 | len 800 | ETA " in second
     assert len(metrics.read_jsonl(tmp_path / "m.jsonl")) == 2
 
+    # A resumed run's first line: the chunk's own rate, not its steps since step 0.
+    resumed = io.StringIO()
+    line = metrics.ConsoleSink(stream=resumed)
+    line.write(64_000_000, {"iteration": 1330, metrics.STEPS_PER_S_KEY: 1_010.0})
+    assert "steps 64.00M | 1.01k sps" in resumed.getvalue()
+
 
 def test_plot_cli_writes_png_for_two_runs(tmp_path: Path):
     _fake_run(tmp_path / "run_a", name="moe_dense", scale=1.0)

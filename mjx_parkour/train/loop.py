@@ -228,7 +228,7 @@ def run_loop(
                     env_steps += length * cfg.batch_size
                     for summary in rows:  # per seed: its env steps, and its steps/s
                         summary[metrics.ITERATION_KEY] = iteration
-                        summary["perf/env_steps_per_s"] = length * cfg.batch_size / seconds
+                        summary[metrics.STEPS_PER_S_KEY] = length * cfg.batch_size / seconds
                         summary[metrics.CHUNK_S_KEY] = seconds
                     problem = divergence(chunk_stats, first, seeds)
                     if problem is not None:

@@ -29,6 +29,7 @@ TERRAIN_LEVEL_KEY = "env/terrain_level"
 REWARD_KEY = "episode/reward"
 EPISODE_LENGTH_KEY = "episode/length"
 CHUNK_S_KEY = "perf/chunk_s"  # a chunk's seconds, its compile included (the first of a process)
+STEPS_PER_S_KEY = "perf/env_steps_per_s"  # a chunk's env steps (of one seed) over its seconds
 
 # (label, metric key, format spec) for ConsoleSink; missing keys are left out of the line.
 DEFAULT_CONSOLE_COLUMNS: tuple[tuple[str, str, str], ...] = (
@@ -301,7 +302,10 @@ class ConsoleSink:
             parts.append(f"{self.num_seeds} seeds")
         parts.append(f"steps {_si(step)}")
         last_time, last_step = self._last or (self._start_time, 0)
-        if now > last_time and step >= last_step:
+        if all(STEPS_PER_S_KEY in row for row in rows):  # the chunk's own (a resumed run's too)
+            rate = math.fsum(float(_scalar(row[STEPS_PER_S_KEY])) for row in rows)
+            parts.append(f"{_si(rate)} sps")
+        elif now > last_time and step >= last_step:
             parts.append(f"{_si(len(rows) * (step - last_step) / (now - last_time))} sps")
         for label, key, spec in self.columns:
             values = [float(_scalar(row[key])) for row in rows if key in row]
