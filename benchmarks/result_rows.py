@@ -8,6 +8,8 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
+from envs import a1
+
 RESULTS = Path(__file__).resolve().parent / "results"
 
 Row = dict[str, Any]
@@ -33,8 +35,8 @@ def is_gpu(r: Row) -> bool:
     return bool(re.search(r"\bgpu\b|NVIDIA", r.get("device") or ""))
 
 
-ORIGINAL_ROBOT = {"trunk_shape": "box", "leg_collisions": True}  # envs.a1's default
-FEET_AND_TRUNK = {"trunk_shape": "spheres", "leg_collisions": False}
+ORIGINAL_ROBOT = a1.collision_set(a1.RobotConfig())  # the default
+FEET_AND_TRUNK = dict(a1.FEET_AND_TRUNK)
 # Rows written before the original's collision set became the default do not say which robot
 # they are of: the feet-and-trunk robot, then the only one.
 ROBOT_IN_ROWS_SINCE = "2026-12-18"
