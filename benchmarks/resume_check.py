@@ -34,7 +34,6 @@ from mjx_parkour import leaf_tree  # noqa: E402
 from mjx_parkour.train import metrics, train, train_step  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-TIMING_KEYS = ("wall_time", "perf/env_steps_per_s", "perf/chunk_s")
 
 
 def _train(argv: list[str]) -> float:
@@ -59,7 +58,7 @@ def _max_abs_diff(a: np.ndarray, b: np.ndarray) -> float:
 def _row(run_dir: Path, iteration: int) -> dict:
     rows = [r for r in metrics.read_jsonl(run_dir / "metrics.jsonl") if r["iteration"] == iteration]
     (row,) = rows  # exactly one: resume drops the set-aside iteration's row
-    return {k: v for k, v in row.items() if k not in TIMING_KEYS}
+    return {k: v for k, v in row.items() if k not in metrics.TIMING_KEYS}
 
 
 def _params(run_dir: Path, step: int, target) -> dict[str, np.ndarray]:

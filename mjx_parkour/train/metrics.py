@@ -30,6 +30,8 @@ REWARD_KEY = "episode/reward"
 EPISODE_LENGTH_KEY = "episode/length"
 CHUNK_S_KEY = "perf/chunk_s"  # a chunk's seconds, its compile included (the first of a process)
 STEPS_PER_S_KEY = "perf/env_steps_per_s"  # a chunk's env steps (of one seed) over its seconds
+# Keys of a metrics row that differ between two runs of the same program: the clock's.
+TIMING_KEYS = ("wall_time", STEPS_PER_S_KEY, CHUNK_S_KEY)
 
 # (label, metric key, format spec) for ConsoleSink; missing keys are left out of the line.
 DEFAULT_CONSOLE_COLUMNS: tuple[tuple[str, str, str], ...] = (
