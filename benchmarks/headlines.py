@@ -105,11 +105,16 @@ def _train_headline(rows: list[Row]) -> list[str]:
 
 
 def _learning_headline(rows: list[Row]) -> list[str]:
+    """Both configs in the default dtype from the dense MoE's last call (the original's robot
+    where it has rows), so that the two curves shared a GPU; the last MLP if that call had none."""
     where = dict(name="learning_check", row=lambda r: result_rows.dtype_of(r) == DEFAULT_DTYPE)
-    picked = [
-        _prefer_original(rows, dict(where, config=c), f"learning of {c}")
-        for c in ("baseline_modified", "moe_dense")
-    ]
+    moe = _prefer_original(rows, dict(where, config="moe_dense"), "learning of moe_dense")
+    mlp = dict(where, config="baseline_modified")
+    try:
+        mlp_row = _prefer_original(rows, dict(mlp, **result_rows.same_call(moe)), "its MLP")
+    except LookupError:
+        mlp_row = _prefer_original(rows, mlp, "learning of baseline_modified")
+    picked = [mlp_row, moe]
     picked += _feet_and_trunk_beside(rows, picked[0], dict(where, config="baseline_modified"))
     levels = ("terrain_level_first", "terrain_level_min", "terrain_level_last")
     cols = [
@@ -178,6 +183,26 @@ def _seeds_line(rows: list[Row]) -> str:
     return f"{line} ({result_rows.device(ref)})."
 
 
+def _seeds_learning_line(rows: list[Row]) -> str:
+    """The last call's 4-seed learning check: each config's mean terrain level with its band at
+    the last iteration that every run of the call logged."""
+    ref = result_rows.select(rows, dict(name="learning_check_seeds", row=result_rows.is_gpu), "")
+    runs = [r for r in rows if r["name"] == "learning_check_seeds" and _in_call(r, ref)]
+    at = max(set.intersection(*(set(r["curve"]["iteration"]) for r in runs)))
+
+    def level(r: Row) -> str:
+        band = r["curve"]["terrain_level"]
+        i = r["curve"]["iteration"].index(at)
+        return f"{r['config']} {band['mean'][i]:.2f} ({band['low'][i]:.2f}–{band['high'][i]:.2f})"
+
+    reached = ", ".join(f"{r['config']} {r['iterations']:,} in {r['train_wall_s']} s" for r in runs)
+    return (
+        f"- learning over {ref['num_seeds']} seeds of {ref['num_envs']:,} envs each, the configs "
+        f"side by side: mean terrain level (95% band over seeds) at iteration {at}, "
+        f"{', '.join(map(level, runs))}; iterations reached: {reached} ({result_rows.device(ref)})."
+    )
+
+
 def _phase2_line(rows: list[Row]) -> str:
     student = result_rows.select(
         rows, dict(name="a1_parkour_distill", row=result_rows.is_gpu), "distillation on a GPU"
@@ -206,15 +231,21 @@ def _resume_line(rows: list[Row]) -> str:
 
 
 def _gpu_lines(data: Data) -> list[str]:
-    """A line each for num_seeds layouts, phase 2 and resume, from their last GPU call."""
+    """A line each for num_seeds layouts, the seeds' learning check, phase 2 and resume, from
+    their last GPU call."""
+    seeds_learning = sorted(
+        (r for name, rows in data.items() if name.endswith("_seeds.jsonl") for r in rows),
+        key=lambda r: r["date"],
+    )
     lines = []
-    for line, file in (
-        (_seeds_line, "seeds_throughput.jsonl"),
-        (_phase2_line, "depth_throughput.jsonl"),
-        (_resume_line, "resume_check.jsonl"),
+    for line, rows in (
+        (_seeds_line, data.get("seeds_throughput.jsonl", [])),
+        (_seeds_learning_line, seeds_learning),
+        (_phase2_line, data.get("depth_throughput.jsonl", [])),
+        (_resume_line, data.get("resume_check.jsonl", [])),
     ):
         with contextlib.suppress(LookupError):
-            lines.append(line(data.get(file, [])))
+            lines.append(line(rows))
     return ["", "**Seeds, students and resume on a GPU:**", "", *lines] if lines else []
 
 

@@ -126,6 +126,51 @@ def test_gpu_lines_read_seeds_phase2_and_resume_of_one_call():
     assert headlines._gpu_lines({}) == []
 
 
+def test_the_seeds_learning_line_compares_the_configs_at_an_iteration_both_logged():
+    call = dict(name="learning_check_seeds", device="gpu:NVIDIA H200 x1", commit="c", date="e")
+
+    def run(config, logged, means, **at):
+        band = dict(mean=means, low=[m - 0.1 for m in means], high=[m + 0.1 for m in means])
+        curve = dict(iteration=logged, terrain_level=band)
+        return dict(call, config=config, num_seeds=4, num_envs=2048, curve=curve, **at)
+
+    rows = [
+        dict(run("moe_dense", [10], [9.0]), date="d"),  # an older call
+        run("baseline_modified", [10, 20, 30], [1.0, 2.0, 3.0], iterations=30, train_wall_s=9),
+        run("moe_dense", [10, 20], [0.5, 1.5], iterations=20, train_wall_s=9),
+    ]
+    text = "\n".join(headlines._gpu_lines({"learning_h200_seeds.jsonl": rows}))
+    assert "at iteration 20, baseline_modified 2.00 (1.90–2.10), moe_dense 1.50 (1.40–1.60)" in text
+    assert "baseline_modified 30 in 9 s, moe_dense 20 in 9 s (NVIDIA H200)" in text
+
+
+def test_the_learning_headline_takes_both_configs_of_the_moes_call():
+    def run(config, commit, last):
+        curve = dict(iteration=[10, 20], terrain_level=[0.1, last])
+        return dict(
+            name="learning_check",
+            device="gpu:NVIDIA H100 80GB HBM3 x1",
+            date="d",
+            commit=commit,
+            config=config,
+            robot=dict(result_rows.ORIGINAL_ROBOT),
+            num_envs=2048,
+            train_wall_s=1,
+            iterations=20,
+            terrain_level_first=1.0,
+            terrain_level_min=0.1,
+            terrain_level_last=last,
+            curve=curve,
+        )
+
+    rows = [run("baseline_modified", "a", 3.25), run("moe_dense", "a", 3.5)]
+    text = "\n".join(headlines._learning_headline([*rows, run("baseline_modified", "b", 4.75)]))
+    assert "→ 3.25 |" in text and "→ 3.5 |" in text and "4.75" not in text
+    assert "side by side in one device call" in text
+    text = "\n".join(headlines._learning_headline([rows[1], run("baseline_modified", "b", 4.75)]))
+    assert "→ 4.75 |" in text and "side by side" not in text  # no MLP in the MoE's call
+
+
 def test_every_results_file_gets_a_section(tmp_path: Path):
     _write(tmp_path / "new_benchmark.jsonl", [dict(name="x", device="cpu", commit="c", date="d")])
     data = {**result_rows.load(), **result_rows.load(tmp_path)}
