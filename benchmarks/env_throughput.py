@@ -43,7 +43,13 @@ VARIANTS = {
     "max24": {"max_contacts": 24},
     "max8": {"max_contacts": 8},
     "physics": {},  # the default model's PD + mjx.step substeps alone: no obs, reward, reset
+    # "physics" under MuJoCo Warp (needs warp-lang): its own box and sphere against heightfield
+    # colliders (MuJoCo's convex-prism tests) in place of ours, contact buffers as Playground's
+    "physics_warp": {},
 }
+# MuJoCo Warp's contact and constraint buffers: contacts for all envs, constraint rows per env.
+WARP_CONTACTS_PER_ENV = 32
+WARP_NJMAX = 4 * WARP_CONTACTS_PER_ENV  # pyramidal friction: 4 rows a contact of condim 3
 
 
 def rollout_fn(step_fn, num_envs: int, action_size: int, unroll: int):
@@ -101,7 +107,9 @@ def parkour(num_envs: int, variant: str, unroll: int, rows: int, cols: int) -> d
     step = lambda s, a: wrappers.step(env, s, a)[0]  # noqa: E731
     obs_size = int(state.obs.shape[-1])
     if variant == "physics":
-        state, step = state.data, jax.vmap(functools.partial(_physics_step, env))
+        state, step = state.data, jax.vmap(functools.partial(physics_step, env))
+    elif variant == "physics_warp":
+        state, step = warp_physics(env, state.data.qpos, num_envs)
     return measure(
         "a1_parkour",
         variant,
@@ -113,7 +121,8 @@ def parkour(num_envs: int, variant: str, unroll: int, rows: int, cols: int) -> d
         cfg.decimation,
         obs_size=obs_size,
         hfield=list(env.grid.heights_m.shape),
-        num_contacts=env.num_contacts,
+        # Warp's contacts are its own (up to WARP_CONTACTS_PER_ENV an env), not the env's slots.
+        num_contacts=None if variant == "physics_warp" else env.num_contacts,
         robot=a1.collision_set(robot),
     )
 
@@ -135,10 +144,33 @@ def trace(num_envs: int, unroll: int, rows: int, cols: int, log_dir: str) -> Non
     Path(log_dir, "env_hlo.txt").write_text(compiled.as_text())
 
 
-def _physics_step(env: parkour_env.ParkourEnv, data, action):
-    """The env step's PD torques and decimation mjx.step substeps, nothing else."""
+def physics_step(env: parkour_env.ParkourEnv, data, action, model=None):
+    """The env step's PD torques and decimation mjx.step substeps, nothing else (on ``model``,
+    the env's own by default)."""
     target = env.default_pose + env.cfg.action_scale * action
-    return env.physics(env.model, data, target, env.cfg.kp, env.cfg.kd)[0]
+    model = env.model if model is None else model
+    return env.physics(model, data, target, env.cfg.kp, env.cfg.kd)[0]
+
+
+def warp_physics(env: parkour_env.ParkourEnv, qpos: jax.Array, num_envs: int):
+    """(data, step) of the default model's PD + substeps under MuJoCo Warp, from the spawn
+    poses ``qpos`` [num_envs, nq] that the MJX env's reset drew."""
+    from mujoco import mjx
+
+    model = mjx.put_model(env.mj_model, impl="warp")
+
+    def make(q):
+        data = mjx.make_data(
+            env.mj_model,
+            impl="warp",
+            naconmax=WARP_CONTACTS_PER_ENV * num_envs,
+            njmax=WARP_NJMAX,
+        )
+        return data.replace(qpos=q)
+
+    data = jax.jit(jax.vmap(make))(qpos)
+    step = jax.vmap(lambda d, a: physics_step(env, d, a, model))
+    return data, step
 
 
 def _placeholder_menagerie_meshes() -> None:

@@ -74,7 +74,9 @@
 #          their bands (mjx_parkour.plot) as seeds_learning.png. Alone: PHASES=seeds_learn.
 #   warp:  Playground's Go1 rough under impl=warp (MuJoCo Warp, Playground 0.2.0's default) beside
 #          impl=jax and our default robot at $WARP_ENVS (default 8192): env steps/s and compile, then
-#          Brax PPO's wall-clock rate on each engine, into warp_peer.jsonl (WARP_S in all).
+#          Brax PPO's wall-clock rate on each engine, then our default model's physics (PD and
+#          substeps alone) under MuJoCo Warp's own colliders and under ours (variants physics_warp
+#          and physics), into warp_peer.jsonl (WARP_S in all).
 #          warp-lang is larger than a call carries: benchmarks/warp_wheel.sh splits it into
 #          .warp/part-*; every call that carries .warp/MANIFEST and a part keeps it in
 #          /tmp/warp_parts (PHASES=none carries a part and runs nothing), and the phase runs once
@@ -102,7 +104,8 @@ fi
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 export MJX_PARKOUR_COMMIT=$(cat .device_commit 2>/dev/null)
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee $OUT/gpu.txt
-quiet() { grep -v -i "import warp\|mujoco_warp"; }
+# Warp's per-call notes (its kernels' loads, MJX's one solver iteration) drown the logs.
+quiet() { grep -v -i "import warp\|mujoco_warp\|iterations limit reached\|to disable the print warning\|^module .* load"; }
 ab_tree() {  # /tmp/ab: this tree with its $2/ (envs or agents) replaced by $1/$2, for an A/B
   rm -rf /tmp/ab && mkdir -p /tmp/ab && cp -r benchmarks mjx_parkour envs agents configs /tmp/ab/
   rm -rf /tmp/ab/$2 && cp -r $1/$2 /tmp/ab/
@@ -280,10 +283,13 @@ if has warp; then
   read -r wname wsum < /tmp/warp_parts/MANIFEST 2>/dev/null || wname=
   if [ -n "$wname" ] && cat /tmp/warp_parts/part-* > /tmp/$wname && echo "$wsum  /tmp/$wname" | sha256sum -c --quiet; then
     python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site /tmp/$wname
+    # The peer's engines first, then Brax on each, then our robot's physics under each engine.
     timeout ${WARP_S:-480} bash -c "python3 benchmarks/env_throughput.py --envs ${WARP_ENVS:-8192} --peer \
-        --peer-impl warp jax --out $OUT/warp_peer.jsonl && python3 benchmarks/train_throughput.py --configs \
+        --peer-impl warp jax --out $OUT/warp_peer.jsonl; python3 benchmarks/train_throughput.py --configs \
         --envs ${WARP_ENVS:-8192} --brax --brax-impl warp jax --brax-envs ${WARP_ENVS:-8192} \
-        --out $OUT/warp_peer.jsonl" 2>&1 | quiet > /tmp/warp.log
+        --out $OUT/warp_peer.jsonl; python3 benchmarks/env_throughput.py --envs ${WARP_ENVS:-8192} \
+        --variant-envs ${WARP_ENVS:-8192} --variants physics_warp physics --out $OUT/warp_peer.jsonl" \
+        2>&1 | quiet > /tmp/warp.log
   else
     echo "warp: a part is missing or the sum differs; here: $(ls /tmp/warp_parts 2>/dev/null)" > /tmp/warp.log
   fi

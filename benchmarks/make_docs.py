@@ -366,6 +366,62 @@ def _learning_section(data: Data) -> list[str]:
     return out
 
 
+_WARP_TRAIN_COLS = [
+    result_rows.col("run", "name"),
+    result_rows.col("engine", "impl"),
+    result_rows.col("envs", "num_envs"),
+    result_rows.col("env steps/s (wall clock)", "env_steps_per_s"),
+    result_rows.col("run s", "wall_s", 1),
+]
+
+
+def _warp_peer_section(rows: list[Row]) -> list[str]:
+    """The env rows (ours, Go1 under each engine, our physics under each) and Brax's."""
+    notes = result_rows.Notes()
+    env = [r for r in rows if not r["name"].startswith("brax")]
+    brax = [r for r in rows if r["name"].startswith("brax")]
+    out = result_rows.call_table(env, _ENV_COLS, notes)
+    if brax:
+        out += ["", "Brax PPO on Go1 rough under each engine:", ""]
+        out += result_rows.call_table(brax, _WARP_TRAIN_COLS, notes)
+    return out + notes.lines()
+
+
+def _warp_check_section(rows: list[Row]) -> list[str]:
+    """The hold from the spawn poses, then the probes' depths under each engine."""
+    notes = result_rows.Notes()
+    holds = [r for r in rows if r["name"] == "warp_check"]
+    probes = [r for r in rows if r["name"] == "warp_probe"]
+    hold_cols = [
+        result_rows.col("envs", "num_envs"),
+        result_rows.col("s held", "seconds", 1),
+        result_rows.col("base m (MJX)", "base_height_mjx_m", 4),
+        result_rows.col("base m (Warp)", "base_height_warp_m", 4),
+        result_rows.col("max qpos diff", "max_abs_qpos_diff", 4),
+        ("bases within 1 cm", lambda r: result_rows.pct(r["within_1cm"])),
+    ]
+    depth = lambda key, probe: lambda r: result_rows.fmt(r[key][probe] * 100, 1)  # noqa: E731
+    probe_cols = [
+        (f"{what} cm ({label})", depth(f"{group}_depth_{engine}_m", probe))
+        for probe, group, what in (
+            ("knees", "legs", "legs in the bar"),
+            ("belly", "trunk", "trunk in the block"),
+        )
+        for engine, label in (("mjx", "MJX"), ("warp", "Warp"))
+    ]
+    out = result_rows.call_table(holds, hold_cols, notes)
+    if probes:
+        out += [
+            "",
+            "The A1 held 0.5 s over `envs.probes`' features: how deep the deepest thigh or calf "
+            "point ends inside the bar under the knees, and the deepest trunk point in the block "
+            "under the belly (cm; negative: clear).",
+            "",
+        ]
+        out += result_rows.call_table(probes, probe_cols, notes)
+    return out + notes.lines()
+
+
 _SECTIONS: list[tuple[str, str, str, Callable[[list[Row]], list[str]]]] = [
     (
         "env_throughput.jsonl",
@@ -463,6 +519,22 @@ _SECTIONS: list[tuple[str, str, str, Callable[[list[Row]], list[str]]]] = [
         "`num_seeds` x `env.num_envs` layout, each layout in a process of its own, with its "
         "peak and compiled memory.",
         _simple(_SEEDS_COLS),
+    ),
+    (
+        "warp_peer.jsonl",
+        "Playground's default engine: MuJoCo Warp",
+        "`gpu_call.sh PHASES=warp`: Playground's Go1 rough under `impl=warp` and `impl=jax` beside "
+        "our default env, Brax PPO's wall-clock rate on each engine, and our default model's "
+        "physics (PD and substeps alone) under MuJoCo Warp's own colliders (`physics_warp`) and "
+        "under ours (`physics`).",
+        _warp_peer_section,
+    ),
+    (
+        "warp_check.jsonl",
+        "Our robot under MuJoCo Warp",
+        "`benchmarks/warp_check.py`: our default model under MuJoCo Warp's own box and sphere "
+        "against heightfield colliders (MuJoCo's convex prisms) beside our env's MJX physics.",
+        _warp_check_section,
     ),
     (
         "collider_check.jsonl",

@@ -171,6 +171,39 @@ def test_the_learning_headline_takes_both_configs_of_the_moes_call():
     assert "→ 4.75 |" in text and "side by side" not in text  # no MLP in the MoE's call
 
 
+def test_warp_rows_get_their_tables():
+    call = dict(device="gpu:NVIDIA H100 80GB HBM3 x1", commit="c", date="d", command="x")
+    peer = [
+        dict(_env_row("c", "playground_go1_rough", "impl=warp", 812_345), **call),
+        dict(call, name="brax_ppo_go1_rough", impl="warp", num_envs=8192, env_steps_per_s=4321),
+    ]
+    probe = {
+        f"{g}_depth_{e}_m": dict(knees=0.053, belly=0.004)
+        for g in ("legs", "trunk")
+        for e in ("mjx", "warp")
+    }
+    check = [
+        dict(
+            call,
+            name="warp_check",
+            num_envs=16,
+            seconds=3.0,
+            base_height_mjx_m=0.27,
+            base_height_warp_m=0.26,
+            max_abs_qpos_diff=0.04,
+            within_1cm=1.0,
+        ),
+        dict(call, name="warp_probe", **probe),
+    ]
+    text = make_docs.render_docs(
+        {**result_rows.load(), "warp_peer.jsonl": peer, "warp_check.jsonl": check}
+    )
+    assert "| playground_go1_rough | impl=warp |" in text and "| 812,345 |" in text
+    assert "| brax_ppo_go1_rough | warp | 8,192 | 4,321 |" in text
+    assert "| 16 | 3.0 | 0.2700 | 0.2600 | 0.0400 | 100.0% |" in text
+    assert "| 5.3 | 5.3 | 0.4 | 0.4 |" in text
+
+
 def test_every_results_file_gets_a_section(tmp_path: Path):
     _write(tmp_path / "new_benchmark.jsonl", [dict(name="x", device="cpu", commit="c", date="d")])
     data = {**result_rows.load(), **result_rows.load(tmp_path)}

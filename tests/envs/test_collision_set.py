@@ -16,100 +16,43 @@ import mujoco
 import numpy as np
 import pytest
 
-from envs import a1, env_config, mjx_internal, parkour_env, terrain
+from envs import a1, heightmap, mjx_internal, parkour_env, probes
+from envs.probes import BELLY, FLAT, HOLD_STEPS, KNEES, RISER
 
 pytestmark = pytest.mark.slow
-
-STAND_Z = 0.31  # feet just clear of flat ground in the default pose
-LOADED_Z = 0.29  # feet pressed into flat ground
-HOLD_STEPS = 25  # 0.5 s
-KNEES, BELLY, RISER, FLAT = range(4)
-
-
-def _features(cfg: terrain.TerrainConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Flat ground with one feature per tile; returns (heights [nx, ny], base xyz [4, 3])."""
-    grid = terrain.build_grid(cfg)
-    heights = np.zeros_like(grid.heights_m)
-    h, border = cfg.horizontal_scale_m, cfg.border_m
-    ix = lambda x: int(round((x + border) / h))  # noqa: E731
-    base = []
-    for j in range(4):
-        ox, oy = grid.origins[0, j, :2]
-        base.append((ox, oy, LOADED_Z if j == FLAT else STAND_Z))
-        if j == KNEES:  # 0.22 m bar two samples wide at base x + 0.015 and + 0.065, full width
-            bx = ox + 0.05
-            base[-1] = (bx - 0.015, oy, STAND_Z)
-            heights[ix(bx) : ix(bx) + 2, ix(oy - 1.5) : ix(oy + 1.5)] = 0.22
-        elif j == BELLY:  # a 0.15 m x 0.1 m block 1.2 cm above the box's bottom, mid-belly
-            heights[ix(ox + 0.05) : ix(ox + 0.15) + 1, ix(oy - 0.05) : ix(oy + 0.05) + 1] = 0.265
-        elif j == RISER:  # a 0.1 m step whose face the front feet stand against
-            heights[ix(ox + 0.2) :, ix(oy - 1.5) : ix(oy + 1.5)] = 0.1
-    return heights, np.array(base, np.float32)
-
-
-def _env(robot: a1.RobotConfig):
-    cfg = env_config.EnvConfig(
-        num_envs=4,
-        robot=robot,
-        terrain=terrain.TerrainConfig(num_rows=1, num_cols=4, seed=3, roughness_m=(0.0, 0.0)),
-    )
-    heights, base = _features(cfg.terrain)
-    grid = dataclasses.replace(terrain.build_grid(cfg.terrain), heights_m=heights)
-    return parkour_env.ParkourEnv(cfg, grid), base
 
 
 def _hold(env: parkour_env.ParkourEnv, base: jax.Array):
     """Holds each robot [B] at base [B, 3]; returns the final data and per-step contacts."""
-    q0 = jnp.asarray(a1.DEFAULT_POSE)
 
-    def one(xyz):
-        qpos = jnp.concatenate([xyz, jnp.array([1.0, 0.0, 0.0, 0.0]), q0])
-        data = env._template.replace(qpos=qpos, qvel=jnp.zeros(18))
+    def one(qpos):
+        control = probes.hold_control(env, env.model, qpos)
 
-        def control(data, _):
-            data, _ = env.physics(env.model, data, q0, env.cfg.kp, env.cfg.kd)
-            data = data.replace(qpos=data.qpos.at[:7].set(qpos[:7]), qvel=data.qvel.at[:6].set(0))
+        def step(data, _):
+            data = control(data)
             contact = env._contacts(env.model, data)
             return data, (contact["num_collisions"], contact["stumble"], contact["now"])
 
-        return jax.lax.scan(control, data, None, length=HOLD_STEPS)
+        data = env._template.replace(qpos=qpos, qvel=jnp.zeros(18))
+        return jax.lax.scan(step, data, None, length=probes.HOLD_STEPS)
 
-    return jax.jit(jax.vmap(one))(base)
+    return jax.jit(jax.vmap(one))(probes.held_qpos(base))
 
 
 def _max_leg_penetration(env: parkour_env.ParkourEnv, data, b: int) -> float:
     """Deepest point (m) of robot b's thigh and calf boxes below the terrain surface."""
     m = env.mj_model
-    u = np.linspace(-1.0, 1.0, 9)
-    face = np.stack(np.meshgrid(u, u, indexing="ij"), -1).reshape(-1, 2)
-    points = []
-    for axis in range(3):
-        for sign in (-1.0, 1.0):
-            p = np.insert(face, axis, sign, axis=1)
-            points.append(p)
-    unit = np.concatenate(points)  # box surface in units of the half sizes
-    hmap = env.grid.heights_m
-    h, border = env.grid.cfg.horizontal_scale_m, env.grid.cfg.border_m
-    deepest = -np.inf
-    for name in (*a1.THIGH_GEOMS, *a1.CALF_GEOMS):
-        g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
-        pos = np.asarray(data.geom_xpos[b, g])
-        mat = np.asarray(data.geom_xmat[b, g]).reshape(3, 3)
-        world = pos + (unit * m.geom_size[g]) @ mat.T
-        for x, y, z in world:
-            deepest = max(deepest, _surface(hmap, h, border, x, y) - z)
-    return deepest
-
-
-def _surface(hmap: np.ndarray, h: float, border: float, x: float, y: float) -> float:
-    """Height of the triangulated heightfield at (x, y), split as MuJoCo splits cells."""
-    u, v = (x + border) / h, (y + border) / h
-    i, j = int(np.floor(u)), int(np.floor(v))
-    fu, fv = u - i, v - j
-    z00, z10, z01, z11 = hmap[i, j], hmap[i + 1, j], hmap[i, j + 1], hmap[i + 1, j + 1]
-    if fu >= fv:
-        return float(z00 + fu * (z10 - z00) + fv * (z11 - z10))
-    return float(z00 + fv * (z01 - z00) + fu * (z11 - z01))
+    legs = [
+        mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n) for n in (*a1.THIGH_GEOMS, *a1.CALF_GEOMS)
+    ]
+    return max(
+        float(
+            heightmap.box_depth(
+                env.heightmap, data.geom_xpos[b, g], data.geom_xmat[b, g], m.geom_size[g]
+            )
+        )
+        for g in legs
+    )
 
 
 def _leg_contacts(env: parkour_env.ParkourEnv, data, b: int) -> np.ndarray:
@@ -130,7 +73,7 @@ def held():
         ("original", a1.RobotConfig()),
         ("feet_trunk", dataclasses.replace(a1.RobotConfig(), **a1.FEET_AND_TRUNK)),
     ):
-        env, base = _env(robot)
+        env, base = probes.probe_env(robot)
         data, (collisions, stumble, feet) = _hold(env, jnp.asarray(base))
         out[name] = (env, data, *map(np.asarray, (collisions, stumble, feet)))
     return out

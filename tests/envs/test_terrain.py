@@ -273,6 +273,16 @@ def test_hfield_round_trip_with_mujoco():
             model, data, np.array([x, y, 5.0]), np.array([0.0, 0.0, -1.0]), None, 1, -1, geom_id
         )
         assert dist > 0 and abs((5.0 - dist) - z) < 1e-3
+    # Between the samples: surface_at is MuJoCo's triangulated surface.
+    xy = rng.uniform((-0.25, -0.25), ((nx - 1) * H - 0.25, (ny - 1) * H - 0.25), (300, 2))
+    expected = np.asarray(heightmap.surface_at(terrain.to_heightmap(grid), jnp.asarray(xy)))
+    for (x, y), z in zip(xy, expected, strict=True):
+        dist = mujoco.mj_ray(
+            model, data, np.array([x, y, 5.0]), np.array([0.0, 0.0, -1.0]), None, 1, -1, geom_id
+        )
+        assert dist > 0 and abs((5.0 - dist) - z) < 1e-4
+    nearest = np.asarray(heightmap.height_at(terrain.to_heightmap(grid), jnp.asarray(xy)))
+    assert np.abs(nearest - expected).max() > 0.05  # the rough tile tells them apart
 
 
 def _both_gradients(units: np.ndarray) -> float:

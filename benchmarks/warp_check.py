@@ -1,0 +1,131 @@
+"""Does our robot move under MuJoCo Warp as it does under our env's MJX physics?
+
+MJX runs our box and sphere against heightfield colliders, MuJoCo Warp its own (MuJoCo's
+convex-prism tests). Two JSON rows:
+- warp_check: from the same spawn poses of the default env (reset), both engines hold the
+  default pose by the env's PD control (zero actions) for --steps control steps; the base height
+  under each at the last step (mean over envs), the largest difference of any generalized
+  coordinate between them, and the share of envs whose base ends within 1 cm.
+- warp_probe: the A1 held over the hand-made features of envs.probes (a bar under the knees, a
+  block under the belly, a riser, flat ground) for 0.5 s under each engine; how deep the
+  deepest thigh or calf point and the deepest trunk point end below the surface (m; under
+  1 cm where the engine stops the legs on the bar, as ours does).
+Needs warp-lang (on a CPU, with its CPU compiler; on a GPU, with NVRTC).
+
+  python benchmarks/warp_check.py --envs 8 --steps 100 --out benchmarks/results/warp_check.jsonl
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+from benchmarks import common, env_throughput  # noqa: E402
+from envs import a1, env_config, heightmap, parkour_env, probes, terrain, wrappers  # noqa: E402
+
+
+def check(num_envs: int, steps: int, rows: int, cols: int) -> dict:
+    cfg = env_config.EnvConfig(
+        num_envs=num_envs, terrain=terrain.TerrainConfig(num_rows=rows, num_cols=cols)
+    )
+    env = parkour_env.ParkourEnv(cfg)
+    state = jax.jit(lambda k: wrappers.reset(env, k, num_envs))(jax.random.key(0))
+    mjx_data = state.data
+    warp_data, warp_step = env_throughput.warp_physics(env, mjx_data.qpos, num_envs)
+    mjx_step = jax.jit(jax.vmap(lambda d, a: env_throughput.physics_step(env, d, a)))
+    warp_step = jax.jit(warp_step)
+    hold = jnp.zeros((num_envs, 12))
+    for _ in range(steps):
+        mjx_data, warp_data = mjx_step(mjx_data, hold), warp_step(warp_data, hold)
+    z_mjx, z_warp = np.asarray(mjx_data.qpos[:, 2]), np.asarray(warp_data.qpos[:, 2])
+    return common.row(
+        "warp_check",
+        num_envs=num_envs,
+        terrain=[rows, cols],
+        steps=steps,
+        seconds=round(steps * cfg.decimation * env.mj_model.opt.timestep, 3),
+        base_height_mjx_m=round(float(z_mjx.mean()), 4),
+        base_height_warp_m=round(float(z_warp.mean()), 4),
+        max_abs_qpos_diff=round(float(jnp.max(jnp.abs(mjx_data.qpos - warp_data.qpos))), 4),
+        within_1cm=round(float(np.mean(np.abs(z_mjx - z_warp) < 0.01)), 3),
+        finite=bool(np.isfinite(z_warp).all()),
+        robot=a1.collision_set(cfg.robot),
+    )
+
+
+def probe() -> dict:
+    from mujoco import mjx
+
+    env, base = probes.probe_env(a1.RobotConfig())
+    qpos = probes.held_qpos(jnp.asarray(base))
+    warp_model = mjx.put_model(env.mj_model, impl="warp")
+    contacts = env_throughput.WARP_CONTACTS_PER_ENV * qpos.shape[0]
+
+    def warp_data(q):
+        data = mjx.make_data(
+            env.mj_model, impl="warp", naconmax=contacts, njmax=env_throughput.WARP_NJMAX
+        )
+        return data.replace(qpos=q)
+
+    engines = {
+        "mjx": (env.model, jax.vmap(lambda q: env._template.replace(qpos=q, qvel=jnp.zeros(18)))),
+        "warp": (warp_model, jax.vmap(warp_data)),
+    }
+    m = env.mj_model
+    ids = lambda names: [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n) for n in names]  # noqa: E731
+    groups = {"legs": ids((*a1.THIGH_GEOMS, *a1.CALF_GEOMS)), "trunk": list(env.trunk_geoms)}
+    out = {}
+    for engine, (model, make) in engines.items():
+        control = jax.jit(jax.vmap(lambda d, q, model=model: probes.hold_control(env, model, q)(d)))
+        data = jax.jit(make)(qpos)
+        for _ in range(probes.HOLD_STEPS):
+            data = control(data, qpos)
+        for group, geoms in groups.items():
+            depth = [
+                [
+                    float(
+                        heightmap.box_depth(
+                            env.heightmap,
+                            data.geom_xpos[b, g],
+                            data.geom_xmat[b, g],
+                            m.geom_size[g],
+                        )
+                    )
+                    for g in geoms
+                ]
+                for b in range(qpos.shape[0])
+            ]
+            out[f"{group}_depth_{engine}_m"] = dict(
+                zip(
+                    ("knees", "belly", "riser", "flat"),
+                    (round(max(d), 4) for d in depth),
+                    strict=True,
+                )
+            )
+    return common.row(
+        "warp_probe", seconds=probes.HOLD_STEPS * env.cfg.decimation * m.opt.timestep, **out
+    )
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--envs", type=int, default=8)
+    p.add_argument("--steps", type=int, default=100)
+    p.add_argument("--rows", type=int, default=2)
+    p.add_argument("--cols", type=int, default=4)
+    p.add_argument("--out", default=None)
+    args = p.parse_args()
+    common.emit(check(args.envs, args.steps, args.rows, args.cols), args.out)
+    common.emit(probe(), args.out)
+
+
+if __name__ == "__main__":
+    main()
