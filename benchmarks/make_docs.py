@@ -407,15 +407,21 @@ def _warp_check_section(rows: list[Row]) -> list[str]:
             ("knees", "legs", "legs in the bar"),
             ("belly", "trunk", "trunk in the block"),
         )
-        for engine, label in (("mjx", "MJX"), ("warp", "Warp"))
+        for engine, label in (
+            ("mjx", "MJX"),
+            ("warp", "Warp"),
+            ("mjx_no_legs", "MJX, no leg collisions"),
+        )
+        if probe == "knees" or engine != "mjx_no_legs"
     ]
     out = result_rows.call_table(holds, hold_cols, notes)
     if probes:
         out += [
             "",
             "The A1 held 0.5 s over `envs.probes`' features: how deep the deepest thigh or calf "
-            "point ends inside the bar under the knees, and the deepest trunk point in the block "
-            "under the belly (cm; negative: clear).",
+            "point ends inside the bar under the knees (and, the control, where legs do not "
+            "collide), and the deepest trunk point in the block under the belly (cm; negative: "
+            "clear).",
             "",
         ]
         out += result_rows.call_table(probes, probe_cols, notes)

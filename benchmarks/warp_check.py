@@ -18,6 +18,7 @@ Needs warp-lang (on a CPU, with its CPU compiler; on a GPU, with NVRTC).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -61,58 +62,64 @@ def check(num_envs: int, steps: int, rows: int, cols: int) -> dict:
     )
 
 
+def _held_depths(env: parkour_env.ParkourEnv, model, data, qpos) -> dict:
+    """Hold the probes' robots on ``model`` from ``data``; the deepest leg and trunk points."""
+    control = jax.jit(jax.vmap(lambda d, q: probes.hold_control(env, model, q)(d)))
+    for _ in range(probes.HOLD_STEPS):
+        data = control(data, qpos)
+    m = env.mj_model
+    ids = lambda names: [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n) for n in names]  # noqa: E731
+    out = {}
+    for group, geoms in (
+        ("legs", ids((*a1.THIGH_GEOMS, *a1.CALF_GEOMS))),
+        ("trunk", ids(["trunk"])),
+    ):
+        depth = [
+            max(
+                float(
+                    heightmap.box_depth(
+                        env.heightmap, data.geom_xpos[b, g], data.geom_xmat[b, g], m.geom_size[g]
+                    )
+                )
+                for g in geoms
+            )
+            for b in range(qpos.shape[0])
+        ]
+        out[group] = dict(zip(PROBES, (round(d, 4) for d in depth), strict=True))
+    return out
+
+
+PROBES = ("knees", "belly", "riser", "flat")  # the order of envs.probes' tiles
+
+
 def probe() -> dict:
+    """The probes under MJX with our colliders, under MuJoCo Warp with its own, and, as the
+    control that shows the bar can be passed through, under MJX with legs that do not collide."""
     from mujoco import mjx
 
     env, base = probes.probe_env(a1.RobotConfig())
     qpos = probes.held_qpos(jnp.asarray(base))
-    warp_model = mjx.put_model(env.mj_model, impl="warp")
+
+    def at_rest(e: parkour_env.ParkourEnv):
+        return jax.jit(jax.vmap(lambda q: e._template.replace(qpos=q, qvel=jnp.zeros(18))))
+
     contacts = env_throughput.WARP_CONTACTS_PER_ENV * qpos.shape[0]
-
-    def warp_data(q):
-        data = mjx.make_data(
-            env.mj_model, impl="warp", naconmax=contacts, njmax=env_throughput.WARP_NJMAX
+    warp_data = jax.jit(
+        jax.vmap(
+            lambda q: mjx.make_data(
+                env.mj_model, impl="warp", naconmax=contacts, njmax=env_throughput.WARP_NJMAX
+            ).replace(qpos=q)
         )
-        return data.replace(qpos=q)
-
-    engines = {
-        "mjx": (env.model, jax.vmap(lambda q: env._template.replace(qpos=q, qvel=jnp.zeros(18)))),
-        "warp": (warp_model, jax.vmap(warp_data)),
-    }
-    m = env.mj_model
-    ids = lambda names: [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n) for n in names]  # noqa: E731
-    groups = {"legs": ids((*a1.THIGH_GEOMS, *a1.CALF_GEOMS)), "trunk": list(env.trunk_geoms)}
-    out = {}
-    for engine, (model, make) in engines.items():
-        control = jax.jit(jax.vmap(lambda d, q, model=model: probes.hold_control(env, model, q)(d)))
-        data = jax.jit(make)(qpos)
-        for _ in range(probes.HOLD_STEPS):
-            data = control(data, qpos)
-        for group, geoms in groups.items():
-            depth = [
-                [
-                    float(
-                        heightmap.box_depth(
-                            env.heightmap,
-                            data.geom_xpos[b, g],
-                            data.geom_xmat[b, g],
-                            m.geom_size[g],
-                        )
-                    )
-                    for g in geoms
-                ]
-                for b in range(qpos.shape[0])
-            ]
-            out[f"{group}_depth_{engine}_m"] = dict(
-                zip(
-                    ("knees", "belly", "riser", "flat"),
-                    (round(max(d), 4) for d in depth),
-                    strict=True,
-                )
-            )
-    return common.row(
-        "warp_probe", seconds=probes.HOLD_STEPS * env.cfg.decimation * m.opt.timestep, **out
     )
+    no_legs, _ = probes.probe_env(dataclasses.replace(a1.RobotConfig(), leg_collisions=False))
+    runs = {
+        "mjx": _held_depths(env, env.model, at_rest(env)(qpos), qpos),
+        "warp": _held_depths(env, mjx.put_model(env.mj_model, impl="warp"), warp_data(qpos), qpos),
+        "mjx_no_legs": _held_depths(no_legs, no_legs.model, at_rest(no_legs)(qpos), qpos),
+    }
+    out = {f"{g}_depth_{e}_m": depths[g] for e, depths in runs.items() for g in ("legs", "trunk")}
+    seconds = probes.HOLD_STEPS * env.cfg.decimation * env.mj_model.opt.timestep
+    return common.row("warp_probe", seconds=round(seconds, 3), **out)
 
 
 def main() -> None:

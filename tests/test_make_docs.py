@@ -180,7 +180,7 @@ def test_warp_rows_get_their_tables():
     probe = {
         f"{g}_depth_{e}_m": dict(knees=0.053, belly=0.004)
         for g in ("legs", "trunk")
-        for e in ("mjx", "warp")
+        for e in ("mjx", "warp", "mjx_no_legs")
     }
     check = [
         dict(
@@ -201,7 +201,7 @@ def test_warp_rows_get_their_tables():
     assert "| playground_go1_rough | impl=warp |" in text and "| 812,345 |" in text
     assert "| brax_ppo_go1_rough | warp | 8,192 | 4,321 |" in text
     assert "| 16 | 3.0 | 0.2700 | 0.2600 | 0.0400 | 100.0% |" in text
-    assert "| 5.3 | 5.3 | 0.4 | 0.4 |" in text
+    assert "| 5.3 | 5.3 | 5.3 | 0.4 | 0.4 |" in text
 
 
 def test_every_results_file_gets_a_section(tmp_path: Path):
