@@ -413,6 +413,9 @@ def _warp_check_section(rows: list[Row]) -> list[str]:
             ("mjx_no_legs", "MJX, no leg collisions"),
         )
         if probe == "knees" or engine != "mjx_no_legs"
+    ] + [
+        result_rows.col(f"legs' sideways normal on the bar ({label})", key, 2)
+        for key, label in (("legs_normal_y_mjx", "MJX"), ("legs_normal_y_warp", "Warp"))
     ]
     out = result_rows.call_table(holds, hold_cols, notes)
     if probes:
@@ -420,8 +423,9 @@ def _warp_check_section(rows: list[Row]) -> list[str]:
             "",
             "The A1 held 0.5 s over `envs.probes`' features: how deep the deepest thigh or calf "
             "point ends inside the bar under the knees (and, the control, where legs do not "
-            "collide), and the deepest trunk point in the block under the belly (cm; negative: "
-            "clear).",
+            "collide), the deepest trunk point in the block under the belly (cm; negative: "
+            "clear), and the largest sideways component of the normals of leg contacts on the "
+            "bar, which runs uniform across (0: pushed straight up).",
             "",
         ]
         out += result_rows.call_table(probes, probe_cols, notes)

@@ -9,7 +9,8 @@ convex-prism tests). Two JSON rows:
 - warp_probe: the A1 held over the hand-made features of envs.probes (a bar under the knees, a
   block under the belly, a riser, flat ground) for 0.5 s under each engine; how deep the
   deepest thigh or calf point and the deepest trunk point end below the surface (m; under
-  1 cm where the engine stops the legs on the bar, as ours does).
+  1 cm where the engine stops the legs on the bar, as ours does), and the largest sideways (y)
+  component of the normals of leg contacts on the bar, which runs uniform along y.
 Needs warp-lang (on a CPU, with its CPU compiler; on a GPU, with NVRTC).
 
   python benchmarks/warp_check.py --envs 8 --steps 100 --out benchmarks/results/warp_check.jsonl
@@ -30,7 +31,16 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from benchmarks import common, env_throughput  # noqa: E402
-from envs import a1, env_config, heightmap, parkour_env, probes, terrain, wrappers  # noqa: E402
+from envs import (  # noqa: E402
+    a1,
+    env_config,
+    heightmap,
+    mjx_internal,
+    parkour_env,
+    probes,
+    terrain,
+    wrappers,
+)
 
 
 def check(num_envs: int, steps: int, rows: int, cols: int) -> dict:
@@ -69,11 +79,9 @@ def _held_depths(env: parkour_env.ParkourEnv, model, data, qpos) -> dict:
         data = control(data, qpos)
     m = env.mj_model
     ids = lambda names: [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n) for n in names]  # noqa: E731
+    legs = ids((*a1.THIGH_GEOMS, *a1.CALF_GEOMS))
     out = {}
-    for group, geoms in (
-        ("legs", ids((*a1.THIGH_GEOMS, *a1.CALF_GEOMS))),
-        ("trunk", ids(["trunk"])),
-    ):
+    for group, geoms in (("legs", legs), ("trunk", list(env.trunk_geoms))):
         depth = [
             max(
                 float(
@@ -86,7 +94,23 @@ def _held_depths(env: parkour_env.ParkourEnv, model, data, qpos) -> dict:
             for b in range(qpos.shape[0])
         ]
         out[group] = dict(zip(PROBES, (round(d, 4) for d in depth), strict=True))
+    out["legs_normal_y"] = _bar_normal_y(env, data, legs)
     return out
+
+
+def _bar_normal_y(env: parkour_env.ParkourEnv, data, legs: list[int]) -> float | None:
+    """The largest |y| of the normals of leg contacts on the knee bar (which runs uniform along
+    y, so that its surface's normals have none): how far sideways the engine pushes the legs."""
+    if isinstance(data._impl, type(env._template._impl)):  # MJX: slots per env
+        c = jax.vmap(mjx_internal.contacts)(data)
+        dist, geom, normal = c.dist[probes.KNEES], c.geom[probes.KNEES], c.frame[probes.KNEES, :, 0]
+    else:  # MuJoCo Warp: one buffer, each contact with its env
+        c = mjx_internal.warp_contacts(data)
+        used = (np.arange(c.dist.shape[0]) < int(c.count)) & (np.asarray(c.world) == probes.KNEES)
+        dist, geom, normal = c.dist[used], c.geom[used], c.frame[used, 0]
+    on_legs = (np.asarray(dist) < 0) & np.isin(np.asarray(geom), legs).any(axis=-1)
+    ys = np.abs(np.asarray(normal)[on_legs, 1])
+    return round(float(ys.max()), 3) if ys.size else None
 
 
 PROBES = ("knees", "belly", "riser", "flat")  # the order of envs.probes' tiles
@@ -118,6 +142,7 @@ def probe() -> dict:
         "mjx_no_legs": _held_depths(no_legs, no_legs.model, at_rest(no_legs)(qpos), qpos),
     }
     out = {f"{g}_depth_{e}_m": depths[g] for e, depths in runs.items() for g in ("legs", "trunk")}
+    out |= {f"legs_normal_y_{e}": depths["legs_normal_y"] for e, depths in runs.items()}
     seconds = probes.HOLD_STEPS * env.cfg.decimation * env.mj_model.opt.timestep
     return common.row("warp_probe", seconds=round(seconds, 3), **out)
 

@@ -2,7 +2,8 @@
 
 The env needs three things MJX keeps private: the contact slots of a step (geoms, distances,
 frames, forces), a place in MJX's collision table for its own heightfield colliders, and MJX's
-helpers for writing one (the collider wrapper, the manifold rule, contact frames). Everything
+helpers for writing one (the collider wrapper, the manifold rule, contact frames); the warp
+check reads MuJoCo Warp's contacts too. Everything
 reaches them through this module, which refuses an MJX other than the pinned one at import;
 tests/envs/test_mjx_internal.py is the canary for each thing relied on here.
 """
@@ -58,6 +59,30 @@ class Contacts:
 def contacts(data: mjx.Data) -> Contacts:
     c = data._impl.contact
     return Contacts(dist=c.dist, geom=c.geom, pos=c.pos, frame=c.frame)
+
+
+@struct.dataclass
+class WarpContacts:
+    """MuJoCo Warp's contacts of a batch of envs: one buffer for all, the first ``count`` used."""
+
+    count: jax.Array  # [] contacts in use
+    world: jax.Array  # [N] the env of each
+    dist: jax.Array  # [N] signed distance; < 0 is penetration
+    geom: jax.Array  # [N, 2] geom ids
+    frame: jax.Array  # [N, 3, 3] rows are the contact axes, the normal first
+
+
+def warp_contacts(data: mjx.Data) -> WarpContacts:
+    """The contacts of a vmapped MuJoCo Warp data (``impl="warp"``)."""
+    i = data._impl
+    frame = i.contact__frame.reshape(-1, 3, 3)
+    return WarpContacts(
+        count=i.nacon.reshape(-1)[0],
+        world=i.contact__worldid,
+        dist=i.contact__dist,
+        geom=i.contact__geom,
+        frame=frame,
+    )
 
 
 def num_contact_slots(data: mjx.Data) -> int:

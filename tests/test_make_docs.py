@@ -193,7 +193,7 @@ def test_warp_rows_get_their_tables():
             max_abs_qpos_diff=0.04,
             within_1cm=1.0,
         ),
-        dict(call, name="warp_probe", **probe),
+        dict(call, name="warp_probe", legs_normal_y_mjx=0.0, legs_normal_y_warp=0.98, **probe),
     ]
     text = make_docs.render_docs(
         {**result_rows.load(), "warp_peer.jsonl": peer, "warp_check.jsonl": check}
@@ -201,7 +201,7 @@ def test_warp_rows_get_their_tables():
     assert "| playground_go1_rough | impl=warp |" in text and "| 812,345 |" in text
     assert "| brax_ppo_go1_rough | warp | 8,192 | 4,321 |" in text
     assert "| 16 | 3.0 | 0.2700 | 0.2600 | 0.0400 | 100.0% |" in text
-    assert "| 5.3 | 5.3 | 5.3 | 0.4 | 0.4 |" in text
+    assert "| 5.3 | 5.3 | 5.3 | 0.4 | 0.4 | 0.00 | 0.98 |" in text
 
 
 def test_every_results_file_gets_a_section(tmp_path: Path):
