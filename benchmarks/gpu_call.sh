@@ -76,7 +76,7 @@
 #          impl=jax and our default robot at $WARP_ENVS (default 8192): env steps/s and compile, then
 #          Brax PPO's wall-clock rate on each engine, then our default model's physics (PD and
 #          substeps alone) under MuJoCo Warp's own colliders and under ours (variants physics_warp
-#          and physics), into warp_peer.jsonl (WARP_S in all).
+#          and physics), into warp_peer.jsonl, and warp_check.py on the GPU (WARP_S in all).
 #          warp-lang is larger than a call carries: benchmarks/warp_wheel.sh splits it into
 #          .warp/part-*; every call that carries .warp/MANIFEST and a part keeps it in
 #          /tmp/warp_parts (PHASES=none carries a part and runs nothing), and the phase runs once
@@ -288,7 +288,8 @@ if has warp; then
         --peer-impl warp jax --out $OUT/warp_peer.jsonl; python3 benchmarks/train_throughput.py --configs \
         --envs ${WARP_ENVS:-8192} --brax --brax-impl warp jax --brax-envs ${WARP_ENVS:-8192} \
         --out $OUT/warp_peer.jsonl; python3 benchmarks/env_throughput.py --envs ${WARP_ENVS:-8192} \
-        --variant-envs ${WARP_ENVS:-8192} --variants physics_warp physics --out $OUT/warp_peer.jsonl" \
+        --variant-envs ${WARP_ENVS:-8192} --variants physics_warp physics --out $OUT/warp_peer.jsonl; \
+        python3 benchmarks/warp_check.py --envs 256 --out $OUT/warp_check.jsonl" \
         2>&1 | quiet > /tmp/warp.log
   else
     echo "warp: a part is missing or the sum differs; here: $(ls /tmp/warp_parts 2>/dev/null)" > /tmp/warp.log
