@@ -98,9 +98,10 @@ def peak_memory_gb() -> float | None:
 def time_jitted(fn: Callable, *args, repeats: int = 1):
     """Times a jax.jit function whose outputs can be fed back as its arguments.
 
-    The first call compiles; two more warm up (a retrace there would show in `retraced`); then
-    `repeats` calls are timed. Returns (compile_s, seconds per timed call, retraced, outputs),
-    compile_s being the first call's time less one timed call.
+    The first call compiles; two more warm up, and more (up to five) while they still compile
+    (a retrace shows in `retraced`), so that no timed call compiles; then `repeats` calls are
+    timed. Returns (compile_s, seconds per timed call, retraced, outputs), compile_s being the
+    first call's time less one timed call.
     """
     n = len(args)
     # Commit every input to the device the outputs live on: jit caches committed and
@@ -109,9 +110,11 @@ def time_jitted(fn: Callable, *args, repeats: int = 1):
     t0 = time.perf_counter()
     out = jax.block_until_ready(fn(*args))
     first_s = time.perf_counter() - t0
-    for _ in range(2):
-        out = fn(*out[:n])
-    jax.block_until_ready(out)
+    for i in range(5):
+        seen = fn._cache_size()
+        out = jax.block_until_ready(fn(*out[:n]))
+        if i >= 1 and fn._cache_size() == seen:
+            break
     t0 = time.perf_counter()
     for _ in range(repeats):
         out = fn(*out[:n])
