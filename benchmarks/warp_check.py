@@ -72,7 +72,7 @@ def check(num_envs: int, steps: int, rows: int, cols: int) -> dict:
     )
 
 
-def _held_depths(env: parkour_env.ParkourEnv, model, data, qpos) -> dict:
+def _held_depths(env: parkour_env.ParkourEnv, model, data, qpos, warp: bool = False) -> dict:
     """Hold the probes' robots on ``model`` from ``data``; the deepest leg and trunk points."""
     control = jax.jit(jax.vmap(lambda d, q: probes.hold_control(env, model, q)(d)))
     for _ in range(probes.HOLD_STEPS):
@@ -94,14 +94,14 @@ def _held_depths(env: parkour_env.ParkourEnv, model, data, qpos) -> dict:
             for b in range(qpos.shape[0])
         ]
         out[group] = dict(zip(PROBES, (round(d, 4) for d in depth), strict=True))
-    out["legs_normal_y"] = _bar_normal_y(env, data, legs)
+    out["legs_normal_y"] = _bar_normal_y(data, legs, warp)
     return out
 
 
-def _bar_normal_y(env: parkour_env.ParkourEnv, data, legs: list[int]) -> float | None:
+def _bar_normal_y(data, legs: list[int], warp: bool) -> float | None:
     """The largest |y| of the normals of leg contacts on the knee bar (which runs uniform along
     y, so that its surface's normals have none): how far sideways the engine pushes the legs."""
-    if isinstance(data._impl, type(env._template._impl)):  # MJX: slots per env
+    if not warp:  # MJX: slots per env
         c = jax.vmap(mjx_internal.contacts)(data)
         dist, geom, normal = c.dist[probes.KNEES], c.geom[probes.KNEES], c.frame[probes.KNEES, :, 0]
     else:  # MuJoCo Warp: one buffer, each contact with its env
@@ -125,7 +125,7 @@ def probe() -> dict:
     qpos = probes.held_qpos(jnp.asarray(base))
 
     def at_rest(e: parkour_env.ParkourEnv):
-        return jax.jit(jax.vmap(lambda q: e._template.replace(qpos=q, qvel=jnp.zeros(18))))
+        return jax.jit(jax.vmap(e.at_rest))
 
     contacts = env_throughput.WARP_CONTACTS_PER_ENV * qpos.shape[0]
     warp_data = jax.jit(
@@ -138,7 +138,9 @@ def probe() -> dict:
     no_legs, _ = probes.probe_env(dataclasses.replace(a1.RobotConfig(), leg_collisions=False))
     runs = {
         "mjx": _held_depths(env, env.model, at_rest(env)(qpos), qpos),
-        "warp": _held_depths(env, mjx.put_model(env.mj_model, impl="warp"), warp_data(qpos), qpos),
+        "warp": _held_depths(
+            env, mjx.put_model(env.mj_model, impl="warp"), warp_data(qpos), qpos, warp=True
+        ),
         "mjx_no_legs": _held_depths(no_legs, no_legs.model, at_rest(no_legs)(qpos), qpos),
     }
     out = {f"{g}_depth_{e}_m": depths[g] for e, depths in runs.items() for g in ("legs", "trunk")}

@@ -185,7 +185,7 @@ class ParkourEnv:
         if cfg.joint_reset_clip:
             q = jnp.clip(q, a1.JOINT_LOWER, a1.JOINT_UPPER)
         qpos = jnp.concatenate([jnp.zeros(2), z[None], jnp.array([1.0, 0, 0, 0]), q])
-        data = self._template.replace(qpos=qpos, qvel=jnp.zeros(18), ctrl=jnp.zeros(12))
+        data = self.at_rest(qpos)
         dr = domain_rand.sample(key_dr, cfg.dr)
         zeros12 = jnp.zeros(12)
         state = EnvState(
@@ -399,6 +399,10 @@ class ParkourEnv:
             "env/base_height_m": base[2] - ground,
         }
         return {k: jnp.where(finite, jnp.asarray(v, jnp.float32), 0.0) for k, v in values.items()}
+
+    def at_rest(self, qpos: jax.Array) -> mjx.Data:
+        """The physics data of the robot at rest at ``qpos`` [19]: no velocity, no control."""
+        return self._template.replace(qpos=qpos, qvel=jnp.zeros(18), ctrl=jnp.zeros(12))
 
     def physics(self, model: mjx.Model, data: mjx.Data, target, kp, kd):
         """The decimation physics substeps under explicit PD control towards `target` [12].

@@ -33,7 +33,7 @@ def _hold(env: parkour_env.ParkourEnv, base: jax.Array):
             contact = env._contacts(env.model, data)
             return data, (contact["num_collisions"], contact["stumble"], contact["now"])
 
-        data = env._template.replace(qpos=qpos, qvel=jnp.zeros(18))
+        data = env.at_rest(qpos)
         return jax.lax.scan(step, data, None, length=probes.HOLD_STEPS)
 
     return jax.jit(jax.vmap(one))(probes.held_qpos(base))
