@@ -63,7 +63,7 @@ _UPDATE_TIME_COLS = [
         "minibatch step ms",
         lambda r: result_rows.fmt(r.get("minibatch_step_ms") or r.get("part_ms"), 3),
     ),
-    result_rows.col("peak GB", "peak_mem_gb", 2),
+    result_rows.col("process peak GB", "peak_mem_gb", 2),  # the process's peak so far
     result_rows.col("compile s", "compile_s", 1),
 ]
 _UPDATE_COUNT_COLS = [
@@ -93,7 +93,8 @@ _DEPTH_COLS = [
     result_rows.col("frames/s", "frames_per_s"),
     result_rows.col("env steps/s", "env_steps_per_s"),
     result_rows.col("compile s", "compile_s", 1),
-    result_rows.col("peak GB", "peak_mem_gb", 2),
+    # the process's peak so far: a row after a larger one of its process shows that one's
+    result_rows.col("process peak GB", "peak_mem_gb", 2),
 ]
 _SEEDS_COLS = [
     result_rows.col("config", "config"),
