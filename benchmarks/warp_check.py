@@ -93,7 +93,7 @@ def _held_depths(env: parkour_env.ParkourEnv, model, data, qpos, warp: bool = Fa
             )
             for b in range(qpos.shape[0])
         ]
-        out[group] = dict(zip(PROBES, (round(d, 4) for d in depth), strict=True))
+        out[group] = dict(zip(probes.NAMES, (round(d, 4) for d in depth), strict=True))
     out["legs_normal_y"] = _bar_normal_y(data, legs, warp)
     return out
 
@@ -111,9 +111,6 @@ def _bar_normal_y(data, legs: list[int], warp: bool) -> float | None:
     on_legs = (np.asarray(dist) < 0) & np.isin(np.asarray(geom), legs).any(axis=-1)
     ys = np.abs(np.asarray(normal)[on_legs, 1])
     return round(float(ys.max()), 3) if ys.size else None
-
-
-PROBES = ("knees", "belly", "riser", "flat")  # the order of envs.probes' tiles
 
 
 def probe() -> dict:

@@ -3,9 +3,9 @@
 The env needs three things MJX keeps private: the contact slots of a step (geoms, distances,
 frames, forces), a place in MJX's collision table for its own heightfield colliders, and MJX's
 helpers for writing one (the collider wrapper, the manifold rule, contact frames); the warp
-check reads MuJoCo Warp's contacts too. Everything
-reaches them through this module, which refuses an MJX other than the pinned one at import;
-tests/envs/test_mjx_internal.py is the canary for each thing relied on here.
+check reads MuJoCo Warp's contacts too. Everything reaches them through this module, which
+refuses an MJX other than the pinned one at import; tests/envs/test_mjx_internal.py is the
+canary for each thing relied on here.
 """
 
 from __future__ import annotations

@@ -21,6 +21,7 @@ STAND_Z = 0.31  # feet just clear of flat ground in the default pose
 LOADED_Z = 0.29  # feet pressed into flat ground
 HOLD_STEPS = 25  # 0.5 s
 KNEES, BELLY, RISER, FLAT = range(4)
+NAMES = ("knees", "belly", "riser", "flat")  # the tiles, in this order
 
 
 def features(cfg: terrain.TerrainConfig) -> tuple[np.ndarray, np.ndarray]:
