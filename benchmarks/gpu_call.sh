@@ -51,7 +51,8 @@
 #          config=distill_depth, checkpoint every 10 iterations, DISTILL_ARGS adds overrides),
 #          metrics in distill_<config>_metrics.jsonl, then each student on the rocky field
 #          (statistical protocol, with_teacher=true: the teacher's row beside, STUDENT_EVAL_S
-#          each) into rocky_field.jsonl. DEPTH= skips the frames/s rows.
+#          each) into rocky_field.jsonl. DEPTH= skips the frames/s rows, STUDENTS= the students
+#          (STUDENTS=moe_dense trains that one alone).
 #          A call runs 10 minutes at most: run PHASES=learn first, then PHASES=distill on the same
 #          warm machine (its /tmp/runs stays), or both in one call with TRAIN_S=120.
 #   resume: resume_check.py (a run of RESUME_N + 1 iterations; its last one again, resumed from
@@ -235,7 +236,7 @@ if has distill; then
         --out $OUT/depth_throughput.jsonl 2>&1 | quiet > /tmp/depth.log
   fi
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.45
-  for c in baseline_modified moe_dense; do
+  for c in ${STUDENTS-baseline_modified moe_dense}; do  # STUDENTS= trains none
     [ -d /tmp/runs/$c ] || { echo "no /tmp/runs/$c: run the learn phase first" >> /tmp/depth.log; continue; }
     timeout -s INT ${DISTILL_S:-240} python3 -m mjx_parkour.distill config=distill_depth teacher=/tmp/runs/$c \
         run_dir=/tmp/distill/$c name=distill_$c checkpoint_every=10 num_iterations=100000 ${DISTILL_ARGS:-} \
@@ -243,7 +244,7 @@ if has distill; then
   done
   wait
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.3
-  for c in baseline_modified moe_dense; do  # each student on the rocky field, its teacher beside
+  for c in ${STUDENTS-baseline_modified moe_dense}; do  # each on the rocky field, its teacher beside
     [ -f /tmp/distill/$c/metrics.jsonl ] || continue
     cp /tmp/distill/$c/metrics.jsonl $OUT/distill_${c}_metrics.jsonl
     timeout ${STUDENT_EVAL_S:-200} python3 -m mjx_parkour.evaluate checkpoint=/tmp/distill/$c with_teacher=true \
