@@ -109,7 +109,7 @@ def parkour(num_envs: int, variant: str, unroll: int, rows: int, cols: int) -> d
     if variant == "physics":
         state, step = state.data, jax.vmap(functools.partial(physics_step, env))
     elif variant == "physics_warp":
-        state, step = warp_physics(env, state.data.qpos, num_envs)
+        state, step = warp_physics(env, state.data.qpos)
     return measure(
         "a1_parkour",
         variant,
@@ -152,25 +152,28 @@ def physics_step(env: parkour_env.ParkourEnv, data, action, model=None):
     return env.physics(model, data, target, env.cfg.kp, env.cfg.kd)[0]
 
 
-def warp_physics(env: parkour_env.ParkourEnv, qpos: jax.Array, num_envs: int):
-    """(data, step) of the default model's PD + substeps under MuJoCo Warp, from the spawn
-    poses ``qpos`` [num_envs, nq] that the MJX env's reset drew."""
+def warp_model_data(env: parkour_env.ParkourEnv, qpos: jax.Array):
+    """(model, data) of the env's model under MuJoCo Warp, the batch at rest at ``qpos``
+    [B, nq], with Warp's contact buffer for all B envs."""
     from mujoco import mjx
-
-    model = mjx.put_model(env.mj_model, impl="warp")
 
     def make(q):
         data = mjx.make_data(
             env.mj_model,
             impl="warp",
-            naconmax=WARP_CONTACTS_PER_ENV * num_envs,
+            naconmax=WARP_CONTACTS_PER_ENV * qpos.shape[0],
             njmax=WARP_NJMAX,
         )
         return data.replace(qpos=q)
 
-    data = jax.jit(jax.vmap(make))(qpos)
-    step = jax.vmap(lambda d, a: physics_step(env, d, a, model))
-    return data, step
+    return mjx.put_model(env.mj_model, impl="warp"), jax.jit(jax.vmap(make))(qpos)
+
+
+def warp_physics(env: parkour_env.ParkourEnv, qpos: jax.Array):
+    """(data, step) of the default model's PD + substeps under MuJoCo Warp, from the spawn
+    poses ``qpos`` [num_envs, nq] that the MJX env's reset drew."""
+    model, data = warp_model_data(env, qpos)
+    return data, jax.vmap(lambda d, a: physics_step(env, d, a, model))
 
 
 def _placeholder_menagerie_meshes() -> None:

@@ -50,7 +50,7 @@ def check(num_envs: int, steps: int, rows: int, cols: int) -> dict:
     env = parkour_env.ParkourEnv(cfg)
     state = jax.jit(lambda k: wrappers.reset(env, k, num_envs))(jax.random.key(0))
     mjx_data = state.data
-    warp_data, warp_step = env_throughput.warp_physics(env, mjx_data.qpos, num_envs)
+    warp_data, warp_step = env_throughput.warp_physics(env, mjx_data.qpos)
     mjx_step = jax.jit(jax.vmap(lambda d, a: env_throughput.physics_step(env, d, a)))
     warp_step = jax.jit(warp_step)
     hold = jnp.zeros((num_envs, 12))
@@ -116,28 +116,16 @@ def _bar_normal_y(data, legs: list[int], warp: bool) -> float | None:
 def probe() -> dict:
     """The probes under MJX with our colliders, under MuJoCo Warp with its own, and, as the
     control that shows the bar can be passed through, under MJX with legs that do not collide."""
-    from mujoco import mjx
-
     env, base = probes.probe_env(a1.RobotConfig())
     qpos = probes.held_qpos(jnp.asarray(base))
 
     def at_rest(e: parkour_env.ParkourEnv):
         return jax.jit(jax.vmap(e.at_rest))
 
-    contacts = env_throughput.WARP_CONTACTS_PER_ENV * qpos.shape[0]
-    warp_data = jax.jit(
-        jax.vmap(
-            lambda q: mjx.make_data(
-                env.mj_model, impl="warp", naconmax=contacts, njmax=env_throughput.WARP_NJMAX
-            ).replace(qpos=q)
-        )
-    )
     no_legs, _ = probes.probe_env(dataclasses.replace(a1.RobotConfig(), leg_collisions=False))
     runs = {
         "mjx": _held_depths(env, env.model, at_rest(env)(qpos), qpos),
-        "warp": _held_depths(
-            env, mjx.put_model(env.mj_model, impl="warp"), warp_data(qpos), qpos, warp=True
-        ),
+        "warp": _held_depths(env, *env_throughput.warp_model_data(env, qpos), qpos, warp=True),
         "mjx_no_legs": _held_depths(no_legs, no_legs.model, at_rest(no_legs)(qpos), qpos),
     }
     out = {f"{g}_depth_{e}_m": depths[g] for e, depths in runs.items() for g in ("legs", "trunk")}
