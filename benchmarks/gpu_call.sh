@@ -52,7 +52,8 @@
 #          metrics in distill_<config>_metrics.jsonl, then each student on the rocky field
 #          (statistical protocol, with_teacher=true: the teacher's row beside, STUDENT_EVAL_S
 #          each) into rocky_field.jsonl. DEPTH= skips the frames/s rows, STUDENTS= the students
-#          (STUDENTS=moe_dense trains that one alone).
+#          (STUDENTS=moe_dense trains that one alone);
+#          STUDENT_EVAL_ARGS adds overrides to their evaluations (e.g. num_robots=256).
 #          A call runs 10 minutes at most: run PHASES=learn first, then PHASES=distill on the same
 #          warm machine (its /tmp/runs stays), or both in one call with TRAIN_S=120.
 #   resume: resume_check.py (a run of RESUME_N + 1 iterations; its last one again, resumed from
@@ -248,7 +249,7 @@ if has distill; then
     [ -f /tmp/distill/$c/metrics.jsonl ] || continue
     cp /tmp/distill/$c/metrics.jsonl $OUT/distill_${c}_metrics.jsonl
     timeout ${STUDENT_EVAL_S:-200} python3 -m mjx_parkour.evaluate checkpoint=/tmp/distill/$c with_teacher=true \
-        protocol=statistical out=$OUT/rocky_field.jsonl > /tmp/eval_student_$c.log 2>&1
+        protocol=statistical ${STUDENT_EVAL_ARGS:-} out=$OUT/rocky_field.jsonl > /tmp/eval_student_$c.log 2>&1
   done
 fi
 if has resume; then
