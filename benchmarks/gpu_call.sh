@@ -49,13 +49,14 @@
 #          phase (this call's or an earlier one on this machine) left /tmp/runs/<config>, the depth
 #          student of each for DISTILL_S seconds side by side (mjx_parkour.distill
 #          config=distill_depth, checkpoint every 10 iterations, DISTILL_ARGS adds overrides),
-#          metrics in distill_<config>_metrics.jsonl, then each student on the rocky field
-#          (statistical protocol, with_teacher=true: the teacher's row beside, STUDENT_EVAL_S
-#          each) into rocky_field.jsonl. DEPTH= skips the frames/s rows, STUDENTS= the students
+#          metrics in distill_<config>_metrics.jsonl, then the students side by side on the rocky
+#          field (statistical protocol, with_teacher=true: the teacher's row beside, STUDENT_EVAL_S
+#          in all) into rocky_student_<config>.jsonl (rows of rocky_field.jsonl). DEPTH= skips the frames/s rows, STUDENTS= the students
 #          (STUDENTS=moe_dense trains that one alone);
 #          STUDENT_EVAL_ARGS adds overrides to their evaluations (e.g. num_robots=256).
 #          A call runs 10 minutes at most: run PHASES=learn first, then PHASES=distill on the same
-#          warm machine (its /tmp/runs stays), or both in one call with TRAIN_S=120.
+#          warm machine (its /tmp/runs stays): in one call (TRAIN_S=210, DISTILL_S=170,
+#          STUDENT_EVAL_S=75) the evaluations did not finish.
 #   resume: resume_check.py (a run of RESUME_N + 1 iterations; its last one again, resumed from
 #          the checkpoint at RESUME_N in a new process; $RESUME_CONFIG, default smoke) without
 #          XLA flags, then with --xla_gpu_deterministic_ops=true, RESUME_S each, into
@@ -249,8 +250,9 @@ if has distill; then
     [ -f /tmp/distill/$c/metrics.jsonl ] || continue
     cp /tmp/distill/$c/metrics.jsonl $OUT/distill_${c}_metrics.jsonl
     timeout ${STUDENT_EVAL_S:-200} python3 -m mjx_parkour.evaluate checkpoint=/tmp/distill/$c with_teacher=true \
-        protocol=statistical ${STUDENT_EVAL_ARGS:-} out=$OUT/rocky_field.jsonl > /tmp/eval_student_$c.log 2>&1
+        protocol=statistical ${STUDENT_EVAL_ARGS:-} out=$OUT/rocky_student_$c.jsonl > /tmp/eval_student_$c.log 2>&1 &
   done
+  wait  # side by side (their run_s is then no timing); one file each, so no two write at once
 fi
 if has resume; then
   for f in "" "--xla_gpu_deterministic_ops=true"; do  # the second: the iteration must be bitwise equal

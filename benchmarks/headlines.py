@@ -105,10 +105,13 @@ def _train_headline(rows: list[Row]) -> list[str]:
 
 
 def _learning_headline(rows: list[Row]) -> list[str]:
-    """Both configs in the default dtype from the dense MoE's last call (the original's robot
-    where it has rows), so that the two curves shared a GPU; the last MLP if that call had none."""
+    """Both configs in the default dtype from the dense MoE's longest call (the last of equals;
+    the original's robot where it has rows), so that the two curves shared a GPU and a short
+    run (a distillation's teachers) does not displace a long one; the last MLP if that call had
+    none."""
     where = dict(name="learning_check", row=lambda r: result_rows.dtype_of(r) == DEFAULT_DTYPE)
-    moe = _prefer_original(rows, dict(where, config="moe_dense"), "learning of moe_dense")
+    by_length = sorted(rows, key=lambda r: r.get("train_wall_s", 0))  # stable: date order kept
+    moe = _prefer_original(by_length, dict(where, config="moe_dense"), "learning of moe_dense")
     mlp = dict(where, config="baseline_modified")
     try:
         mlp_row = _prefer_original(rows, dict(mlp, **result_rows.same_call(moe)), "its MLP")

@@ -145,7 +145,7 @@ def test_the_seeds_learning_line_compares_the_configs_at_an_iteration_both_logge
 
 
 def test_the_learning_headline_takes_both_configs_of_the_moes_call():
-    def run(config, commit, last):
+    def run(config, commit, last, wall_s=1):
         curve = dict(iteration=[10, 20], terrain_level=[0.1, last])
         return dict(
             name="learning_check",
@@ -155,7 +155,7 @@ def test_the_learning_headline_takes_both_configs_of_the_moes_call():
             config=config,
             robot=dict(result_rows.ORIGINAL_ROBOT),
             num_envs=2048,
-            train_wall_s=1,
+            train_wall_s=wall_s,
             iterations=20,
             terrain_level_first=1.0,
             terrain_level_min=0.1,
@@ -169,6 +169,10 @@ def test_the_learning_headline_takes_both_configs_of_the_moes_call():
     assert "side by side in one device call" in text
     text = "\n".join(headlines._learning_headline([rows[1], run("baseline_modified", "b", 4.75)]))
     assert "→ 4.75 |" in text and "side by side" not in text  # no MLP in the MoE's call
+    # a later, shorter call (a distillation's teachers) leaves the longer one in the headline
+    short = [run("baseline_modified", "c", 1.5, wall_s=0.5), run("moe_dense", "c", 0.5, wall_s=0.5)]
+    text = "\n".join(headlines._learning_headline([*rows, *short]))
+    assert "→ 3.25 |" in text and "→ 3.5 |" in text and "→ 0.5 |" not in text
 
 
 def test_warp_rows_get_their_tables():
