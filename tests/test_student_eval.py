@@ -21,7 +21,7 @@ from agents import student as st
 from mjx_parkour import checkpoint, config, render
 from mjx_parkour.config import cli, configlib
 from mjx_parkour.distill import depth_student
-from mjx_parkour.evaluate import evaluate
+from mjx_parkour.evaluate import evaluate, student_eval
 from tests.conftest import tiny_env_config
 
 REPO = Path(__file__).resolve().parents[1]
@@ -104,6 +104,28 @@ def test_command_line_errors_name_the_bad_input(student_run, tmp_path, capsys):
     assert "depth=true needs a depth student's run" in capsys.readouterr().err
     with pytest.raises(ValueError, match="depth expects bool, got 'on'"):
         cli.parse(render.RenderArgs, [run, "depth=on"])
+
+
+def test_the_students_row_is_written_before_its_teacher_is_evaluated(
+    student_run, tmp_path, monkeypatch
+):
+    """A call cut while the teacher ran (after the student's evaluation) lost both rows."""
+
+    def timed(evaluator, params, seed):
+        if evaluator == "teacher":
+            assert json.loads(out.read_text())["policy"] == "student"
+            raise ValueError("cut while the teacher ran")
+        summary = dict(num_robots=2, success_rate=0.5, ci95=[0.1, 0.9], first_try_successes=1)
+        summary.update(mean_time_to_goal_s=None, falls_per_robot=0.0, course_length_m=2.0)
+        return dict(summary, mean_progress_m=1.0)
+
+    monkeypatch.setattr(student_eval, "make_evaluator", lambda *a, policy, **k: policy)
+    monkeypatch.setattr(student_eval, "_timed", timed)
+    out = tmp_path / "rows.jsonl"
+    argv = [f"checkpoint={student_run}", *COURSE_ARGS, "with_teacher=true", f"out={out}"]
+    assert evaluate.main(argv) == 2
+    (row,) = [json.loads(line) for line in out.read_text().splitlines()]
+    assert row["policy"] == "student" and row["command"].endswith(f"out={out}")
 
 
 @pytest.mark.slow

@@ -356,6 +356,18 @@ def check_out(path: Path) -> None:
         ) from e
 
 
+def append_line(path: Path, line: str) -> None:
+    """Appends one JSON line to ``path``, making its directories; OSError says it was printed."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "a") as f:
+            f.write(line + "\n")
+    except OSError as e:
+        raise OSError(
+            f"could not append the row to out={str(path)!r}: {e.strerror or e}; it is printed above"
+        ) from e
+
+
 def _evaluate_cli(args: EvaluateArgs, argv: Sequence[str]) -> int:
     if args.out is not None:  # before anything is compiled
         check_out(args.out)
@@ -371,24 +383,16 @@ def _evaluate_cli(args: EvaluateArgs, argv: Sequence[str]) -> int:
         )
     else:
         rows = [run_benchmark(args.checkpoint, args)]  # the args are a Benchmark
-    for row in rows:
+    # Provenance, as benchmarks/ rows carry it (the commit is the appender's to add).
+    date = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d")
+    command = " ".join(["python -m mjx_parkour.evaluate", *argv])
+    for row in rows:  # each as it finishes, so that a run cut after the student keeps its row
         if "policy" in row:  # a student's row, or its teacher's
             teacher = f"teacher config {row['teacher_config']}, {row['actor']} actor"
             print(f"== {row['policy']}  ({teacher})")
         print(format_table(row))
-    # Provenance, as benchmarks/ rows carry it (the commit is the appender's to add).
-    date = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d")
-    command = " ".join(["python -m mjx_parkour.evaluate", *argv])
-    lines = [json.dumps({**row, "date": date, "command": command}) for row in rows]
-    print("\n".join(lines))
-    if args.out is not None:
-        try:
-            args.out.parent.mkdir(parents=True, exist_ok=True)
-            with open(args.out, "a") as f:
-                f.write("".join(line + "\n" for line in lines))
-        except OSError as e:
-            raise OSError(
-                f"could not append the rows to out={str(args.out)!r}: {e.strerror or e}; "
-                "they are printed above"
-            ) from e
+        line = json.dumps({**row, "date": date, "command": command})
+        print(line, flush=True)
+        if args.out is not None:
+            append_line(args.out, line)
     return 0

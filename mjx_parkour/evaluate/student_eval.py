@@ -20,7 +20,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -189,8 +189,9 @@ def run_benchmark(
     bench: course.Benchmark,
     *,
     with_teacher: bool = False,
-) -> list[dict[str, Any]]:
-    """Loads a student run and evaluates it (and its teacher) on ``bench``; returns the rows.
+) -> Iterator[dict[str, Any]]:
+    """Loads a student run and evaluates it (and its teacher) on ``bench``; yields each row
+    as its evaluation finishes (the student's first).
 
     Args:
         run_dir: a run directory of ``mjx_parkour.distill``.
@@ -206,7 +207,6 @@ def run_benchmark(
     policies = {"student": params}
     if with_teacher:
         policies["teacher"] = depth_student.load_teacher(run_dir, student, step)
-    rows = []
     for policy, policy_params in policies.items():
         evaluator = make_evaluator(
             cfg, teacher_cfg, course_cfg, num_robots, time_limit_s, policy=policy
@@ -226,5 +226,4 @@ def run_benchmark(
             "camera_pitch_deg": depth_student.EVAL_PITCH_DEG if policy == "student" else None,
             **_timed(evaluator, policy_params, bench.seed),
         }
-        rows.append(report.json_safe(row))
-    return rows
+        yield report.json_safe(row)
