@@ -53,12 +53,12 @@
 #          config=distill_depth, checkpoint every 10 iterations, DISTILL_ARGS adds overrides),
 #          metrics in distill_<config>_metrics.jsonl, then the students side by side on the rocky
 #          field (statistical protocol, with_teacher=true: the teacher's row beside, STUDENT_EVAL_S
-#          in all) into rocky_student_<config>.jsonl (rows of rocky_field.jsonl). DEPTH= skips the frames/s rows, STUDENTS= the students
-#          (STUDENTS=moe_dense trains that one alone);
-#          STUDENT_EVAL_ARGS adds overrides to their evaluations (e.g. num_robots=256).
-#          A call runs 10 minutes at most: run PHASES=learn first, then PHASES=distill on the same
-#          warm machine (its /tmp/runs stays): in one call (TRAIN_S=210, DISTILL_S=170,
-#          STUDENT_EVAL_S=75) the evaluations did not finish.
+#          in all; STUDENT_EVAL_ARGS adds overrides, e.g. num_robots=256) into
+#          rocky_student_<config>.jsonl (rows of rocky_field.jsonl). DEPTH= skips the frames/s
+#          rows, STUDENTS= the students (STUDENTS=moe_dense trains that one alone).
+#          A call runs 10 minutes at most: PHASES=learn TAR=1 first, then PHASES=distill on the
+#          same warm machine (its /tmp/runs stays) or with .teachers/ on another; in one call
+#          (TRAIN_S=210, DISTILL_S=170, STUDENT_EVAL_S=75) the evaluations did not finish.
 #   resume: resume_check.py (a run of RESUME_N + 1 iterations; its last one again, resumed from
 #          the checkpoint at RESUME_N in a new process; $RESUME_CONFIG, default smoke) without
 #          XLA flags, then with --xla_gpu_deterministic_ops=true, RESUME_S each, into

@@ -199,7 +199,8 @@ def run_benchmark(
         bench: the benchmark, protocol, robots, limit, step and key.
         with_teacher: add the teacher's row, same course, robots and key.
     Raises:
-        FileNotFoundError, ValueError: bad run directory, step, config or checkpoint.
+        FileNotFoundError, ValueError: bad run directory, step, config or checkpoint (at the
+            first row asked for, before anything compiles).
     """
     cfg, teacher_cfg = depth_student.load_configs(run_dir)
     course_cfg, num_robots, time_limit_s = setup(setup_config(cfg, teacher_cfg), bench)
