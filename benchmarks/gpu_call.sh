@@ -208,9 +208,11 @@ elif has learn; then
     for n in $names; do cp /tmp/runs/$n/metrics.jsonl $OUT/${n}_metrics.jsonl; done
   fi
   if [ -n "${TAR:-}" ]; then  # each run's latest params (mjx_parkour.export), in 15 MiB parts
-    for n in $names; do
-      python3 -m mjx_parkour.export checkpoint=/tmp/runs/$n out=/tmp/export/$n > /tmp/export_$n.log 2>&1
+    rm -rf /tmp/export  # export wants an empty out=; a later call exports its newer step
+    for n in $names; do  # side by side: each is mostly a process's start
+      python3 -m mjx_parkour.export checkpoint=/tmp/runs/$n out=/tmp/export/$n > /tmp/export_$n.log 2>&1 &
     done
+    wait
     tar czf - -C /tmp/export . | split -b 15M - $OUT/agents.tgz.part-
   fi
   python3 benchmarks/learning_summary.py $(for n in $names; do echo /tmp/runs/$n; done) \
