@@ -20,8 +20,8 @@ from envs import a1, env_config, parkour_env, terrain
 STAND_Z = 0.31  # feet just clear of flat ground in the default pose
 LOADED_Z = 0.29  # feet pressed into flat ground
 HOLD_STEPS = 25  # 0.5 s
-KNEES, BELLY, RISER, FLAT = range(4)
 NAMES = ("knees", "belly", "riser", "flat")  # the tiles, in this order
+KNEES, BELLY, RISER, FLAT = range(len(NAMES))
 
 
 def features(cfg: terrain.TerrainConfig) -> tuple[np.ndarray, np.ndarray]:
