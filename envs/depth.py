@@ -39,7 +39,8 @@ class DepthConfig:
         resized_px: (height, width) after the resize.
         near_m, far_m: clip range of the depths, mapped to -0.5 and 0.5.
         update_interval: control steps between two frames.
-        march_unroll: DDA steps per loop iteration in the compiled march (a speed knob).
+        march_unroll: DDA steps per loop iteration in the compiled march (a speed knob: 4 is
+            the fastest measured on a GPU, benchmarks/results/depth_throughput.jsonl).
     """
 
     width_px: int = 106
@@ -52,7 +53,7 @@ class DepthConfig:
     near_m: float = 0.0
     far_m: float = 2.0
     update_interval: int = 5
-    march_unroll: int = 1
+    march_unroll: int = 4
 
     def __post_init__(self):
         for name in ("position_m", "pitch_deg", "crop_px", "resized_px"):

@@ -135,8 +135,10 @@ def test_student_and_teacher_rows_on_the_same_course(student_run, tmp_path, caps
     argv = [f"checkpoint={student_run}", *COURSE_ARGS, "with_teacher=true", f"out={out}"]
     assert evaluate.main(argv) == 0
     assert evaluate.make_evaluator.cache_info() == hits  # the teacher's evaluator is not used
-    printed = capsys.readouterr().out
+    printed, progress = capsys.readouterr()
     assert "== student" in printed and "== teacher" in printed
+    # a call cut mid-evaluation tells from its log where it was
+    assert "student: compiled in" in progress and "teacher: compiled in" in progress
     student, teacher = [json.loads(line) for line in out.read_text().splitlines()]
     assert (student["policy"], teacher["policy"]) == ("student", "teacher")
     assert student["camera_pitch_deg"] == [0.0, 1.0] and teacher["camera_pitch_deg"] is None

@@ -276,6 +276,12 @@ def run_benchmark(run_dir: str | Path, bench: Benchmark | None = None) -> dict[s
     t0 = time.perf_counter()
     compiled = evaluator.run.lower(*args).compile()
     t1 = time.perf_counter()
+    log.info(
+        "compiled in %.0f s; running %d robots x %d steps",
+        t1 - t0,
+        num_robots * cfg.num_seeds,
+        evaluator.scoring.limit_steps,
+    )
     outcomes = [  # every seed on the same robots, key and course
         jax.block_until_ready(compiled(*evaluator.args(p, jax.random.key(bench.seed)))[0])
         for p in per_seed
