@@ -109,6 +109,7 @@ def distill_iteration(name: str, num_envs: int, rows: int, cols: int) -> dict:
         num_envs=num_envs,
         steps_per_iteration=cfg.steps_per_iteration,
         frames_per_iteration=cfg.frames_per_iteration,
+        unroll=cfg.depth.march_unroll,
         env_steps_per_s=round(cfg.batch_size / per_call),
         iteration_s=round(per_call, 4),
         compile_s=round(compile_s, 2),

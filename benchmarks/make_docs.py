@@ -84,12 +84,21 @@ _RESUME_COLS = [
     ("max metric diff", lambda r: f"{r['max_abs_metric_diff']:.2g}"),
     ("worst metric", lambda r: r.get("worst_metric") or ""),
 ]
+
+
+def _march_unroll(r: dict) -> int | str:
+    """Phase 1's training rows of the depth file carry the rollout's unroll, not the march's; the
+    distillation rows from before they carried it marched 1 step (the default then)."""
+    if r["name"] == "depth_frames":
+        return r["unroll"]
+    return r.get("unroll", 1) if r["name"] == "a1_parkour_distill" else ""
+
+
 _DEPTH_COLS = [
     result_rows.col("run", "name"),
     ("config", lambda r: r.get("config") or ""),
     result_rows.col("envs", "num_envs"),
-    # phase 1's training rows in this file carry the rollout's unroll, not the march's
-    ("march unroll", lambda r: r["unroll"] if r["name"] == "depth_frames" else ""),
+    ("march unroll", _march_unroll),
     result_rows.col("frames/s", "frames_per_s"),
     result_rows.col("env steps/s", "env_steps_per_s"),
     result_rows.col("compile s", "compile_s", 1),
