@@ -87,7 +87,8 @@
 #          .warp/part-*; every call that carries .warp/MANIFEST and a part keeps it in
 #          /tmp/warp_parts (PHASES=none carries a part and runs nothing), and the phase runs once
 #          all parts are there and their sum matches. Three calls back to back on one warm
-#          machine: [.whl, .peers, .warp/MANIFEST, .warp/part-ac] with the first phases, then part-aa
+#          machine: [.whl, .peers, .warp/MANIFEST, .warp/part-ac] with the first phases (or
+#          [.peers, .warp/MANIFEST, .warp/part-ac] after a call that carried .whl), then part-aa
 #          (PHASES=none), then part-ab with PHASES=warp.
 # Before the call, here: git rev-parse --short HEAD > .device_commit, and carry [".whl",
 # ".peers", ".device_commit"] (the copy there has no .git; see benchmarks/common.py commit()).
