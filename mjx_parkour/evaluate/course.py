@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import logging
 import math
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import jax
@@ -23,6 +25,8 @@ import numpy as np
 from flax import struct
 
 from envs import env_config, parkour_env, terrain, tiles
+
+log = logging.getLogger(__name__)
 
 BENCHMARKS = ("rocky_field", "training_terrains")
 PolicyFn = Callable[[jax.Array], jax.Array]  # obs [R, O] -> action [R, 12]
@@ -154,6 +158,37 @@ class Scoring:
 def limit_steps(time_limit_s: float, ctrl_dt: float) -> int:
     """Control steps that fit in the limit: a step k counts when k * ctrl_dt <= time_limit_s."""
     return int(math.floor(time_limit_s / ctrl_dt + 1e-6))
+
+
+def timed_runs(
+    run: Any, arg_sets: Sequence[tuple], num_robots: int, steps: int, label: str
+) -> tuple[list[Outcome], dict[str, Any]]:
+    """Compiles the jitted ``run`` ahead of time on the first argument set (so that a row tells
+    compile from run time), runs every set and returns their outcomes and the row's timing
+    fields; logs when it compiles and when it runs, so a cut run shows where it was.
+
+    Args:
+        run: a jitted rollout returning (Outcome, record).
+        arg_sets: its arguments, one tuple per run (a seed's params each, or one).
+        num_robots, steps: robots and control steps of one run.
+        label: names the policy in the log lines.
+    """
+    log.info("%s: compiling the course's rollout", label)
+    t0 = time.perf_counter()
+    compiled = run.lower(*arg_sets[0]).compile()
+    t1 = time.perf_counter()
+    robots = num_robots * len(arg_sets)
+    log.info("%s: compiled in %.0f s; running %d robots x %d steps", label, t1 - t0, robots, steps)
+    outcomes = [jax.block_until_ready(compiled(*args)[0]) for args in arg_sets]
+    t2 = time.perf_counter()
+    return outcomes, {
+        "compile_s": t1 - t0,
+        "run_s": t2 - t1,  # all robots (of every set), the whole time limit, after compile
+        "wall_s": t2 - t0,
+        "policy_steps": steps,
+        "robot_steps_per_s": robots * steps / (t2 - t1),
+        "device": str(jax.devices()[0].device_kind),
+    }
 
 
 def init_outcome(num_robots: int) -> Outcome:

@@ -52,7 +52,6 @@ import json
 import logging
 import math
 import tempfile
-import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -79,6 +78,7 @@ from mjx_parkour.evaluate.course import (
     build_course,
     limit_steps,
     run_course,
+    timed_runs,
 )
 from mjx_parkour.evaluate.report import format_table, json_safe, summarize, summarize_seeds
 from mjx_parkour.train import train_step
@@ -271,22 +271,14 @@ def run_benchmark(run_dir: str | Path, bench: Benchmark | None = None) -> dict[s
         params if cfg.num_seeds == 1 else jax.tree.map(lambda x, i=i: x[i], params)
         for i in range(cfg.num_seeds)
     ]
-    # Ahead-of-time compile, so the row tells compile time from run time.
-    args = evaluator.args(per_seed[0], jax.random.key(bench.seed))
-    t0 = time.perf_counter()
-    compiled = evaluator.run.lower(*args).compile()
-    t1 = time.perf_counter()
-    log.info(
-        "compiled in %.0f s; running %d robots x %d steps",
-        t1 - t0,
-        num_robots * cfg.num_seeds,
+    key = jax.random.key(bench.seed)  # every seed on the same robots, key and course
+    outcomes, timing = timed_runs(
+        evaluator.run,
+        [evaluator.args(p, key) for p in per_seed],
+        num_robots,
         evaluator.scoring.limit_steps,
+        cfg.name,
     )
-    outcomes = [  # every seed on the same robots, key and course
-        jax.block_until_ready(compiled(*evaluator.args(p, jax.random.key(bench.seed)))[0])
-        for p in per_seed
-    ]
-    t2 = time.perf_counter()
     summary = (
         summarize(outcomes[0], evaluator.course)
         if cfg.num_seeds == 1
@@ -300,12 +292,7 @@ def run_benchmark(run_dir: str | Path, bench: Benchmark | None = None) -> dict[s
         "actor": cfg.network.actor,
         "robot": a1.collision_set(cfg.env.robot),
         **summary,
-        "compile_s": t1 - t0,
-        "run_s": t2 - t1,  # all robots (of every seed), the whole time limit, after compile
-        "wall_s": t2 - t0,
-        "policy_steps": evaluator.scoring.limit_steps,
-        "robot_steps_per_s": num_robots * cfg.num_seeds * evaluator.scoring.limit_steps / (t2 - t1),
-        "device": str(jax.devices()[0].device_kind),
+        **timing,
     }
     return json_safe(row)
 

@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import logging
-import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -42,7 +40,6 @@ from mjx_parkour.distill.depth_student import (
 from mjx_parkour.evaluate import course, report
 
 POLICIES = ("student", "teacher")
-log = logging.getLogger("mjx_parkour.evaluate")
 # evaluate.setup_of: evaluate passes it in when it dispatches here, so this module stays below
 # evaluate in the import graph.
 SetupFn = Callable[[TrainConfig, course.Benchmark], tuple[course.CourseConfig, int, float]]
@@ -166,31 +163,15 @@ def make_evaluator(
 
 
 def _timed(evaluator: CourseEvaluator, params: student_lib.Params, seed: int) -> dict[str, Any]:
-    """Compiles ahead of time (so the row tells compile from run time), runs and summarises."""
-    args = evaluator.args(params, jax.random.key(seed))
-    num_robots, steps = evaluator.course.lanes.start_xy.shape[0], evaluator.scoring.limit_steps
-    log.info("%s: compiling the course's rollout", evaluator.policy)
-    t0 = time.perf_counter()
-    compiled = evaluator.run.lower(*args).compile()
-    t1 = time.perf_counter()
-    log.info(
-        "%s: compiled in %.0f s; running %d robots x %d steps",
+    """Compiles ahead of time, runs and summarises (``course.timed_runs``)."""
+    (outcome,), timing = course.timed_runs(
+        evaluator.run,
+        [evaluator.args(params, jax.random.key(seed))],
+        evaluator.course.lanes.start_xy.shape[0],
+        evaluator.scoring.limit_steps,
         evaluator.policy,
-        t1 - t0,
-        num_robots,
-        steps,
     )
-    outcome = jax.block_until_ready(compiled(*args)[0])
-    t2 = time.perf_counter()
-    return {
-        **report.summarize(outcome, evaluator.course),
-        "compile_s": t1 - t0,
-        "run_s": t2 - t1,
-        "wall_s": t2 - t0,
-        "policy_steps": steps,
-        "robot_steps_per_s": num_robots * steps / (t2 - t1),
-        "device": str(jax.devices()[0].device_kind),
-    }
+    return {**report.summarize(outcome, evaluator.course), **timing}
 
 
 def run_benchmark(
