@@ -63,14 +63,22 @@ def _feet_and_trunk_beside(rows: list[Row], ref: Row, where: dict) -> list[Row]:
 
 
 def _train_headline(rows: list[Row]) -> list[str]:
-    """Both configs at 8192 and 2048 envs of one robot (the original's where it has rows), each
-    beside the raw env of its call, and Brax PPO on Go1 rough by the wall clock in the MLP's."""
+    """Both configs at 8192 and 2048 envs of one call, each beside the raw env, and Brax PPO on
+    Go1 rough by the wall clock: the last call that ran Brax PPO beside the MLP at 8192 envs
+    (of the original's robot where it has rows), else the last call of the MLP."""
     where = dict(name="a1_parkour_train", row=result_rows.is_gpu)
-    ref = _prefer_original(
-        rows, dict(where, config="baseline_modified", num_envs=8192), "training on a GPU"
-    )
+    mlp = dict(where, config="baseline_modified", num_envs=8192)
+    # the last call that also ran Brax PPO, so that the comparison with it stays in one call
+    braxed = {_call(r) for r in rows if r["name"] == "brax_ppo_go1_rough"}
+    beside_brax = dict(mlp, row=lambda r: result_rows.is_gpu(r) and _call(r) in braxed)
+    try:
+        ref = _prefer_original(rows, beside_brax, "training beside Brax on a GPU")
+    except LookupError:
+        ref = _prefer_original(rows, mlp, "training on a GPU")
     robot = result_rows.robot_of(ref)
-    where["row"] = lambda r: result_rows.is_gpu(r) and result_rows.robot_of(r) == robot
+    where = dict(
+        where, row=lambda r: result_rows.robot_of(r) == robot, **result_rows.same_call(ref)
+    )
     picked = []
     for envs in (8192, 2048):
         for config in ("baseline_modified", "moe_dense"):
@@ -81,7 +89,7 @@ def _train_headline(rows: list[Row]) -> list[str]:
                     rows, dict(name="a1_parkour", num_envs=envs, **result_rows.same_call(r)), what
                 )
             except LookupError:
-                continue  # a size this robot has no rows of
+                continue  # a size the call has no rows of
             picked.append(dict(r, ratio=f"{r['env_steps_per_s'] / raw['env_steps_per_s']:.2f}x"))
     brax = dict(name="brax_ppo_go1_rough", num_envs=8192, **result_rows.same_call(ref))
     with contextlib.suppress(LookupError):
@@ -222,6 +230,27 @@ def _phase2_line(rows: list[Row]) -> str:
     )
 
 
+def _students_line(rows: list[Row]) -> str:
+    """The last GPU call's depth students on the rocky field, each beside its teacher."""
+    ref = result_rows.select(rows, dict(policy="student", row=result_rows.is_gpu), "students")
+    pairs = []
+    for student in (r for r in rows if r.get("policy") == "student" and _in_call(r, ref)):
+        teacher = result_rows.select(
+            rows,
+            dict(result_rows.same_call(ref), policy="teacher", checkpoint=student["checkpoint"]),
+            "its teacher",
+        )
+        pairs.append(
+            f"{student['teacher_config']} {result_rows.pct(student['success_rate'])} "
+            f"(its teacher, iteration {teacher['teacher_step']:,}: "
+            f"{result_rows.pct(teacher['success_rate'])})"
+        )
+    return (
+        f"- depth students after {ref['step']} distillation iterations, rocky-field success of "
+        f"{ref['num_robots']:,} robots: {', '.join(pairs)} ({result_rows.device(ref)})."
+    )
+
+
 def _resume_line(rows: list[Row]) -> str:
     ref = result_rows.select(rows, dict(row=result_rows.is_gpu), "resume on a GPU")
     plain = result_rows.select(rows, dict(result_rows.same_call(ref), xla_flags=None), "no flags")
@@ -245,6 +274,7 @@ def _gpu_lines(data: Data) -> list[str]:
         (_seeds_line, data.get("seeds_throughput.jsonl", [])),
         (_seeds_learning_line, seeds_learning),
         (_phase2_line, data.get("depth_throughput.jsonl", [])),
+        (_students_line, data.get("rocky_field.jsonl", [])),
         (_resume_line, data.get("resume_check.jsonl", [])),
     ):
         with contextlib.suppress(LookupError):
@@ -254,6 +284,10 @@ def _gpu_lines(data: Data) -> list[str]:
 
 def _given(v) -> bool:
     return v is not None
+
+
+def _call(r: Row) -> tuple:
+    return tuple(result_rows.same_call(r).values())
 
 
 def _in_call(r: Row, ref: Row) -> bool:

@@ -166,10 +166,26 @@ _SOLVER_COLS = [
     result_rows.col("base gap, max", "base_gap_max_m", 4, " m"),
     result_rows.col("mean penetration", "mean_penetration_m", 5, " m"),
 ]
+
+
+def _policy(r: Row) -> str:
+    """The config, and for a distillation's rows which of its policies ran: the depth student
+    or its teacher (of the teacher's config)."""
+    if r.get("policy") == "teacher":
+        return f"{r['config']}: its teacher ({r['teacher_config']})"
+    return f"{r['config']}: the student" if r.get("policy") == "student" else r["config"]
+
+
 _EVAL_COLS = [
-    result_rows.col("config", "config"),
+    ("config", _policy),
     ("robot", result_rows.robot_label),
-    result_rows.col("iteration", "step"),
+    # a teacher's row carries the student's step beside the teacher's own
+    (
+        "iteration",
+        lambda r: result_rows.fmt(
+            r.get("teacher_step" if r.get("policy") == "teacher" else "step")
+        ),
+    ),
     ("course, protocol", lambda r: f"{r['benchmark']}, {r['protocol']}"),
     result_rows.col("robots", "num_robots"),
     result_rows.col("limit", "time_limit_s", 0, " s"),

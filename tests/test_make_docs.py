@@ -84,6 +84,17 @@ def test_training_headline_keeps_to_the_original_robot_with_brax_of_its_call():
     assert "| baseline_modified | original's collision set |" in text and "| 0.75x |" in text
     assert "| 0.50x |" in text and "345,678" in text
     assert "111,111" not in text  # the other robot's 2048-env row stays in docs/benchmarks.md
+    # a later call without Brax PPO leaves the headline to the call that has it
+    later = dict(new, commit="c")
+    rows += [
+        dict(later, name="a1_parkour", num_envs=8192, env_steps_per_s=9000),
+        train(later, "baseline_modified", 8192, 7777),
+    ]
+    text = "\n".join(headlines._train_headline(rows))
+    assert "345,678" in text and "| 0.75x |" in text and "7,777" not in text
+    # with no Brax PPO row at all, the last call's rows
+    text = "\n".join(headlines._train_headline([r for r in rows if "brax" not in r["name"]]))
+    assert "7,777" in text and "3,000" not in text
 
 
 def test_gpu_lines_read_seeds_phase2_and_resume_of_one_call():
@@ -115,8 +126,38 @@ def test_gpu_lines_read_seeds_phase2_and_resume_of_one_call():
         dict(call, bitwise_equal=False, max_abs_param_diff=0.000623),
         dict(call, xla_flags="--xla_gpu_deterministic_ops=true", bitwise_equal=True),
     ]
-    data = {"seeds_throughput.jsonl": seeds, "depth_throughput.jsonl": depth}
+
+    def rocky(policy, config, step, rate, **extra):
+        return dict(
+            call,
+            policy=policy,
+            checkpoint=f"/tmp/distill/{config}",
+            teacher_config=config,
+            step=20,
+            teacher_step=step,
+            num_robots=1024,
+            success_rate=rate,
+            **extra,
+        )
+
+    students = [
+        rocky("student", "baseline_modified", 1040, 0.5957),
+        rocky("teacher", "baseline_modified", 1040, 0.9492),
+        rocky("student", "moe_dense", 870, 0.002),
+        rocky("teacher", "moe_dense", 870, 0.6865),
+        dict(call, config="baseline_modified", success_rate=0.11),  # a phase-1 row
+    ]
+    data = {
+        "seeds_throughput.jsonl": seeds,
+        "depth_throughput.jsonl": depth,
+        "rocky_field.jsonl": students,
+    }
     text = "\n".join(headlines._gpu_lines({**data, "resume_check.jsonl": resume}))
+    assert (
+        "depth students after 20 distillation iterations, rocky-field success of 1,024 robots: "
+        "baseline_modified 59.6% (its teacher, iteration 1,040: 94.9%), "
+        "moe_dense 0.2% (its teacher, iteration 870: 68.7%)"
+    ) in text
     assert "1.02x (baseline_modified) and 0.93x (moe_dense)" in text and "31.5 GB" in text
     assert "29,785 depth frames/s" in text and "44,141" in text and "158,709" in text
     assert "is bitwise equal under `--xla_gpu_deterministic_ops=true`" in text
@@ -366,3 +407,28 @@ def test_a_bfloat16_learning_check_is_labelled_and_kept_out_of_the_headline(tmp_
     data["learning_h100.jsonl"] = data["learning_h100.jsonl"] + [row]
     assert "| moe_dense (bfloat16) | original's collision set |" in make_docs.render_docs(data)
     assert "(bfloat16)" not in "\n".join(headlines.tables(data))
+
+
+def test_a_students_rocky_rows_name_the_student_and_its_teacher():
+    row = dict(
+        device="gpu:NVIDIA H200 x1",
+        commit="c",
+        date="d",
+        benchmark="rocky_field",
+        protocol="statistical",
+        config="distill_moe_dense",
+        teacher_config="moe_dense",
+        step=20,
+        teacher_step=870,
+        num_robots=1024,
+        time_limit_s=75.0,
+        success_rate=0.5,
+        falls_per_robot=0.1,
+        mean_progress_m=6.0,
+        course_length_m=12.0,
+    )
+    text = "\n".join(
+        make_docs._eval_section([dict(row, policy="student"), dict(row, policy="teacher")])
+    )
+    assert "| distill_moe_dense: the student |  | 20 |" in text
+    assert "| distill_moe_dense: its teacher (moe_dense) |  | 870 |" in text
