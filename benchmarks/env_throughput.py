@@ -27,7 +27,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 from benchmarks import common  # noqa: E402
-from envs import a1, env_config, parkour_env, terrain, wrappers  # noqa: E402
+from envs import a1, env_config, mjx_internal, parkour_env, terrain, wrappers  # noqa: E402
 
 VARIANTS = {
     "default": {},  # the original's collision set: trunk box, leg boxes, foot spheres
@@ -154,7 +154,7 @@ def physics_step(env: parkour_env.ParkourEnv, data, action, model=None):
 
 def warp_model_data(env: parkour_env.ParkourEnv, qpos: jax.Array):
     """(model, data) of the env's model under MuJoCo Warp, the batch at rest at ``qpos``
-    [B, nq], with Warp's contact buffer for all B envs."""
+    [B, nq], with Warp's contact buffer for all B envs and its overflow warnings off."""
     from mujoco import mjx
 
     def make(q):
@@ -166,7 +166,8 @@ def warp_model_data(env: parkour_env.ParkourEnv, qpos: jax.Array):
         )
         return data.replace(qpos=q)
 
-    return mjx.put_model(env.mj_model, impl="warp"), jax.jit(jax.vmap(make))(qpos)
+    model = mjx_internal.warp_overflow_warnings_off(mjx.put_model(env.mj_model, impl="warp"))
+    return model, jax.jit(jax.vmap(make))(qpos)
 
 
 def warp_physics(env: parkour_env.ParkourEnv, qpos: jax.Array):
@@ -197,21 +198,41 @@ def _placeholder_menagerie_meshes() -> None:
             path.write_bytes(tetra)
 
 
-def playground_go1(num_envs: int, unroll: int, impl: str = "jax") -> dict:
-    """Playground's Go1JoystickRoughTerrain under ``impl``: "jax" (MJX) or "warp" (MuJoCo Warp,
-    Playground 0.2.0's default; needs warp-lang)."""
-    _placeholder_menagerie_meshes()
-    from mujoco_playground import registry, wrapper
+# Go1's engines: MJX, MuJoCo Warp as Playground ships it, and MuJoCo Warp with its overflow
+# warnings off (its solver prints one per world and step at Playground's 1 iteration).
+GO1_IMPLS = ("jax", "warp", "warp-quiet")
 
-    env = registry.load("Go1JoystickRoughTerrain", config_overrides={"impl": impl})
-    env = wrapper.wrap_for_brax_training(env, episode_length=1000, action_repeat=1)
+
+def go1_engine(impl: str) -> str:
+    """A row's name for ``impl`` of GO1_IMPLS."""
+    return "warp, warn_overflow=0" if impl == "warp-quiet" else impl
+
+
+def load_go1(impl: str):
+    """Playground's Go1JoystickRoughTerrain under ``impl`` of GO1_IMPLS (warp needs warp-lang)."""
+    _placeholder_menagerie_meshes()
+    from mujoco_playground import registry
+
+    engine = "warp" if impl == "warp-quiet" else impl
+    env = registry.load("Go1JoystickRoughTerrain", config_overrides={"impl": engine})
+    if impl == "warp-quiet":  # Playground's envs step on their _mjx_model
+        env._mjx_model = mjx_internal.warp_overflow_warnings_off(env._mjx_model)
+    return env
+
+
+def playground_go1(num_envs: int, unroll: int, impl: str = "jax") -> dict:
+    """Playground's Go1JoystickRoughTerrain under ``impl`` of GO1_IMPLS: "warp" (MuJoCo Warp) is
+    Playground 0.2.0's default."""
+    from mujoco_playground import wrapper
+
+    env = wrapper.wrap_for_brax_training(load_go1(impl), episode_length=1000, action_repeat=1)
     # Brax's wrappers read the batch shape from raw uint32 keys ([B, 2]), not typed keys.
     keys = jax.random.split(jax.random.PRNGKey(0), num_envs)
     state = jax.jit(env.reset)(keys)
     substeps = int(round(env.unwrapped._config.ctrl_dt / env.unwrapped._config.sim_dt))
     return measure(
         "playground_go1_rough",
-        f"impl={impl}",
+        f"impl={go1_engine(impl)}",
         state,
         env.step,
         num_envs,
@@ -239,8 +260,9 @@ def main() -> None:
         "--peer-impl",
         nargs="+",
         default=["jax"],
-        choices=["jax", "warp"],
-        help="the peer's engines, each a row (warp: MuJoCo Warp, needs warp-lang)",
+        choices=GO1_IMPLS,
+        help="the peer's engines, each a row (warp: MuJoCo Warp, needs warp-lang; warp-quiet: "
+        "its overflow warnings off)",
     )
     p.add_argument("--out", default=None)
     p.add_argument(

@@ -78,11 +78,14 @@
 #          the mean and band, terrain level's spread across seeds at matched iterations) into
 #          seeds_learning.jsonl, the metrics as seeds_<config>_metrics.jsonl and the curves with
 #          their bands (mjx_parkour.plot) as seeds_learning.png. Alone: PHASES=seeds_learn.
-#   warp:  Playground's Go1 rough under impl=warp (MuJoCo Warp, Playground 0.2.0's default) beside
-#          impl=jax and our default robot at $WARP_ENVS (default 8192): env steps/s and compile, then
-#          Brax PPO's wall-clock rate on each engine, then our default model's physics (PD and
-#          substeps alone) under MuJoCo Warp's own colliders and under ours (variants physics_warp
-#          and physics), into warp_peer.jsonl, and warp_check.py on the GPU (WARP_S in all).
+#   warp:  Playground's Go1 rough under impl=warp (MuJoCo Warp, Playground 0.2.0's default), the
+#          same with Warp's overflow warnings off (warp-quiet: at Go1's 1 solver iteration every
+#          world prints one from the GPU each step) and impl=jax ($WARP_IMPLS) beside our default
+#          robot at $WARP_ENVS (default 8192): env steps/s and compile; then our default model's
+#          physics (PD and substeps alone) under MuJoCo Warp's own colliders (its warnings off)
+#          and under ours (variants physics_warp and physics), into warp_peer.jsonl; warp_check.py
+#          on the GPU; and last Brax PPO's wall-clock rate on each engine, whose length under Warp
+#          is the least known (WARP_S in all).
 #          warp-lang is larger than a call carries: benchmarks/warp_wheel.sh splits it into
 #          .warp/part-*; every call that carries .warp/MANIFEST and a part keeps it in
 #          /tmp/warp_parts (PHASES=none carries a part and runs nothing), and the phase runs once
@@ -306,14 +309,15 @@ if has warp; then
   read -r wname wsum < /tmp/warp_parts/MANIFEST 2>/dev/null || wname=
   if [ -n "$wname" ] && cat /tmp/warp_parts/part-* > /tmp/$wname && echo "$wsum  /tmp/$wname" | sha256sum -c --quiet; then
     python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site /tmp/$wname
-    # The peer's engines first, then Brax on each, then our robot's physics under each engine.
+    # The rows of known length first (the peer's engines beside ours, our physics under each,
+    # warp_check), then Brax PPO on each engine, whose time under Warp is not known yet.
     timeout ${WARP_S:-480} bash -c "python3 benchmarks/env_throughput.py --envs ${WARP_ENVS:-8192} --peer \
-        --peer-impl warp jax --out $OUT/warp_peer.jsonl; python3 benchmarks/train_throughput.py --configs \
-        --envs ${WARP_ENVS:-8192} --brax --brax-impl warp jax --brax-envs ${WARP_ENVS:-8192} \
-        --out $OUT/warp_peer.jsonl; python3 benchmarks/env_throughput.py --envs ${WARP_ENVS:-8192} \
-        --variant-envs ${WARP_ENVS:-8192} --variants physics_warp physics --out $OUT/warp_peer.jsonl; \
-        python3 benchmarks/warp_check.py --envs 256 --out $OUT/warp_check.jsonl" \
-        2>&1 | quiet > /tmp/warp.log
+        --peer-impl ${WARP_IMPLS:-warp-quiet warp jax} --out $OUT/warp_peer.jsonl; python3 benchmarks/env_throughput.py \
+        --envs ${WARP_ENVS:-8192} --variant-envs ${WARP_ENVS:-8192} --variants physics_warp physics \
+        --out $OUT/warp_peer.jsonl; python3 benchmarks/warp_check.py --envs 256 \
+        --out $OUT/warp_check.jsonl; python3 benchmarks/train_throughput.py --configs \
+        --envs ${WARP_ENVS:-8192} --brax --brax-impl ${WARP_IMPLS:-warp-quiet warp jax} --brax-envs ${WARP_ENVS:-8192} \
+        --out $OUT/warp_peer.jsonl" 2>&1 | quiet > /tmp/warp.log
   else
     echo "warp: a part is missing or the sum differs; here: $(ls /tmp/warp_parts 2>/dev/null)" > /tmp/warp.log
   fi

@@ -135,18 +135,17 @@ def _wall_sps(marks: list[tuple[int, float]]) -> list[int]:
 
 
 def brax_ppo_go1(num_envs: int, impl: str = "jax") -> dict:
-    """Brax PPO on Playground's Go1 rough under ``impl`` ("jax" or "warp"), timed by the wall
-    clock between its progress calls."""
+    """Brax PPO on Playground's Go1 rough under ``impl`` (env_throughput.GO1_IMPLS), timed by
+    the wall clock between its progress calls."""
     _shim_device_put_replicated()
-    env_throughput._placeholder_menagerie_meshes()
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo_train
-    from mujoco_playground import registry, wrapper
+    from mujoco_playground import wrapper
     from mujoco_playground.config import locomotion_params
 
     name = "Go1JoystickRoughTerrain"
-    env = registry.load(name, config_overrides={"impl": impl})
-    params = locomotion_params.brax_ppo_config(name, impl)
+    env = env_throughput.load_go1(impl)
+    params = locomotion_params.brax_ppo_config(name, "warp" if impl == "warp-quiet" else impl)
     params = params.to_dict()
     net = dict(params.pop("network_factory"))
     params.pop("num_timesteps", None)
@@ -161,8 +160,14 @@ def brax_ppo_go1(num_envs: int, impl: str = "jax") -> dict:
         marks.append((int(step), time.perf_counter()))
         if "training/sps" in metrics:
             sps.append(float(metrics["training/sps"]))
+        # a cut call's log then shows how far Brax got, and how long its compile took
+        print(
+            f"brax impl={impl}: {int(step):,} env steps at {marks[-1][1] - t0:.0f} s",
+            file=sys.stderr,
+        )
 
     t0 = time.perf_counter()
+    print(f"brax impl={impl}: training {num_envs:,} envs", file=sys.stderr)
     ppo_train.train(
         environment=env,
         num_timesteps=per_step * 10 * 3,
@@ -177,7 +182,7 @@ def brax_ppo_go1(num_envs: int, impl: str = "jax") -> dict:
     return common.row(
         "brax_ppo_go1_rough",
         num_envs=num_envs,
-        impl=impl,
+        impl=env_throughput.go1_engine(impl),
         # Timed from outside Brax: env steps between consecutive progress calls over the wall
         # clock between them (the last interval; progress comes after each eval period, and
         # the compile is in the first period, before any interval). Brax 0.14.2's own
@@ -211,7 +216,11 @@ def main() -> None:
     p.add_argument("--brax", action="store_true", help="also run Brax PPO on Playground Go1 rough")
     p.add_argument("--brax-envs", type=int, default=8192)
     p.add_argument(
-        "--brax-impl", nargs="+", default=["jax"], choices=["jax", "warp"], help="Go1's engines"
+        "--brax-impl",
+        nargs="+",
+        default=["jax"],
+        choices=env_throughput.GO1_IMPLS,
+        help="Go1's engines (warp-quiet: MuJoCo Warp with its overflow warnings off)",
     )
     p.add_argument(
         "--split", action="store_true", help="also time rollout and update apart (per config)"

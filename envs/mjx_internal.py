@@ -3,9 +3,9 @@
 The env needs three things MJX keeps private: the contact slots of a step (geoms, distances,
 frames, forces), a place in MJX's collision table for its own heightfield colliders, and MJX's
 helpers for writing one (the collider wrapper, the manifold rule, contact frames); the warp
-check reads MuJoCo Warp's contacts too. Everything reaches them through this module, which
-refuses an MJX other than the pinned one at import; tests/envs/test_mjx_internal.py is the
-canary for each thing relied on here.
+check reads MuJoCo Warp's contacts too, and the benchmarks turn its overflow printing off.
+Everything reaches them through this module, which refuses an MJX other than the pinned one at
+import; tests/envs/test_mjx_internal.py is the canary for each thing relied on here.
 """
 
 from __future__ import annotations
@@ -83,6 +83,14 @@ def warp_contacts(data: mjx.Data) -> WarpContacts:
         geom=i.contact__geom,
         frame=frame,
     )
+
+
+def warp_overflow_warnings_off(model: mjx.Model) -> mjx.Model:
+    """``model`` (``impl="warp"``) without MuJoCo Warp's overflow warnings: by default every
+    world prints one from inside the kernels at each step whose solver ran out of iterations,
+    which a model of 1 iteration (Playground's Go1, ours) does at nearly every step."""
+    impl = model.opt._impl
+    return model.replace(opt=model.opt.replace(_impl=impl.replace(warn_overflow=0)))
 
 
 def num_contact_slots(data: mjx.Data) -> int:

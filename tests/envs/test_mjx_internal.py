@@ -103,3 +103,16 @@ def test_another_mjx_version_is_refused_at_import(monkeypatch):
         importlib.reload(mjx_internal)
     monkeypatch.undo()
     importlib.reload(mjx_internal)
+
+
+def test_warp_overflow_warnings_go_off_and_nothing_else_changes():
+    pytest.importorskip("warp", reason="MuJoCo Warp needs warp-lang (the GPU call installs it)")
+    m = mujoco.MjModel.from_xml_string(
+        '<mujoco><option iterations="1"/><worldbody><body><freejoint/><geom size=".1"/>'
+        "</body></worldbody></mujoco>"
+    )
+    model = mjx.put_model(m, impl="warp")
+    quiet = mjx_internal.warp_overflow_warnings_off(model)
+    assert model.opt._impl.warn_overflow != 0 and quiet.opt._impl.warn_overflow == 0
+    assert quiet.opt._impl.replace(warn_overflow=1) == model.opt._impl.replace(warn_overflow=1)
+    assert quiet.opt.iterations == model.opt.iterations == 1
