@@ -561,9 +561,9 @@ _SECTIONS: list[tuple[str, str, str, Callable[[list[Row]], list[str]]]] = [
         "Playground's default engine: MuJoCo Warp",
         "`gpu_call.sh PHASES=warp`: Playground's Go1 rough under `impl=warp` (as Playground ships "
         "it, and with MuJoCo Warp's overflow warnings off: `warn_overflow=0`) and `impl=jax` "
-        "beside our default env, Brax PPO's wall-clock rate on each engine, and our default model's "
-        "physics (PD and substeps alone) under MuJoCo Warp's own colliders (`physics_warp`) and "
-        "under ours (`physics`).",
+        "beside our default env, Brax PPO's wall-clock rate on each engine, and our default "
+        "model's physics (PD and substeps alone) under MuJoCo Warp's own colliders "
+        "(`physics_warp`) and under ours (`physics`).",
         _warp_peer_section,
     ),
     (
