@@ -9,7 +9,9 @@
 #   tt:    end-to-end train throughput ($TT_CONFIGS: MLP, dense MoE) at 8192 and 2048 envs,
 #          the raw env at the same sizes (RAW= skips it), and Brax PPO on Go1 rough (BRAX=
 #          skips it; TT_CONFIGS= RAW= runs it alone; SPLIT=1 adds rollout and update timed
-#          apart). On an H100, 300 s covered the 8192-env rows only: give it TT_S=540, alone.
+#          apart); the raw env and Brax come first (a process of their own), then the configs
+#          in the order given.
+#          On an H100, 300 s covered the 8192-env rows only: give it TT_S=540, alone.
 #          TT_XLA="F1;F2" runs the configs ($TT_XLA_CONFIGS, default $TT_CONFIGS) again, with
 #          no raw env or Brax, under each XLA_FLAGS value F, TT_XLA_S each.
 #   prof:  the PPO update alone on a synthetic batch (update_profile.py: precisions; parts
@@ -152,8 +154,12 @@ if has env; then
   done
 fi
 if has tt; then
-  timeout ${TT_S:-540} python3 benchmarks/train_throughput.py --configs ${TT_CONFIGS-baseline_modified moe_dense} \
-      --envs ${TT_ENVS:-8192 2048} --iterations 2 ${RAW---raw} ${BRAX---brax} ${SPLIT+--split} --out $OUT/train_throughput.jsonl 2>&1 | quiet > /tmp/tt.log
+  # The references (raw env, Brax) first, in a process of their own so that the configs'
+  # process peak memory is theirs; then the configs in the order given.
+  timeout ${TT_S:-540} bash -c "python3 benchmarks/train_throughput.py --configs --envs ${TT_ENVS:-8192 2048} \
+      ${RAW---raw} ${BRAX---brax} --out $OUT/train_throughput.jsonl; python3 benchmarks/train_throughput.py \
+      --configs ${TT_CONFIGS-baseline_modified moe_dense} --envs ${TT_ENVS:-8192 2048} --iterations 2 \
+      ${SPLIT+--split} --out $OUT/train_throughput.jsonl" 2>&1 | quiet > /tmp/tt.log
   IFS=';' read -ra xla_sets <<< "${TT_XLA:-}"
   for f in "${xla_sets[@]}"; do
     XLA_FLAGS="$f" timeout ${TT_XLA_S:-240} python3 benchmarks/train_throughput.py \
