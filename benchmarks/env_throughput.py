@@ -199,7 +199,7 @@ def _placeholder_menagerie_meshes() -> None:
 
 
 # Go1's engines: MJX, MuJoCo Warp as Playground ships it, and MuJoCo Warp with its overflow
-# warnings off (its solver prints one per world and step at Playground's 1 iteration).
+# warnings off (at Playground's 1 solver iteration each world prints one most steps).
 GO1_IMPLS = ("jax", "warp", "warp-quiet")
 
 

@@ -81,8 +81,8 @@
 #          seeds_learning.jsonl, the metrics as seeds_<config>_metrics.jsonl and the curves with
 #          their bands (mjx_parkour.plot) as seeds_learning.png. Alone: PHASES=seeds_learn.
 #   warp:  Playground's Go1 rough under impl=warp (MuJoCo Warp, Playground 0.2.0's default), the
-#          same with Warp's overflow warnings off (warp-quiet: at Go1's 1 solver iteration every
-#          world prints one from the GPU each step) and impl=jax ($WARP_IMPLS) beside our default
+#          same with Warp's overflow warnings off (warp-quiet: at Go1's 1 solver iteration each
+#          world prints one from the GPU most steps) and impl=jax ($WARP_IMPLS) beside our default
 #          robot at $WARP_ENVS (default 8192): env steps/s and compile; then our default model's
 #          physics (PD and substeps alone) under MuJoCo Warp's own colliders (its warnings off)
 #          and under ours (variants physics_warp and physics), into warp_peer.jsonl; warp_check.py

@@ -86,9 +86,9 @@ def warp_contacts(data: mjx.Data) -> WarpContacts:
 
 
 def warp_overflow_warnings_off(model: mjx.Model) -> mjx.Model:
-    """``model`` (``impl="warp"``) without MuJoCo Warp's overflow warnings: by default every
-    world prints one from inside the kernels at each step whose solver ran out of iterations,
-    which a model of 1 iteration (Playground's Go1, ours) does at nearly every step."""
+    """``model`` (``impl="warp"``) without MuJoCo Warp's overflow warnings: by default each
+    world prints one from inside the solver's kernel at every step whose solve ran out of
+    iterations, which at 1 iteration (Playground's Go1, ours) is most steps."""
     impl = model.opt._impl
     return model.replace(opt=model.opt.replace(_impl=impl.replace(warn_overflow=0)))
 
