@@ -208,13 +208,18 @@ def go1_engine(impl: str) -> str:
     return "warp, warn_overflow=0" if impl == "warp-quiet" else impl
 
 
+def playground_impl(impl: str) -> str:
+    """Playground's own name of the engine of ``impl`` of GO1_IMPLS."""
+    return "warp" if impl == "warp-quiet" else impl
+
+
 def load_go1(impl: str):
     """Playground's Go1JoystickRoughTerrain under ``impl`` of GO1_IMPLS (warp needs warp-lang)."""
     _placeholder_menagerie_meshes()
     from mujoco_playground import registry
 
-    engine = "warp" if impl == "warp-quiet" else impl
-    env = registry.load("Go1JoystickRoughTerrain", config_overrides={"impl": engine})
+    overrides = {"impl": playground_impl(impl)}
+    env = registry.load("Go1JoystickRoughTerrain", config_overrides=overrides)
     if impl == "warp-quiet":  # Playground's envs step on their _mjx_model
         env._mjx_model = mjx_internal.warp_overflow_warnings_off(env._mjx_model)
     return env

@@ -145,7 +145,7 @@ def brax_ppo_go1(num_envs: int, impl: str = "jax") -> dict:
 
     name = "Go1JoystickRoughTerrain"
     env = env_throughput.load_go1(impl)
-    params = locomotion_params.brax_ppo_config(name, "warp" if impl == "warp-quiet" else impl)
+    params = locomotion_params.brax_ppo_config(name, env_throughput.playground_impl(impl))
     params = params.to_dict()
     net = dict(params.pop("network_factory"))
     params.pop("num_timesteps", None)
