@@ -12,8 +12,9 @@
 #          apart); the raw env and Brax come first (a process of their own), then the configs
 #          in the order given.
 #          On an H100, 300 s covered the 8192-env rows only: give it TT_S=540, alone.
-#          TT_XLA="F1;F2" runs the configs ($TT_XLA_CONFIGS, default $TT_CONFIGS) again, with
-#          no raw env or Brax, under each XLA_FLAGS value F, TT_XLA_S each.
+#          TT_XLA="F1;F2" runs the raw env (RAW= skips it) and the configs ($TT_XLA_CONFIGS,
+#          default $TT_CONFIGS) again, with no Brax, under each XLA_FLAGS value F, TT_XLA_S each
+#          (e.g. --xla_gpu_triton_gemm_any=true, which Playground's training scripts set).
 #   prof:  the PPO update alone on a synthetic batch (update_profile.py: precisions; parts
 #          unless PARTS= ) and a Perfetto trace with the optimized HLO unless TRACE=
 #          ($OUT/perfetto_trace.json.gz, update_hlo.txt). PROF_AB="DIR ..." then runs the rows
@@ -164,7 +165,7 @@ if has tt; then
   for f in "${xla_sets[@]}"; do
     XLA_FLAGS="$f" timeout ${TT_XLA_S:-240} python3 benchmarks/train_throughput.py \
         --configs ${TT_XLA_CONFIGS:-${TT_CONFIGS-baseline_modified moe_dense}} --envs ${TT_ENVS:-8192 2048} \
-        --iterations 2 --out $OUT/train_throughput_xla.jsonl 2>&1 | quiet >> /tmp/tt.log
+        --iterations 2 ${RAW---raw} --out $OUT/train_throughput_xla.jsonl 2>&1 | quiet >> /tmp/tt.log
   done
 fi
 if has prof; then
