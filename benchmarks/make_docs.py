@@ -54,6 +54,37 @@ _TRAIN_COLS = [
     result_rows.col("iteration s", "iteration_s", 3),
     result_rows.col("compile s", "compile_s", 1),
 ]
+
+
+def _flags(r: Row) -> str:
+    return r.get("xla_flags", "")
+
+
+def _xla_train_section(rows: list[Row]) -> list[str]:
+    """Each row beside the raw env under its flags, and beside itself without flags, in one call."""
+
+    def peer(r: Row, flags: str, name: str, config: str | None) -> Row | None:
+        """The row of r's call and size with these flags, run name and config."""
+        keys = ("device", "commit", "date", "num_envs")
+        for q in rows:
+            same = all(q.get(k) == r.get(k) for k in keys) and q["name"] == name
+            if same and _flags(q) == flags and q.get("config") == config:
+                return q
+        return None
+
+    def ratio(q: Row | None, r: Row) -> str:
+        return f"{r['env_steps_per_s'] / q['env_steps_per_s']:.2f}x" if q else "–"
+
+    cols = [
+        ("XLA flags", lambda r: f"`{r['xla_flags']}`" if r.get("xla_flags") else "none"),
+        *_TRAIN_COLS,
+        ("of the raw env's", lambda r: ratio(peer(r, _flags(r), "a1_parkour", None), r)),
+        ("of its rate without flags", lambda r: ratio(peer(r, "", r["name"], r.get("config")), r)),
+    ]
+    notes = result_rows.Notes()
+    return result_rows.call_table(rows, cols, notes) + notes.lines()
+
+
 _UPDATE_TIME_COLS = [
     result_rows.col("config", "config"),
     result_rows.col("envs", "num_envs"),
@@ -483,6 +514,13 @@ _SECTIONS: list[tuple[str, str, str, Callable[[list[Row]], list[str]]]] = [
         "and Brax PPO on Go1 rough. Brax's rows before the wall-clock fix carry Brax's own "
         "`training/sps` (see their notes).",
         _simple(_TRAIN_COLS),
+    ),
+    (
+        "train_throughput_xla.jsonl",
+        "Training throughput under XLA flags",
+        "`gpu_call.sh TT_XLA=...`: the raw env and the configs of `train_throughput.py` without "
+        "XLA flags, then again under each `XLA_FLAGS` value, in one device call.",
+        _xla_train_section,
     ),
     (
         "update_profile.jsonl",

@@ -249,6 +249,25 @@ def test_warp_rows_get_their_tables():
     assert "| 5.3 | 5.3 | 5.3 | 0.4 | 0.4 | 0.00 | 0.98 |" in text
 
 
+def test_an_xla_flags_row_is_read_against_the_env_and_itself_without_flags_of_its_call():
+    call = dict(device="gpu:NVIDIA H200 x1", commit="c", date="d", command="x", num_envs=8192)
+    flags = dict(xla_flags="--xla_gpu_triton_gemm_any=true")
+    rows = [
+        dict(call, name="a1_parkour", env_steps_per_s=800_000),
+        dict(call, name="a1_parkour_train", config="moe_dense", env_steps_per_s=400_000),
+        dict(call, name="a1_parkour", env_steps_per_s=1_000_000, **flags),
+        dict(call, name="a1_parkour_train", config="moe_dense", env_steps_per_s=600_000, **flags),
+        # another call's row without flags is no baseline of this call's
+        dict(call, commit="e", name="a1_parkour_train", config="moe_dense", env_steps_per_s=1),
+    ]
+    text = make_docs.render_docs({**result_rows.load(), "train_throughput_xla.jsonl": rows})
+    section = text.split("## Training throughput under XLA flags")[1].split("\n## ")[0]
+    assert "| none | a1_parkour_train | moe_dense |  | 8,192 | 400,000 |" in section
+    assert "| 0.50x | 1.00x |" in section  # 400k of the raw env's 800k, against itself
+    assert "`--xla_gpu_triton_gemm_any=true` | a1_parkour_train |" in section
+    assert "| 0.60x | 1.50x |" in section  # 600k of 1M under the flag; 1.5x its rate without
+
+
 def test_every_results_file_gets_a_section(tmp_path: Path):
     _write(tmp_path / "new_benchmark.jsonl", [dict(name="x", device="cpu", commit="c", date="d")])
     data = {**result_rows.load(), **result_rows.load(tmp_path)}
