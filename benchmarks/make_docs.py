@@ -76,7 +76,7 @@ def _xla_train_section(rows: list[Row]) -> list[str]:
         return f"{r['env_steps_per_s'] / q['env_steps_per_s']:.2f}x" if q else "–"
 
     cols = [
-        ("XLA flags", lambda r: f"`{r['xla_flags']}`" if r.get("xla_flags") else "none"),
+        ("XLA flags", lambda r: f"`{_flags(r)}`" if _flags(r) else "none"),
         *_TRAIN_COLS,
         ("of the raw env's", lambda r: ratio(peer(r, _flags(r), "a1_parkour", None), r)),
         ("of its rate without flags", lambda r: ratio(peer(r, "", r["name"], r.get("config")), r)),
@@ -89,6 +89,7 @@ _UPDATE_TIME_COLS = [
     result_rows.col("config", "config"),
     result_rows.col("envs", "num_envs"),
     ("precision or part", lambda r: r.get("precision") or r.get("part") or ""),
+    ("XLA flags", lambda r: f"`{r['xla_flags']}`" if r.get("xla_flags") else ""),
     result_rows.col("update s", "update_s", 4),
     (
         "minibatch step ms",
