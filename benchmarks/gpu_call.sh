@@ -127,6 +127,10 @@ export MJX_PARKOUR_COMMIT=$(cat .device_commit 2>/dev/null)
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee $OUT/gpu.txt
 # Warp's per-call notes (its kernels' loads, MJX's one solver iteration) drown the logs.
 quiet() { grep -v -i "import warp\|mujoco_warp\|iterations limit reached\|to disable the print warning\|^module .* load"; }
+# The runs (training, distillation, evaluation), not the timings, share XLA's persistent
+# compilation cache on the warm machine: a run resumed or evaluated in a later call compiles
+# nothing it compiled there before.
+CACHED="env JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache"
 ab_tree() {  # /tmp/ab: this tree with its $2/ (envs or agents) replaced by $1/$2, for an A/B
   rm -rf /tmp/ab && mkdir -p /tmp/ab && cp -r benchmarks mjx_parkour envs agents configs /tmp/ab/
   rm -rf /tmp/ab/$2 && cp -r $1/$2 /tmp/ab/
@@ -210,7 +214,7 @@ elif has learn; then
     # A portable state carried in goes on at its iteration; this machine's own run resumes.
     [ -f /tmp/states/$name/training_state.json ] && start="continue_from=/tmp/states/$name run_dir=/tmp/runs/$name ${TRAIN_ARGS:-}"
     [ -d /tmp/runs/$name/checkpoints ] && start="resume=/tmp/runs/$name"  # a later call continues
-    timeout -s INT ${TRAIN_S:-300} python3 -m mjx_parkour.train $start checkpoint_every=20 \
+    timeout -s INT ${TRAIN_S:-300} $CACHED python3 -m mjx_parkour.train $start checkpoint_every=20 \
         num_iterations=100000 > /tmp/train_$name.log 2>&1 &
   done
   wait
@@ -243,14 +247,14 @@ if has eval; then
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.3
   runs=${STAT_CONFIGS:-$(ls /tmp/runs 2>/dev/null)}
   for c in $runs; do  # one at a time: run_s is the 1024 x 75 s timing
-    timeout ${EVAL_S:-150} python3 -m mjx_parkour.evaluate checkpoint=/tmp/runs/$c protocol=statistical \
+    timeout ${EVAL_S:-150} $CACHED python3 -m mjx_parkour.evaluate checkpoint=/tmp/runs/$c protocol=statistical \
         out=$OUT/rocky_field.jsonl > /tmp/eval_${c}_stat.log 2>&1
-    timeout ${EVAL_S:-150} python3 -m mjx_parkour.evaluate checkpoint=/tmp/runs/$c benchmark=training_terrains \
+    timeout ${EVAL_S:-150} $CACHED python3 -m mjx_parkour.evaluate checkpoint=/tmp/runs/$c benchmark=training_terrains \
         protocol=statistical out=$OUT/training_terrains.jsonl > /tmp/eval_${c}_tt.log 2>&1
   done
   # 10 robots x 3750 sequential policy steps are latency-bound: run side by side (not timings).
   for c in ${REPORT_CONFIGS-baseline_modified moe_dense}; do
-    timeout ${REPORT_S:-200} python3 -m mjx_parkour.evaluate checkpoint=/tmp/runs/$c protocol=report \
+    timeout ${REPORT_S:-200} $CACHED python3 -m mjx_parkour.evaluate checkpoint=/tmp/runs/$c protocol=report \
         out=$OUT/rocky_field.jsonl > /tmp/eval_${c}.log 2>&1 &
   done
   wait
@@ -270,7 +274,7 @@ if has distill; then
       [ -d $t ] || { echo "no /tmp/runs/$c nor .teachers/ with $c: run the learn phase first" >> /tmp/depth.log; continue; }
       start="config=distill_depth teacher=$t run_dir=/tmp/distill/$c name=distill_$c"
     fi
-    timeout -s INT ${DISTILL_S:-240} python3 -m mjx_parkour.distill $start checkpoint_every=10 \
+    timeout -s INT ${DISTILL_S:-240} $CACHED python3 -m mjx_parkour.distill $start checkpoint_every=10 \
         num_iterations=100000 ${DISTILL_ARGS:-} >> /tmp/distill_$c.log 2>&1 &
   done
   wait
@@ -278,7 +282,7 @@ if has distill; then
   for c in ${STUDENTS-baseline_modified moe_dense}; do  # each on the rocky field, its teacher beside
     [ -f /tmp/distill/$c/metrics.jsonl ] || continue
     cp /tmp/distill/$c/metrics.jsonl $OUT/distill_${c}_metrics.jsonl
-    timeout ${STUDENT_EVAL_S:-200} python3 -m mjx_parkour.evaluate checkpoint=/tmp/distill/$c with_teacher=true \
+    timeout ${STUDENT_EVAL_S:-200} $CACHED python3 -m mjx_parkour.evaluate checkpoint=/tmp/distill/$c with_teacher=true \
         protocol=statistical ${STUDENT_EVAL_ARGS:-} out=$OUT/rocky_student_$c.jsonl > /tmp/eval_student_$c.log 2>&1 &
   done
   wait  # side by side (their run_s is then no timing); one file each, so no two write at once
@@ -301,7 +305,7 @@ if has seeds_learn; then
   for c in $seed_runs; do
     start="config=$c run_dir=/tmp/seed_runs/$c num_seeds=${SEEDS_N:-4} env.num_envs=2048"
     [ -d /tmp/seed_runs/$c/checkpoints ] && start="resume=/tmp/seed_runs/$c"  # a later call continues
-    timeout -s INT ${SEEDS_TRAIN_S:-480} python3 -m mjx_parkour.train $start checkpoint_every=20 \
+    timeout -s INT ${SEEDS_TRAIN_S:-480} $CACHED python3 -m mjx_parkour.train $start checkpoint_every=20 \
         num_iterations=100000 > /tmp/seeds_train_$c.log 2>&1 &
   done
   wait
