@@ -89,7 +89,7 @@ _UPDATE_TIME_COLS = [
     result_rows.col("config", "config"),
     result_rows.col("envs", "num_envs"),
     ("precision or part", lambda r: r.get("precision") or r.get("part") or ""),
-    ("XLA flags", lambda r: f"`{r['xla_flags']}`" if r.get("xla_flags") else ""),
+    ("XLA flags", lambda r: f"`{_flags(r)}`" if _flags(r) else ""),
     result_rows.col("update s", "update_s", 4),
     (
         "minibatch step ms",
