@@ -63,23 +63,20 @@ def _flags(r: Row) -> str:
 def _xla_train_section(rows: list[Row]) -> list[str]:
     """Each row beside the raw env under its flags, and beside itself without flags, in one call."""
 
-    def peer(r: Row, flags: str, name: str, config: str | None) -> Row | None:
-        """The row of r's call and size with these flags, run name and config."""
-        keys = ("device", "commit", "date", "num_envs")
-        for q in rows:
-            same = all(q.get(k) == r.get(k) for k in keys) and q["name"] == name
-            if same and _flags(q) == flags and q.get("config") == config:
-                return q
-        return None
-
-    def ratio(q: Row | None, r: Row) -> str:
-        return f"{r['env_steps_per_s'] / q['env_steps_per_s']:.2f}x" if q else "–"
+    def ratio(r: Row, name: str, flags: str | None, config: str | None) -> str:
+        """r's env steps/s over those of its call's row of this run name, flags and config."""
+        where = dict(result_rows.same_call(r), num_envs=r["num_envs"], name=name)
+        try:
+            q = result_rows.select(rows, dict(where, xla_flags=flags, config=config), "a baseline")
+        except LookupError:
+            return "–"
+        return f"{r['env_steps_per_s'] / q['env_steps_per_s']:.2f}x"
 
     cols = [
         ("XLA flags", lambda r: f"`{_flags(r)}`" if _flags(r) else "none"),
         *_TRAIN_COLS,
-        ("of the raw env's", lambda r: ratio(peer(r, _flags(r), "a1_parkour", None), r)),
-        ("of its rate without flags", lambda r: ratio(peer(r, "", r["name"], r.get("config")), r)),
+        ("of the raw env's", lambda r: ratio(r, "a1_parkour", r.get("xla_flags"), None)),
+        ("of its rate without flags", lambda r: ratio(r, r["name"], None, r.get("config"))),
     ]
     notes = result_rows.Notes()
     return result_rows.call_table(rows, cols, notes) + notes.lines()
